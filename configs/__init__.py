@@ -1,0 +1,1 @@
+"""Shipped robot configurations (data only)."""

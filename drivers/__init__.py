@@ -1,0 +1,8 @@
+"""PC-side device drivers: serial link, CAN, host and slave boards, Kinect v2, recordings.
+
+May import ``firmware_protocol`` only.
+"""
+
+from .errors import DeviceNotFoundError, DeviceTimeoutError, DriverError, LinkLostError
+
+__all__ = ["DeviceNotFoundError", "DeviceTimeoutError", "DriverError", "LinkLostError"]

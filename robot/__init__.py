@@ -1,0 +1,2 @@
+"""The robot as a whole: configuration, kinematics, odometry, safety, drive control,
+scan capture and the command line."""

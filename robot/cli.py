@@ -1,0 +1,109 @@
+"""The ``tunnelbot`` command line.
+
+Each capability adds its subcommands from its own module (a ``register(subparsers)``
+function listed in :data:`COMMAND_MODULES`), so this file only owns what every command
+shares: logging (``-v`` / ``-q``), ``--version``, and turning any of our errors into one
+line on stderr with a non-zero exit (a traceback only with ``-v``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+from importlib.metadata import PackageNotFoundError, version
+
+from ..drivers.errors import DriverError
+from ..firmware_protocol.errors import ProtocolError
+from ..firmware_protocol.schema import SchemaError
+from ..hil_mocks.errors import SimError
+from ..recon.errors import ReconError
+from .errors import RobotError
+
+log = logging.getLogger("tunnelbot")
+
+#: Our exception families: each becomes one line and exit status 2 at the command line.
+OUR_ERRORS: tuple[type[BaseException], ...] = (
+    SchemaError,
+    ProtocolError,
+    DriverError,
+    RobotError,
+    ReconError,
+    SimError,
+)
+
+#: Modules (relative to this package) that add subcommands.
+COMMAND_MODULES: tuple[str, ...] = ("commands_config",)
+
+
+class UsageError(RobotError):
+    """A command-line argument is wrong in a way argparse cannot see."""
+
+
+def _version() -> str:
+    try:
+        return version("tunnelbot")
+    except PackageNotFoundError:  # running from a source tree that is not installed
+        return "0+unknown"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The whole parser, with every registered subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="tunnelbot",
+        description="Drive a tracked tunnel-inspection robot, capture Kinect v2 scans, reconstruct the roadway.",
+    )
+    parser.add_argument("--version", action="version", version=f"tunnelbot {_version()}")
+    verbosity = parser.add_mutually_exclusive_group()
+    verbosity.add_argument("-v", "--verbose", action="count", default=0, help="more log output; tracebacks on error")
+    verbosity.add_argument("-q", "--quiet", action="store_true", help="only errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in COMMAND_MODULES:
+        importlib.import_module(f"{__package__}.{name}").register(sub)
+    return parser
+
+
+def configure_logging(verbose: int, quiet: bool) -> None:
+    """Log to stderr: warnings by default, info with -v, debug with -vv, errors with -q."""
+    level = logging.ERROR if quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)]
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(level)
+    # third-party chatter stays quiet unless asked for with -vv
+    for noisy in ("can", "matplotlib", "PIL"):
+        logging.getLogger(noisy).setLevel(max(level, logging.WARNING if verbose < 2 else logging.DEBUG))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``tunnelbot`` console script; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    configure_logging(args.verbose, args.quiet)
+    try:
+        status = args.func(args)
+    except KeyboardInterrupt:
+        print("tunnelbot: interrupted", file=sys.stderr)
+        return 130
+    except OUR_ERRORS as err:
+        if args.verbose:
+            log.exception("%s failed", args.command)
+        print(f"tunnelbot {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except Exception as err:  # a bug: still one line unless -v, but say it is one
+        if args.verbose:
+            raise
+        print(
+            f"tunnelbot {args.command}: internal error: {type(err).__name__}: {err} (run with -v for the traceback)",
+            file=sys.stderr,
+        )
+        return 3
+    return int(status or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

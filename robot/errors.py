@@ -1,0 +1,15 @@
+"""The robot room's exception family."""
+
+from ..firmware_protocol.schema import SchemaError
+
+
+class RobotError(Exception):
+    """Base of every error the robot layer raises (odometry, safety, control, capture)."""
+
+
+class ConfigError(SchemaError):
+    """The robot configuration file is wrong; the message names file, key and expectation."""
+
+
+class SafetyStopError(RobotError):
+    """A motion was refused or ended by the safety supervisor; the message says why."""
