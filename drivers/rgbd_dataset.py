@@ -1,0 +1,126 @@
+"""Readers for RGB-D datasets on disk in the common ``frame-N.{color,depth,pose}`` layout.
+
+The 7-Scenes / tsdf-fusion layout (``frame-000000.color.jpg``, ``frame-000000.depth.png``
+16-bit millimetres with 65535 invalid, ``frame-000000.pose.txt`` camera-to-world 4x4,
+``camera-intrinsics.txt`` 3x3) is what ``replay://PATH`` and ``tunnelbot reconstruct DIR``
+read. Frames come out as plain arrays in the project's units: depth float32 millimetres
+with 0 = invalid (as libfreenect2 delivers it), color uint8 BGR as OpenCV reads it.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .errors import DriverError
+
+__all__ = ["DatasetFrame", "FrameDirectory", "PinholeIntrinsics"]
+
+_FRAME_RE = re.compile(r"^frame-(\d+)\.depth\.png$")
+
+
+@dataclass(frozen=True)
+class PinholeIntrinsics:
+    """A camera's pinhole parameters (pixels) and image size, no distortion."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    def matrix(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class DatasetFrame:
+    """One frame of a dataset: arrays plus the reference pose when the dataset has one."""
+
+    index: int
+    timestamp: float  # s, from the dataset's frame rate when it records none
+    depth: np.ndarray  # (H, W) float32 millimetres, 0 = invalid
+    color: np.ndarray | None  # (H, W, 3) uint8 BGR
+    T_world_camera: np.ndarray | None  # 4x4 float64 ground-truth pose
+
+
+class FrameDirectory:
+    """A directory of ``frame-N.*`` files, e.g. ``../shared/data/7scenes-kitchen-a``.
+
+    ``frame_rate`` sets the timestamps (the 7-Scenes Kinect ran at 30 Hz); ``stride`` reads
+    every n-th frame.
+    """
+
+    def __init__(self, path: str | Path, *, frame_rate: float = 30.0, stride: int = 1, limit: int | None = None):
+        self.path = Path(path)
+        if not self.path.is_dir():
+            raise DriverError(f"{self.path}: expected a directory of frame-N.depth.png files, found no such directory")
+        indices = sorted(int(m.group(1)) for p in self.path.iterdir() if (m := _FRAME_RE.match(p.name)))
+        if not indices:
+            raise DriverError(f"{self.path}: expected frame-N.depth.png files, found none")
+        self.indices = indices[:: max(1, stride)]
+        if limit is not None:
+            self.indices = self.indices[:limit]
+        self.frame_rate = frame_rate
+        self.intrinsics = self._read_intrinsics()
+
+    def _read_intrinsics(self) -> PinholeIntrinsics:
+        f = self.path / "camera-intrinsics.txt"
+        first = self._depth_file(self.indices[0])
+        depth = cv2.imread(str(first), cv2.IMREAD_UNCHANGED)
+        if depth is None:
+            raise DriverError(f"{first}: expected a 16-bit depth PNG, found an unreadable file")
+        h, w = depth.shape[:2]
+        if not f.exists():
+            raise DriverError(f"{f}: expected the 3x3 camera matrix, found no such file")
+        try:
+            K = np.loadtxt(f).reshape(3, 3)
+        except ValueError as err:
+            raise DriverError(f"{f}: expected a 3x3 camera matrix, found {err}") from None
+        return PinholeIntrinsics(w, h, float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
+
+    def _depth_file(self, i: int) -> Path:
+        return self.path / f"frame-{i:06d}.depth.png"
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    @property
+    def has_poses(self) -> bool:
+        return (self.path / f"frame-{self.indices[0]:06d}.pose.txt").exists()
+
+    def read(self, i: int) -> DatasetFrame:
+        """Frame number ``i`` (the dataset's own index)."""
+        depth_file = self._depth_file(i)
+        raw = cv2.imread(str(depth_file), cv2.IMREAD_UNCHANGED)
+        if raw is None or raw.ndim != 2 or raw.dtype != np.uint16:
+            raise DriverError(f"{depth_file}: expected a 16-bit single-channel depth PNG, found an unreadable file")
+        if raw.shape != (self.intrinsics.height, self.intrinsics.width):
+            raise DriverError(
+                f"{depth_file}: expected {self.intrinsics.width}x{self.intrinsics.height} like the first frame,"
+                f" found {raw.shape[1]}x{raw.shape[0]}"
+            )
+        depth = raw.astype(np.float32)
+        depth[raw == 65535] = 0.0
+        color_file = self.path / f"frame-{i:06d}.color.jpg"
+        if not color_file.exists():
+            color_file = self.path / f"frame-{i:06d}.color.png"
+        color = cv2.imread(str(color_file), cv2.IMREAD_COLOR) if color_file.exists() else None
+        pose_file = self.path / f"frame-{i:06d}.pose.txt"
+        pose = None
+        if pose_file.exists():
+            try:
+                pose = np.loadtxt(pose_file).reshape(4, 4)
+            except ValueError as err:
+                raise DriverError(f"{pose_file}: expected a 4x4 matrix, found {err}") from None
+        return DatasetFrame(i, i / self.frame_rate, depth, color, pose)
+
+    def __iter__(self) -> Iterator[DatasetFrame]:
+        for i in self.indices:
+            yield self.read(i)
