@@ -1,7 +1,7 @@
 """The ``tunnelbot`` command line.
 
-Each capability adds its subcommands from its own module (a ``register(subparsers)``
-function listed in :data:`COMMAND_MODULES`), so this file only owns what every command
+Each capability adds its subcommands from its own module (``robot/commands_*.py``,
+each with a ``register(subparsers)`` function), so this file only owns what every command
 shares: logging (``-v`` / ``-q``), ``--version``, and turning any of our errors into one
 line on stderr with a non-zero exit (a traceback only with ``-v``).
 """
@@ -14,6 +14,7 @@ import logging
 import sys
 from collections.abc import Sequence
 from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
 
 from ..drivers.errors import DriverError
 from ..firmware_protocol.errors import ProtocolError
@@ -34,8 +35,11 @@ OUR_ERRORS: tuple[type[BaseException], ...] = (
     SimError,
 )
 
-#: Modules (relative to this package) that add subcommands.
-COMMAND_MODULES: tuple[str, ...] = ("commands_config",)
+
+def command_modules() -> list[str]:
+    """Modules of this package named ``commands_*``: each adds its subcommands."""
+    here = Path(__file__).parent
+    return sorted(p.stem for p in here.glob("commands_*.py"))
 
 
 class UsageError(RobotError):
@@ -61,7 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     verbosity.add_argument("-q", "--quiet", action="store_true", help="only errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name in COMMAND_MODULES:
+    for name in command_modules():
         importlib.import_module(f"{__package__}.{name}").register(sub)
     return parser
 
