@@ -1,0 +1,98 @@
+"""Drive control: accel limits, supervisor gate, waypoint and route following on an ideal unicycle."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from tunnelbot.robot.config import load_config
+from tunnelbot.robot.drive import DriveController, RouteFollower, waypoint_command
+from tunnelbot.robot.kinematics import TrackKinematics
+from tunnelbot.robot.safety import SafetyInput, Supervisor
+
+CFG = load_config()
+LIM = CFG.limits
+KIN = TrackKinematics.from_geometry(CFG.geometry)
+
+
+@settings(deadline=None, max_examples=40)
+@given(v=st.floats(-2, 2), w=st.floats(-3, 3), dt=st.floats(0.005, 0.05))
+def test_accel_and_speed_limits(v, w, dt):
+    ctl = DriveController(KIN, LIM)
+    ctl.request(v, w)
+    prev_v = prev_w = 0.0
+    for _ in range(200):
+        cmd = ctl.step(dt)
+        assert abs(ctl.v - prev_v) <= LIM.max_linear_accel * dt + 1e-9
+        assert abs(ctl.omega - prev_w) <= LIM.max_angular_accel * dt + 1e-9
+        assert max(abs(cmd.left), abs(cmd.right)) <= LIM.max_track_speed + 1e-9
+        assert abs(cmd.v) <= LIM.max_linear_speed + 1e-9
+        prev_v, prev_w = ctl.v, ctl.omega
+    assert ctl.v == pytest.approx(max(-LIM.max_linear_speed, min(LIM.max_linear_speed, v)))
+
+
+def test_supervisor_stop_is_immediate():
+    t = [0]
+    sup = Supervisor(LIM, clock=lambda: t[0])
+    ctl = DriveController(KIN, LIM, sup)
+    ctl.request(0.5, 0.0)
+    for _ in range(100):
+        ctl.step(0.02)
+    assert ctl.v == pytest.approx(0.5)
+    sup.update(SafetyInput(host_time_ns=0, speed=0.5, range_m=None, pitch=0.7, roll=0.0))
+    cmd = ctl.step(0.02)
+    assert cmd.blocked and cmd.v == 0.0 and cmd.left == cmd.right == 0.0
+
+
+def simulate(follower, x, y, yaw, dt=0.05, steps=4000):
+    ctl = DriveController(KIN, LIM)
+    path = []
+    for _ in range(steps):
+        v, w, done = follower(x, y, yaw)
+        if done:
+            return x, y, yaw, path, True
+        ctl.request(v, w)
+        cmd = ctl.step(dt)
+        yaw += cmd.omega * dt
+        x += cmd.v * math.cos(yaw) * dt
+        y += cmd.v * math.sin(yaw) * dt
+        path.append((x, y))
+    return x, y, yaw, path, False
+
+
+@settings(deadline=None, max_examples=25)
+@given(gx=st.floats(-4, 4), gy=st.floats(-4, 4), yaw=st.floats(-math.pi, math.pi))
+def test_waypoint_reached_from_any_heading(gx, gy, yaw):
+    def law(x, y, th):
+        return waypoint_command(x, y, th, (gx, gy), max_v=0.6, max_omega=1.0, tolerance=0.1)
+
+    x, y, _, _, done = simulate(law, 0.0, 0.0, yaw)
+    assert done
+    assert math.hypot(x - gx, y - gy) <= 0.1 + 1e-9
+
+
+def test_route_closed_loop_tracks_the_polyline():
+    square = [(0, 0), (4, 0), (4, 3), (0, 3), (0, 0)]
+    f = RouteFollower(square, max_v=0.6, max_omega=1.0, lookahead=0.4, tolerance=0.1)
+    x, y, _, path, done = simulate(f.command, 0.0, 0.0, 0.0)
+    assert done and math.hypot(x, y) <= 0.1 + 1e-9
+    assert f.progress == pytest.approx(f.length, abs=0.5)
+    # never far from the route
+    pts = np.array(square, float)
+
+    def dist(p):
+        best = math.inf
+        for a, b in zip(pts[:-1], pts[1:], strict=True):
+            u = np.clip(np.dot(p - a, b - a) / np.dot(b - a, b - a), 0, 1)
+            best = min(best, float(np.linalg.norm(a + u * (b - a) - p)))
+        return best
+
+    assert max(dist(np.array(p)) for p in path) < 0.4
+
+
+def test_route_needs_points():
+    with pytest.raises(ValueError, match="waypoint"):
+        RouteFollower(np.zeros((0, 2)), max_v=1, max_omega=1)
