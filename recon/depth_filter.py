@@ -1,0 +1,319 @@
+"""Depth preprocessing before fusion: masks for unreliable pixels and an edge-preserving MRF denoiser.
+
+Kinect depth is noisy (a few mm, growing with range), smears depth discontinuities into
+"flying pixels" between foreground and background, and is unreliable at grazing incidence.
+The primary source filters depth with a Markov random field on the 8-connected pixel grid
+before reconstruction; this module does that as a Gaussian MRF with robust, color-guided
+edge weights, solved by a few Jacobi (parallel ICM / mean-field) sweeps. Every function
+takes plain arrays: depth in metres (float32, 0 = invalid) and intrinsics as numbers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .errors import InputDataError
+
+__all__ = [
+    "DepthFilterConfig",
+    "MRFDenoiser",
+    "bilateral_filter",
+    "flying_pixel_mask",
+    "incidence_angle",
+    "incidence_mask",
+    "mrf_denoise",
+    "preprocess_depth",
+    "range_mask",
+]
+
+# The four edge directions of the 8-connected grid; each undirected edge is stored once,
+# at its first endpoint (row, col) -> (row + dr, col + dc).
+_EDGES = ((0, 1), (1, 0), (1, 1), (1, -1))
+
+
+@dataclass(frozen=True, kw_only=True)
+class DepthFilterConfig:
+    """Parameters of :func:`preprocess_depth` (metres, radians). Defaults suit a Kinect v2 in a roadway."""
+
+    min_range: float = 0.5  # Kinect v2 near limit
+    max_range: float = 8.0  # beyond this the ToF phase unwrapping and noise make depth useless
+    max_incidence: float = np.deg2rad(80.0)  # grazing surfaces: noise and multipath dominate
+    flying_angle: float = np.deg2rad(12.0)  # a neighbour segment this close to the viewing ray is a jump
+    mrf: bool = True
+    mrf_lambda: float = 4.0  # smoothness weight relative to the data term
+    mrf_iterations: int = 4
+    mrf_sigma_depth: float = 0.004  # m at 1 m; scales with z^2 like Kinect noise
+    mrf_sigma_color: float = 12.0  # 8-bit grey levels
+
+
+def _check_depth(depth: np.ndarray, name: str = "depth") -> np.ndarray:
+    depth = np.asarray(depth)
+    if depth.ndim != 2 or depth.size == 0:
+        raise InputDataError(f"{name}: expected a 2-D depth image (H, W) in metres, got shape {depth.shape}")
+    if not np.issubdtype(depth.dtype, np.floating):
+        raise InputDataError(
+            f"{name}: expected float depth in metres (0 = invalid), got dtype {depth.dtype}; "
+            "divide millimetre images by 1000"
+        )
+    d = depth.astype(np.float32, copy=True)
+    d[~np.isfinite(d)] = 0.0
+    return d
+
+
+def range_mask(depth: np.ndarray, min_range: float = 0.5, max_range: float = 8.0) -> np.ndarray:
+    """True where depth is inside the sensor's trustworthy range."""
+    d = _check_depth(depth)
+    return (d >= min_range) & (d <= max_range)
+
+
+def flying_pixel_mask(depth: np.ndarray, fx: float, fy: float, angle: float = np.deg2rad(12.0)) -> np.ndarray:
+    """True at flying pixels: jumps to BOTH opposite neighbours along some grid line.
+
+    A segment between neighbouring points that makes less than ``angle`` with the viewing
+    ray is a depth jump (|Δz| > z/f·cot(angle)). The interpolated pixels that a ToF camera
+    leaves between foreground and background jump on both sides, and so do isolated spikes;
+    a real edge pixel has a continuous neighbour on its own surface, so edges are kept.
+    The one-pixel image border is never flagged (it has no opposite neighbours).
+    """
+    d = _check_depth(depth)
+    h, w = d.shape
+    fly = np.zeros((h, w), bool)
+    if h < 3 or w < 3:
+        return fly
+    c = d[1:-1, 1:-1]
+    core = fly[1:-1, 1:-1]
+    cot = 1.0 / np.tan(angle)
+    big = np.float32(1e6)
+    dd = np.where(d > 0, d, big)  # an invalid neighbour is "far": with min() below it never causes a flag
+    for dr, dc in _EDGES:
+        a = dd[1 + dr : h - 1 + dr, 1 + dc : w - 1 + dc]
+        b = dd[1 - dr : h - 1 - dr, 1 - dc : w - 1 - dc]
+        jump = cv2.min(cv2.absdiff(a, c), cv2.absdiff(b, c))
+        step = cv2.multiply(c, float(np.hypot(dc / fx, dr / fy) * cot))
+        far = (a >= big) | (b >= big)
+        core |= (jump > step) & ~far
+    fly &= d > 0
+    return fly
+
+
+def _robust_gradients(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """∂z/∂u and ∂z/∂v from one-sided differences, each side picked with the smaller change.
+
+    Central differences across a discontinuity would give both edge pixels a grazing
+    normal; the smoother side keeps an edge pixel on its own surface.
+    """
+    h, w = d.shape
+    zu = np.zeros_like(d)
+    zv = np.zeros_like(d)
+    if w > 1:
+        fwd = d[:, 1:] - d[:, :-1]  # fwd[:, i] = z[i+1] - z[i]
+        zu[:, :-1] = fwd
+        zu[:, -1] = fwd[:, -1]
+        back = zu[:, 1:]  # backward difference at columns 1.. is fwd[:, i-1]
+        np.copyto(back, fwd, where=np.abs(fwd) < np.abs(back))
+    if h > 1:
+        fwd = d[1:, :] - d[:-1, :]
+        zv[:-1, :] = fwd
+        zv[-1, :] = fwd[-1, :]
+        back = zv[1:, :]
+        np.copyto(back, fwd, where=np.abs(fwd) < np.abs(back))
+    return zu, zv
+
+
+def incidence_angle(depth: np.ndarray, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    """Angle (rad) between each pixel's viewing ray and its surface normal; nan where invalid.
+
+    For P = z(u,v)·r(u,v), r = ((u−cx)/fx, (v−cy)/fy, 1), the normal is
+    n ∝ (−fx z_u, −fy z_v, z + (u−cx) z_u + (v−cy) z_v) and n·r = z, so cos θ = z / (|n| |r|):
+    no 3-D points are needed.
+    """
+    d = _check_depth(depth)
+    h, w = d.shape
+    zu, zv = _robust_gradients(d)
+    du = (np.arange(w, dtype=np.float32) - np.float32(cx))[None, :]
+    dv = (np.arange(h, dtype=np.float32) - np.float32(cy))[:, None]
+    nz = d + du * zu + dv * zv
+    n2 = (np.float32(fx) * zu) ** 2 + (np.float32(fy) * zv) ** 2 + nz * nz
+    r2 = 1.0 + (du / np.float32(fx)) ** 2 + (dv / np.float32(fy)) ** 2
+    cos = d / np.sqrt(n2 * r2 + np.float32(1e-20))
+    ang = np.arccos(np.clip(cos, 0.0, 1.0)).astype(np.float32)
+    ang[d <= 0] = np.nan
+    return ang
+
+
+def incidence_mask(
+    depth: np.ndarray, fx: float, fy: float, cx: float, cy: float, max_angle: float = np.deg2rad(80.0)
+) -> np.ndarray:
+    """True where the surface is seen at less than ``max_angle`` from its normal."""
+    ang = incidence_angle(depth, fx, fy, cx, cy)
+    return np.nan_to_num(ang, nan=np.pi) <= max_angle
+
+
+def _gray8(color: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray | None:
+    if color is None:
+        return None
+    c = np.asarray(color)
+    if c.shape[:2] != shape:
+        raise InputDataError(
+            f"color: expected the color image registered to the depth image, shape {shape}, got {c.shape[:2]}"
+        )
+    if c.dtype != np.uint8:
+        c = np.clip(c, 0, 255).astype(np.uint8)
+    if c.ndim == 3:
+        c = cv2.cvtColor(c, cv2.COLOR_BGR2GRAY)
+    return c
+
+
+class MRFDenoiser:
+    """Edge-preserving MRF denoiser on the 8-connected grid, with its work buffers kept between frames.
+
+    Energy: Σ_i (x_i − d_i)² + λ Σ_(ij) w_ij (x_i − x_j)², with
+    w_ij = g(ΔG_ij) · g(ΔI_ij / σ_color) / ‖Δp_ij‖ and g(t) = 1 / (1 + t²) (Cauchy / Lorentzian: the
+    robust pairwise term after one reweighting). ΔI is the registered grey level (when a color
+    image is given); ΔG = Δ(1/(σ_depth z)) ≈ Δz / (σ_depth z²) is the depth jump in noise units
+    (Kinect noise grows ~z²), taken on a 3x3 median guide. Edges across discontinuities get ~0
+    weight, so no smoothing leaks across them. With the weights fixed, each pixel's conditional
+    mode is the weighted mean of its observation and its neighbours; ``iterations`` parallel
+    sweeps of that (Jacobi = synchronous ICM on a Gaussian MRF) approach the MAP estimate.
+    Invalid pixels (0) have no data term and no edges, and stay 0.
+
+    Why a class: a frame is 0.2 M pixels, and allocating fresh arrays costs page faults that
+    are a third of the time budget; the buffers here are reused for every frame of one size.
+    """
+
+    def __init__(
+        self,
+        *,
+        lam: float = 4.0,
+        iterations: int = 4,
+        sigma_depth: float = 0.004,
+        sigma_color: float = 12.0,
+    ):
+        if lam < 0 or iterations < 0 or sigma_depth <= 0 or sigma_color <= 0:
+            raise InputDataError(
+                f"MRF parameters: expected lam >= 0, iterations >= 0, sigma_depth > 0, sigma_color > 0; got "
+                f"lam={lam}, iterations={iterations}, sigma_depth={sigma_depth}, sigma_color={sigma_color}"
+            )
+        self.lam, self.iterations = float(lam), int(iterations)
+        self.sigma_depth, self.sigma_color = float(sigma_depth), float(sigma_color)
+        levels = np.arange(256, dtype=np.float32) / np.float32(sigma_color)
+        self._lut = (1.0 / (1.0 + levels * levels)).astype(np.float32)
+        self._shape: tuple[int, int] | None = None
+
+    def _allocate(self, h: int, w: int) -> None:
+        f = np.float32
+        self._shape = (h, w)
+        self._d, self._med, self._G, self._x, self._num = (np.empty((h, w), f) for _ in range(5))
+        self._denom, self._mask = np.empty((h, w), f), np.empty((h, w), bool)
+        self._edges = []
+        for dr, dc in _EDGES:
+            # edge between A = (r, c) and B = (r+dr, c+dc), as views over the overlap region
+            ra, rb = slice(0, h - dr), slice(dr, h)
+            ca, cb = (slice(0, w - dc), slice(dc, w)) if dc >= 0 else (slice(-dc, w), slice(0, w + dc))
+            shp = (h - dr, w - abs(dc))
+            bufs = (np.empty(shp, f), np.empty(shp, f), np.empty(shp, f))
+            self._edges.append(((ra, ca), (rb, cb), 1.0 / np.hypot(dr, dc), bufs))
+
+    def __call__(self, depth: np.ndarray, color: np.ndarray | None = None) -> np.ndarray:
+        """Denoise one depth image (metres, 0 = invalid); ``color`` (BGR or grey) must be registered to it."""
+        d0 = np.asarray(depth)
+        if d0.ndim != 2 or d0.size == 0 or not np.issubdtype(d0.dtype, np.floating):
+            _check_depth(d0)  # raises the explanatory error
+        h, w = d0.shape
+        if self._shape != (h, w):
+            self._allocate(h, w)
+        g8 = _gray8(color, (h, w))
+        d, med, G, x, num, denom, mask = self._d, self._med, self._G, self._x, self._num, self._denom, self._mask
+        np.copyto(d, d0, casting="unsafe")
+        np.nan_to_num(d, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+        np.maximum(d, 0.0, out=d)
+        valid = d > 0
+        # Guide: the 3x3 median where it agrees with the pixel (noise does not cut edges), the pixel
+        # itself where it does not (object corners, where the median is the other surface).
+        cv2.medianBlur(d, 3, dst=med)
+        cv2.absdiff(med, d, dst=x)
+        cv2.multiply(d, d, dst=num, scale=3.0 * self.sigma_depth)
+        np.less(x, num, out=mask)
+        np.copyto(med, d, where=~mask)
+        # G = 1/(σ z): a jump of Δz is ΔG ≈ Δz/(σ z²) noise units; invalid pixels get a huge G so
+        # every edge to them has ~0 weight.
+        np.maximum(med, 0.3, out=med)
+        cv2.divide(1.0 / self.sigma_depth, med, dst=G)
+        G[~valid] = 1e6
+        np.copyto(denom, valid)  # data weight 1 at valid pixels
+        for a, b, inv_len, (q, t, wij) in self._edges:
+            cv2.subtract(G[a], G[b], dst=q)
+            cv2.multiply(q, q, dst=t)
+            t += 1.0
+            if g8 is not None:
+                cv2.LUT(cv2.absdiff(g8[a], g8[b]), self._lut, dst=q)
+                cv2.divide(q, t, dst=wij, scale=self.lam * inv_len)
+            else:
+                cv2.divide(self.lam * inv_len, t, dst=wij)
+            denom[a] += wij
+            denom[b] += wij
+        np.maximum(denom, 1e-12, out=denom)
+        cv2.divide(1.0, denom, dst=denom)  # now 1 / Σ weights
+        np.copyto(x, d)
+        for _ in range(self.iterations):
+            np.copyto(num, d)  # data term: weight 1 × observation (0 at invalid pixels)
+            for a, b, _inv, (_q, _t, wij) in self._edges:
+                cv2.accumulateProduct(wij, x[b], num[a])  # in place: num_A += w_AB x_B
+                cv2.accumulateProduct(wij, x[a], num[b])
+            cv2.multiply(num, denom, dst=x)
+        out = x.copy()
+        out[~valid] = 0.0
+        return out
+
+
+def mrf_denoise(
+    depth: np.ndarray,
+    color: np.ndarray | None = None,
+    *,
+    lam: float = 4.0,
+    iterations: int = 4,
+    sigma_depth: float = 0.004,
+    sigma_color: float = 12.0,
+) -> np.ndarray:
+    """One-shot :class:`MRFDenoiser` (for a stream of frames keep one denoiser: it reuses its buffers)."""
+    return MRFDenoiser(lam=lam, iterations=iterations, sigma_depth=sigma_depth, sigma_color=sigma_color)(depth, color)
+
+
+def bilateral_filter(depth: np.ndarray, *, diameter: int = 5, sigma_depth: float = 0.03, sigma_space: float = 2.0):
+    """OpenCV's bilateral filter on depth (metres): the baseline the MRF is compared with.
+
+    Invalid pixels (0) are far from any valid depth in the range kernel so they barely mix;
+    they are set back to 0 afterwards.
+    """
+    d = _check_depth(depth)
+    out = cv2.bilateralFilter(d, diameter, sigma_depth, sigma_space)
+    out[d <= 0] = 0.0
+    return out
+
+
+def preprocess_depth(
+    depth: np.ndarray,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    color: np.ndarray | None = None,
+    config: DepthFilterConfig | None = None,
+) -> np.ndarray:
+    """The whole chain: range mask, flying pixels, incidence mask, then the MRF (metres in, metres out)."""
+    cfg = config or DepthFilterConfig()
+    d = _check_depth(depth)
+    d[~range_mask(d, cfg.min_range, cfg.max_range)] = 0.0
+    d[flying_pixel_mask(d, fx, fy, cfg.flying_angle)] = 0.0
+    d[~incidence_mask(d, fx, fy, cx, cy, cfg.max_incidence)] = 0.0
+    if cfg.mrf:
+        d = MRFDenoiser(
+            lam=cfg.mrf_lambda,
+            iterations=cfg.mrf_iterations,
+            sigma_depth=cfg.mrf_sigma_depth,
+            sigma_color=cfg.mrf_sigma_color,
+        )(d, color)
+    return d
