@@ -320,12 +320,13 @@ class Odometry:
         t_ns = self.clock.observe(board_us, host_rx_ns)
         dt_us = None if self._last_board_us is None else board_us - self._last_board_us
         if dt_us is not None:
-            if self._dt_typ_us is None:
+            # typical period: follows a faster rate at once, a slower one slowly; a step well beyond it is a gap
+            if self._dt_typ_us is None or dt_us < self._dt_typ_us:
                 self._dt_typ_us = float(dt_us)
             elif dt_us > 2.5 * self._dt_typ_us:
                 self.stats.gaps += 1
             else:
-                self._dt_typ_us += 0.05 * (dt_us - self._dt_typ_us)
+                self._dt_typ_us += 0.01 * (dt_us - self._dt_typ_us)
         new_pitch = st.pitch if pitch is None else float(pitch)
         new_roll = st.roll if roll is None else float(roll)
         v = omega = 0.0

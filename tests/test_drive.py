@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -85,7 +86,7 @@ def test_route_closed_loop_tracks_the_polyline():
 
     def dist(p):
         best = math.inf
-        for a, b in zip(pts[:-1], pts[1:], strict=True):
+        for a, b in itertools.pairwise(pts):
             u = np.clip(np.dot(p - a, b - a) / np.dot(b - a, b - a), 0, 1)
             best = min(best, float(np.linalg.norm(a + u * (b - a) - p)))
         return best

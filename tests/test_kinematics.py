@@ -19,8 +19,8 @@ effs = st.floats(0.2, 1.0)
 @given(v=speeds, w=rates, g=gauges, e=effs)
 def test_round_trip(v, w, g, e):
     kin = TrackKinematics(track_gauge=g, steering_efficiency=e)
-    l, r = kin.to_tracks(v, w)
-    v2, w2 = kin.to_body(l, r)
+    lt, rt = kin.to_tracks(v, w)
+    v2, w2 = kin.to_body(lt, rt)
     assert v2 == pytest.approx(v, abs=1e-9)
     assert w2 == pytest.approx(w, abs=1e-9)
 
@@ -30,8 +30,8 @@ def test_config_effective_gauge():
     kin = TrackKinematics.from_geometry(cfg.geometry)
     assert kin.effective_gauge == pytest.approx(cfg.geometry.effective_gauge)
     # turning on the spot at 1 rad/s: tracks run at +-effective_gauge/2
-    l, r = kin.to_tracks(0.0, 1.0)
-    assert r == pytest.approx(-l) == pytest.approx(0.5 * 0.5 / 0.8)
+    lt, rt = kin.to_tracks(0.0, 1.0)
+    assert rt == pytest.approx(-lt) == pytest.approx(0.5 * 0.5 / 0.8)
 
 
 def test_efficiency_slows_turn():
@@ -44,8 +44,8 @@ def test_efficiency_slows_turn():
 def test_saturate_keeps_curvature_and_limit(v, w, m):
     kin = TrackKinematics(track_gauge=0.5, steering_efficiency=0.8)
     vs, ws = kin.saturate(v, w, m)
-    l, r = kin.to_tracks(vs, ws)
-    assert max(abs(l), abs(r)) <= m + 1e-9
+    lt, rt = kin.to_tracks(vs, ws)
+    assert max(abs(lt), abs(rt)) <= m + 1e-9
     # same direction of motion, same curvature
     if abs(vs) > 1e-6 and abs(v) > 1e-6:
         assert vs * v > 0
