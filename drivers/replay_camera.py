@@ -4,7 +4,8 @@ Two kinds of PATH: a ``frame-N.{color,depth,pose}`` RGB-D directory (7-Scenes,
 tsdf-fusion; read through :mod:`.rgbd_dataset`) and one of our recordings (read through
 ``drivers.recording.RecordingReader``, imported only when needed). A directory keeps its
 own image size and intrinsics (7-Scenes is a 640x480 Kinect v1); frames carry the
-dataset's ground-truth ``T_world_camera`` (or the recording's ``T_world_base``).
+dataset's ground-truth ``T_world_camera`` (or a simulated recording's truth); a
+recording's odometry pose for the last frame is in ``ReplayCamera.last_odometry``.
 
 ``realtime=True`` paces frames by their device timestamps; by default frames come as
 fast as they are read (what reconstruction wants).
@@ -100,6 +101,8 @@ class ReplayCamera(Camera):
         self._calibration: CameraCalibration | None = None
         self._started = False
         self._t0: tuple[float, float] | None = None  # (first device time, host monotonic at start)
+        #: (T_odom_base, 6x6 covariance) recorded with the last frame read from a recording
+        self.last_odometry: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
 
     def open(self) -> None:
         if self._source is not None:
@@ -130,7 +133,8 @@ class ReplayCamera(Camera):
             ) from None
         reader = recording.RecordingReader(self.path)
         self._source = reader
-        self._calibration = _calibration_from(getattr(reader, "calibration", None), str(self.path))
+        cal = getattr(reader, "calibration", None)
+        self._calibration = _calibration_from(cal() if callable(cal) else cal, str(self.path))
         self._frames = self._recording_frames(reader)
 
     def _directory_frames(self, d: FrameDirectory) -> Iterator[KinectFrame]:
@@ -147,18 +151,13 @@ class ReplayCamera(Camera):
             )
 
     def _recording_frames(self, reader: Any) -> Iterator[KinectFrame]:
-        count = 0
-        for i, item in enumerate(reader.frames()):
-            if i % max(1, self.stride):
-                continue
+        # frames() gives (frame, odometry T_odom_base, covariance): the odometry is NOT the
+        # truth, so it stays out of T_world_base; it is kept in last_odometry instead.
+        for count, (frame, pose, cov) in enumerate(reader.frames(every=max(1, self.stride))):
             if self.limit is not None and count >= self.limit:
                 return
-            frame, pose = (item[0], item[1]) if isinstance(item, tuple) else (item, None)
-            changes: dict[str, Any] = {"host_time_ns": time.monotonic_ns()}
-            if pose is not None and frame.T_world_base is None:
-                changes["T_world_base"] = np.asarray(pose, dtype=float)
-            count += 1
-            yield dataclasses.replace(frame, **changes)
+            self.last_odometry = (pose, cov)
+            yield dataclasses.replace(frame, host_time_ns=time.monotonic_ns())
 
     def start(self) -> None:
         self.open()
