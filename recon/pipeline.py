@@ -1,0 +1,393 @@
+"""The reconstruction pipeline: register every frame, optimise the pose graph, fuse, write outputs.
+
+:class:`FrameRegistrar` reads like the algorithm (KISS-ICP's ``register_frame`` is the
+model): preprocess → cloud → voxelize → prior increment → fused ICP → map update. Each
+step is a small object or function built from a typed, frozen config; ``ReconConfig``
+loads from YAML with the project's schema loader (the CLI does that: this room imports
+nothing else of ours). Input is plain data — depth in millimetres, optional color,
+timestamps, optional odometry and ground truth — so any dataset or recording reader
+feeds it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputDataError, ReconError
+from .fusion import FusionConfig, TSDFFusion
+from .metrics import compare
+from .pointcloud import (
+    CameraIntrinsics,
+    Cloud,
+    CloudConfig,
+    depth_to_cloud,
+    depth_to_points,
+    ray_table,
+    voxel_downsample,
+)
+from .posegraph import LoopClosure, PoseGraphConfig, find_loop_closures, optimise
+from .priors import (
+    ConstantVelocityConfig,
+    ConstantVelocityPrior,
+    MotionPrior,
+    NoPrior,
+    OdometryNoise,
+    OdometryPrior,
+    PriorKind,
+)
+from .registration import LocalMap, RegistrationConfig, RegistrationResult, register
+from .trajectory import Trajectory, invert, write_tum
+
+__all__ = [
+    "FrameRegistrar",
+    "RGBDFrame",
+    "ReconConfig",
+    "ReconResult",
+    "Sensor",
+    "make_prior",
+    "reconstruct",
+]
+
+Preprocess = Callable[[np.ndarray, "np.ndarray | None"], np.ndarray]
+"""``preprocess(depth_mm, color) -> depth_mm``: depth filters plug in here, before the cloud."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class ReconConfig:
+    """Everything the reconstruction can be told (YAML: ``tunnelbot reconstruct --config FILE``)."""
+
+    prior: PriorKind = "constant-velocity"
+    cloud: CloudConfig = field(default_factory=CloudConfig)
+    registration: RegistrationConfig = field(default_factory=RegistrationConfig)
+    odometry_noise: OdometryNoise = field(default_factory=OdometryNoise)
+    constant_velocity: ConstantVelocityConfig = field(default_factory=ConstantVelocityConfig)
+    pose_graph: PoseGraphConfig = field(default_factory=PoseGraphConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    samples: int = field(default=3, metadata={"ge": 0, "le": 100, "doc": "input frames saved as PNG"})
+
+
+@dataclass(frozen=True)
+class RGBDFrame:
+    """One input frame in the project's units."""
+
+    timestamp: float  # s
+    depth: np.ndarray  # (H, W) float32 mm, 0 invalid
+    color: np.ndarray | None = None  # (H, W, 3) uint8 BGR registered to depth, or None
+    index: int = 0
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """The depth camera: intrinsics, where it sits on the body, and (optionally) undistorted rays."""
+
+    intrinsics: CameraIntrinsics
+    T_base_camera: np.ndarray = field(default_factory=lambda: np.eye(4))
+    rays: np.ndarray | None = None  # (H, W, 3) z = 1 rays; pinhole when None
+
+    def ray_table(self) -> np.ndarray:
+        if self.rays is None:
+            return ray_table(self.intrinsics)
+        if self.rays.shape != (self.intrinsics.height, self.intrinsics.width, 3):
+            raise InputDataError(
+                f"ray table: expected ({self.intrinsics.height}, {self.intrinsics.width}, 3), found {self.rays.shape}"
+            )
+        return self.rays.astype(np.float32)
+
+
+def make_prior(
+    kind: PriorKind, config: ReconConfig, odometry: Trajectory | None = None, covariances=None, source: str = "input"
+) -> MotionPrior:
+    """The prior named ``kind``; odometry without odometry data is a one-line error."""
+    if kind == "odometry":
+        if odometry is None or len(odometry) < 2:
+            raise InputDataError(
+                f"{source}: --prior odometry needs timestamped odometry poses, found none"
+                " (use --prior constant-velocity or --prior none)"
+            )
+        return OdometryPrior(odometry, config.odometry_noise, covariances)
+    if kind == "constant-velocity":
+        return ConstantVelocityPrior(config.constant_velocity)
+    if kind == "none":
+        return NoPrior()
+    raise InputDataError(f"prior: expected one of 'odometry', 'constant-velocity', 'none', found {kind!r}")
+
+
+@dataclass
+class FrameStats:
+    """Per-frame bookkeeping (times in ms)."""
+
+    t_cloud: float = 0.0
+    t_voxel: float = 0.0
+    t_prior: float = 0.0
+    t_icp: float = 0.0
+    t_map: float = 0.0
+    t_total: float = 0.0
+    degenerate: bool = False
+    n_unconstrained: int = 0
+    gated: bool = False
+    keyframe: bool = False
+    correspondences: int = 0
+    rmse: float = float("nan")
+
+
+class FrameRegistrar:
+    """Registers frames one at a time against a local map, seeded and steadied by the prior."""
+
+    def __init__(
+        self,
+        config: ReconConfig,
+        sensor: Sensor,
+        prior: MotionPrior,
+        *,
+        preprocess: Preprocess | None = None,
+        T_world_start: np.ndarray | None = None,
+    ):
+        self.config = config
+        self.sensor = sensor
+        self.prior = prior
+        self.preprocess = preprocess
+        self.rays = sensor.ray_table()
+        reg = config.registration
+        self.map = LocalMap(reg.map_voxel, reg.map_radius)
+        self.T_start = np.eye(4) if T_world_start is None else np.asarray(T_world_start, dtype=float)
+        self.times: list[float] = []
+        self.poses: list[np.ndarray] = []
+        self.informations: list[np.ndarray] = []  # increment k -> k+1
+        self.stats: list[FrameStats] = []
+        self.results: list[RegistrationResult | None] = []
+        self.keyframes: list[tuple[int, float, Cloud]] = []
+        self._last_kf: np.ndarray | None = None
+
+    def cloud(self, frame: RGBDFrame) -> Cloud:
+        """Body-frame cloud with normals of one frame (after the preprocessing hook)."""
+        depth = frame.depth
+        if self.preprocess is not None:
+            depth = self.preprocess(depth, frame.color)
+        return depth_to_cloud(depth, self.rays, self.config.cloud, self.sensor.T_base_camera)
+
+    def register_frame(self, frame: RGBDFrame) -> np.ndarray:
+        """The frame's ``T_world_base``; updates the local map when the frame is a keyframe."""
+        reg = self.config.registration
+        st = FrameStats()
+        t0 = time.perf_counter()
+        depth = frame.depth if self.preprocess is None else self.preprocess(frame.depth, frame.color)
+        pts = depth_to_points(depth, self.rays, self.config.cloud, self.sensor.T_base_camera,
+                              stride=self.config.cloud.source_stride)  # fmt: skip
+        t1 = time.perf_counter()
+        if len(pts) < reg.min_correspondences:
+            raise InputDataError(
+                f"frame {frame.index} (t={frame.timestamp:.3f} s): expected a depth image with valid pixels in"
+                f" [{self.config.cloud.min_depth}, {self.config.cloud.max_depth}] m, found {len(pts)} usable points"
+            )
+        source = voxel_downsample(pts, reg.source_voxel)
+        if len(source) > reg.max_source_points:
+            source = source[np.linspace(0, len(source) - 1, reg.max_source_points).astype(np.int64)]
+        t2 = time.perf_counter()
+        result: RegistrationResult | None = None
+        if not self.poses:
+            T = self.T_start.copy()
+            t3 = t4 = t2
+        else:
+            last_inc = last_dt = None
+            if len(self.poses) >= 2:
+                last_inc = invert(self.poses[-2]) @ self.poses[-1]
+                last_dt = self.times[-1] - self.times[-2]
+            inc = self.prior.increment(self.times[-1], frame.timestamp, last_inc, last_dt)
+            t3 = time.perf_counter()
+            result = register(source, self.map, self.poses[-1], inc, reg)
+            T = result.T_world_base
+            t4 = time.perf_counter()
+            self.informations.append(np.linalg.inv(result.covariance))
+            st.gated = result.gated
+            st.correspondences = result.correspondences
+            st.rmse = result.rmse
+            if result.degeneracy is not None:
+                st.degenerate = result.degeneracy.degenerate
+                st.n_unconstrained = result.degeneracy.n_unconstrained
+        key = self._last_kf is None
+        if not key:
+            D = invert(self._last_kf) @ T
+            ang = np.arccos(np.clip((np.trace(D[:3, :3]) - 1) / 2, -1, 1))
+            key = np.linalg.norm(D[:3, 3]) > reg.keyframe_distance or ang > reg.keyframe_angle
+        if key:
+            cloud = depth_to_cloud(depth, self.rays, self.config.cloud, self.sensor.T_base_camera)
+            self.map.add(cloud.transformed(T), T[:3, 3])
+            self._last_kf = T.copy()
+            _, kidx = voxel_downsample(cloud.points, reg.map_voxel * 1.5, return_index=True)
+            self.keyframes.append((len(self.poses), frame.timestamp, cloud.subset(kidx)))
+        t5 = time.perf_counter()
+        st.keyframe = bool(key)
+        st.t_cloud, st.t_voxel = (t1 - t0) * 1e3, (t2 - t1) * 1e3
+        st.t_prior, st.t_icp, st.t_map = (t3 - t2) * 1e3, (t4 - t3) * 1e3, (t5 - t4) * 1e3
+        st.t_total = (t5 - t0) * 1e3
+        self.times.append(frame.timestamp)
+        self.poses.append(T)
+        self.stats.append(st)
+        self.results.append(result)
+        return T
+
+    def trajectory(self) -> Trajectory:
+        return Trajectory(np.array(self.times), np.array(self.poses))
+
+
+@dataclass
+class ReconResult:
+    """What a reconstruction produced (the output directory holds the same)."""
+
+    before: Trajectory
+    after: Trajectory
+    loops: list[LoopClosure]
+    stats: list[FrameStats]
+    metrics: dict
+    fusion: TSDFFusion | None = None
+
+
+def _median(xs) -> float:
+    return float(np.median(xs)) if len(xs) else float("nan")
+
+
+def _timing(stats: list[FrameStats]) -> dict:
+    reg = stats[1:] if len(stats) > 1 else stats
+    tot = np.array([s.t_total for s in reg])
+    return {
+        "registration_median_ms": _median(tot),
+        "registration_p90_ms": float(np.percentile(tot, 90)) if len(tot) else float("nan"),
+        "cloud_median_ms": _median([s.t_cloud for s in reg]),
+        "voxel_median_ms": _median([s.t_voxel for s in reg]),
+        "prior_median_ms": _median([s.t_prior for s in reg]),
+        "icp_median_ms": _median([s.t_icp for s in reg]),
+        "map_update_median_ms": _median([s.t_map for s in reg]),
+        "map_update_mean_ms": float(np.mean([s.t_map for s in reg])) if reg else float("nan"),
+    }
+
+
+def reconstruct(
+    frames: Callable[[], Iterable[RGBDFrame]],
+    sensor: Sensor,
+    config: ReconConfig = ReconConfig(),
+    *,
+    prior: MotionPrior | None = None,
+    odometry: Trajectory | None = None,
+    odometry_covariances=None,
+    ground_truth: Trajectory | None = None,
+    preprocess: Preprocess | None = None,
+    fuse: bool = True,
+    progress: Callable[[Iterable], Iterable] | None = None,
+    source: str = "input",
+) -> ReconResult:
+    """Register all frames, optimise the pose graph, and (with ``fuse``) fuse them into a TSDF.
+
+    ``frames`` is called once per pass (registration, then fusion) so frames are read from
+    disk twice instead of held in memory. ``ground_truth`` (same body frame as the
+    estimate) gives ATE/RPE in ``metrics``.
+    """
+    if prior is None:
+        prior = make_prior(config.prior, config, odometry, odometry_covariances, source)
+    T0 = None
+    if odometry is not None and prior.kind == "odometry":
+        T0 = odometry.interpolate(odometry.times[0])
+    registrar = FrameRegistrar(config, sensor, prior, preprocess=preprocess, T_world_start=T0)
+    it = frames()
+    if progress is not None:
+        it = progress(it)
+    first_times = []
+    for frame in it:
+        if registrar.poses and frame.timestamp <= registrar.times[-1]:
+            raise InputDataError(
+                f"{source}: frame {frame.index}: expected timestamps increasing, found {frame.timestamp:.6f} s"
+                f" after {registrar.times[-1]:.6f} s"
+            )
+        if odometry is not None and prior.kind == "odometry" and not registrar.poses:
+            registrar.T_start = odometry.interpolate(frame.timestamp)
+        registrar.register_frame(frame)
+        first_times.append(frame.timestamp)
+    if not registrar.poses:
+        raise InputDataError(f"{source}: expected at least one frame, found none")
+    before = registrar.trajectory()
+    loops = find_loop_closures(registrar.keyframes, before.poses, config.registration, config.pose_graph)
+    after_poses = optimise(before.poses, registrar.informations, loops, config.pose_graph)
+    after = Trajectory(before.times.copy(), after_poses)
+    stats = registrar.stats
+    metrics: dict = {
+        "frames": len(before),
+        "prior": prior.kind,
+        "distance_travelled_m": after.distance(),
+        "keyframes": len(registrar.keyframes),
+        "loop_closures": len(loops),
+        "degenerate_frames": int(sum(s.degenerate for s in stats)),
+        "gated_frames": int(sum(s.gated for s in stats)),
+        "timing": _timing(stats),
+    }
+    if ground_truth is not None:
+        err_before = compare(before, ground_truth)
+        err_after = compare(after, ground_truth)
+        metrics.update(err_after.as_dict())
+        metrics["distance_travelled_m"] = err_after.distance_m
+        metrics["before_pose_graph"] = err_before.as_dict()
+    if odometry is not None:
+        try:
+            if ground_truth is not None:
+                metrics["odometry"] = compare(odometry, ground_truth).as_dict()
+        except InputDataError:
+            pass
+    fusion = None
+    if fuse:
+        fusion = TSDFFusion(sensor.intrinsics, config.fusion, color=True)
+        for k, frame in enumerate(frames()):
+            if k >= len(after) or k % config.fusion.every:
+                continue
+            depth = preprocess(frame.depth, frame.color) if preprocess is not None else frame.depth
+            color = frame.color if frame.color is not None and frame.color.shape[:2] == depth.shape else None
+            fusion.integrate(depth, after.poses[k] @ sensor.T_base_camera, color)
+    return ReconResult(before=before, after=after, loops=loops, stats=stats, metrics=metrics, fusion=fusion)
+
+
+def write_outputs(
+    out_dir: str | os.PathLike[str],
+    result: ReconResult,
+    *,
+    odometry: Trajectory | None = None,
+    ground_truth: Trajectory | None = None,
+    samples: Iterable[RGBDFrame] = (),
+    truth: dict | None = None,
+) -> Path:
+    """The reconstruction output directory (see the interfaces: map.ply, mesh.ply, *.tum, metrics.json, samples/)."""
+    import cv2
+    import open3d as o3d
+
+    out = Path(out_dir)
+    try:
+        (out / "samples").mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ReconError(f"{out}: expected a writable output directory, found {err.strerror or err}") from None
+    write_tum(out / "trajectory.tum", result.after)
+    write_tum(out / "trajectory_before.tum", result.before)
+    if odometry is not None:
+        write_tum(out / "odometry.tum", odometry)
+    if ground_truth is not None:
+        write_tum(out / "groundtruth.tum", ground_truth)
+    if result.fusion is not None:
+        pcd = result.fusion.point_cloud()
+        mesh = result.fusion.mesh()
+        if not o3d.io.write_point_cloud(str(out / "map.ply"), pcd):
+            raise ReconError(f"{out / 'map.ply'}: open3d could not write the point cloud")
+        if not o3d.io.write_triangle_mesh(str(out / "mesh.ply"), mesh):
+            raise ReconError(f"{out / 'mesh.ply'}: open3d could not write the mesh")
+        result.metrics["map_points"] = len(pcd.points)
+        result.metrics["mesh_triangles"] = len(mesh.triangles)
+    for frame in samples:
+        stem = out / "samples" / f"frame-{frame.index:06d}"
+        cv2.imwrite(str(stem) + ".depth.png", np.clip(frame.depth, 0, 65535).astype(np.uint16))
+        if frame.color is not None:
+            cv2.imwrite(str(stem) + ".color.png", frame.color)
+    if truth is not None:
+        (out / "truth.json").write_text(json.dumps(truth, indent=2, default=float), encoding="utf-8")
+    (out / "metrics.json").write_text(json.dumps(result.metrics, indent=2, default=float), encoding="utf-8")
+    return out

@@ -1,0 +1,174 @@
+"""Depth images to point clouds with normals, and voxel downsampling.
+
+Rays come from a per-pixel table so a real lens model plugs in: the Kinect calibration
+(undistortion) computes the table once and every frame is one multiply. Normals come from
+the organised pixel grid (central differences of neighbouring points), which costs a few
+milliseconds per frame where a k-d-tree normal estimate costs tens.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputDataError
+
+__all__ = [
+    "CameraIntrinsics",
+    "Cloud",
+    "CloudConfig",
+    "depth_to_cloud",
+    "depth_to_points",
+    "ray_table",
+    "voxel_downsample",
+]
+
+Undistort = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass(frozen=True, kw_only=True)
+class CameraIntrinsics:
+    """Pinhole depth-camera parameters (pixels) and image size."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    def matrix(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+
+def ray_table(intr: CameraIntrinsics, undistort: Undistort | None = None) -> np.ndarray:
+    """(H, W, 3) float32 rays with z = 1, so ``depth_m * ray`` is the point in the optical frame.
+
+    ``undistort(u, v) -> (x, y)`` maps pixel coordinates to undistorted normalised image
+    coordinates (the KINECT calibration provides one); without it the pinhole model is used.
+    """
+    u, v = np.meshgrid(np.arange(intr.width, dtype=np.float64), np.arange(intr.height, dtype=np.float64))
+    if undistort is None:
+        x, y = (u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy
+    else:
+        x, y = undistort(u, v)
+        x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+        if x.shape != u.shape or y.shape != u.shape:
+            raise InputDataError(f"undistort: expected two ({intr.height}, {intr.width}) arrays, found {x.shape}")
+    return np.stack([x, y, np.ones_like(x)], -1).astype(np.float32)
+
+
+@dataclass(frozen=True, kw_only=True)
+class CloudConfig:
+    """How a depth image becomes the cloud registration uses."""
+
+    pixel_stride: int = field(
+        default=2, metadata={"ge": 1, "le": 16, "doc": "every n-th pixel row/column for map clouds (with normals)"}
+    )
+    source_stride: int = field(
+        default=4, metadata={"ge": 1, "le": 16, "doc": "every n-th pixel row/column for registration sources"}
+    )
+    min_depth: float = field(default=0.3, metadata={"unit": "m", "ge": 0.0})
+    max_depth: float = field(default=4.5, metadata={"unit": "m", "gt": 0.0})
+    max_edge_ratio: float = field(
+        default=0.05, metadata={"gt": 0.0, "le": 1.0, "doc": "neighbour depth jump / depth that marks an edge"}
+    )
+
+
+@dataclass(frozen=True)
+class Cloud:
+    """Points with unit normals (float64), in one named frame."""
+
+    points: np.ndarray  # (N, 3)
+    normals: np.ndarray  # (N, 3)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def transformed(self, T: np.ndarray) -> Cloud:
+        R, t = T[:3, :3], T[:3, 3]
+        return Cloud(self.points @ R.T + t, self.normals @ R.T)
+
+    def subset(self, idx: np.ndarray) -> Cloud:
+        return Cloud(self.points[idx], self.normals[idx])
+
+
+def depth_to_cloud(
+    depth_mm: np.ndarray,
+    rays: np.ndarray,
+    config: CloudConfig = CloudConfig(),
+    T_base_camera: np.ndarray | None = None,
+) -> Cloud:
+    """Points and normals of a depth image (millimetres, 0 = invalid), in the body frame when given.
+
+    Normals are the cross product of the horizontal and vertical neighbour differences on
+    the strided grid, oriented towards the camera; pixels at depth edges are dropped.
+    """
+    if depth_mm.shape != rays.shape[:2]:
+        raise InputDataError(
+            f"depth image: expected {rays.shape[1]}x{rays.shape[0]} like the intrinsics,"
+            f" found {depth_mm.shape[1] if depth_mm.ndim > 1 else '?'}x{depth_mm.shape[0]}"
+        )
+    s = config.pixel_stride
+    z = depth_mm[::s, ::s].astype(np.float32) * np.float32(1e-3)
+    valid = (z > config.min_depth) & (z < config.max_depth) & np.isfinite(z)
+    z = np.where(valid, z, np.float32(0.0))
+    V = rays[::s, ::s] * z[..., None]
+    c = (slice(1, -1), slice(1, -1))
+    dx = V[1:-1, 2:] - V[1:-1, :-2]
+    dy = V[2:, 1:-1] - V[:-2, 1:-1]
+    zc = z[c]
+    ok = valid[c] & valid[1:-1, 2:] & valid[1:-1, :-2] & valid[2:, 1:-1] & valid[:-2, 1:-1]
+    lim = config.max_edge_ratio * zc * 2.0
+    ok &= (np.abs(dx[..., 2]) < lim) & (np.abs(dy[..., 2]) < lim)
+    P = V[c][ok].astype(np.float64)
+    N = np.cross(dx[ok], dy[ok]).astype(np.float64)
+    norm = np.linalg.norm(N, axis=1)
+    good = norm > 1e-12
+    P, N = P[good], N[good] / norm[good, None]
+    flip = np.einsum("ij,ij->i", N, P) > 0
+    N[flip] *= -1
+    cloud = Cloud(P, N)
+    return cloud.transformed(T_base_camera) if T_base_camera is not None else cloud
+
+
+def depth_to_points(
+    depth_mm: np.ndarray,
+    rays: np.ndarray,
+    config: CloudConfig = CloudConfig(),
+    T_base_camera: np.ndarray | None = None,
+    *,
+    stride: int | None = None,
+) -> np.ndarray:
+    """Points only (no normals) on a strided grid: the cheap path for registration sources.
+
+    Point-to-plane ICP needs normals on the map side only, so a frame that does not become
+    a keyframe never pays for them.
+    """
+    if depth_mm.shape != rays.shape[:2]:
+        raise InputDataError(
+            f"depth image: expected {rays.shape[1]}x{rays.shape[0]} like the intrinsics,"
+            f" found {depth_mm.shape[1] if depth_mm.ndim > 1 else '?'}x{depth_mm.shape[0]}"
+        )
+    s = stride or config.pixel_stride
+    z = depth_mm[::s, ::s].astype(np.float32) * np.float32(1e-3)
+    valid = (z > config.min_depth) & (z < config.max_depth)
+    P = (rays[::s, ::s][valid] * z[valid][:, None]).astype(np.float64)
+    if T_base_camera is not None:
+        P = P @ T_base_camera[:3, :3].T + T_base_camera[:3, 3]
+    return P
+
+
+def voxel_downsample(points: np.ndarray, voxel: float, *, return_index: bool = False):
+    """One point per occupied voxel (the first one met); the index form keeps normals aligned."""
+    if len(points) == 0:
+        idx = np.zeros(0, dtype=np.int64)
+        return (points, idx) if return_index else points
+    k = np.floor(points / voxel).astype(np.int64)
+    k -= k.min(0)
+    dims = k.max(0) + 1
+    key = (k[:, 0] * dims[1] + k[:, 1]) * dims[2] + k[:, 2]
+    _, idx = np.unique(key, return_index=True)
+    return (points[idx], idx) if return_index else points[idx]

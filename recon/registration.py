@@ -1,0 +1,184 @@
+"""Point-to-plane ICP against a local map, fused with a motion prior by information.
+
+One Gauss-Newton problem holds both: the ICP residuals ``n . (T p - m)`` with a
+Geman-McClure kernel, and the prior as a 6-DoF Gaussian factor on the body-frame
+increment. Where the geometry constrains a direction, its information (thousands of
+residuals) dominates; where it does not (along a smooth tunnel), the Hessian is near zero
+there and the prior's information decides — no switch, no threshold in the estimator. The
+degeneracy report only says which case happened. A result the prior finds implausible
+(Mahalanobis distance beyond a chi-square gate) is thrown out in favour of the prior.
+
+The perturbation is on the right, ``T <- T exp(xi)``, so the Hessian, the covariance and the
+degeneracy directions are all in the body frame: ``v_x`` is "along the robot".
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .degeneracy import DegeneracyConfig, DegeneracyReport, analyse
+from .pointcloud import Cloud, voxel_downsample
+from .priors import PriorIncrement
+from .trajectory import invert, se3_exp, se3_log
+
+__all__ = ["LocalMap", "RegistrationConfig", "RegistrationResult", "register"]
+
+_OFF = 1 << 20
+
+
+@dataclass(frozen=True, kw_only=True)
+class RegistrationConfig:
+    """Registration and local-map parameters (metres, radians)."""
+
+    source_voxel: float = field(default=0.04, metadata={"unit": "m", "gt": 0.0, "le": 2.0})
+    max_source_points: int = field(default=1500, metadata={"ge": 50, "le": 200000})
+    map_voxel: float = field(default=0.02, metadata={"unit": "m", "gt": 0.0, "le": 2.0})
+    max_correspondence: float = field(
+        default=0.10, metadata={"unit": "m", "gt": 0.0, "doc": "first-iteration match distance"}
+    )
+    final_correspondence: float = field(
+        default=0.03, metadata={"unit": "m", "gt": 0.0, "doc": "match distance it shrinks to"}
+    )
+    kernel: float = field(default=0.01, metadata={"unit": "m", "gt": 0.0, "doc": "Geman-McClure scale"})
+    max_iterations: int = field(default=10, metadata={"ge": 1, "le": 200})
+    convergence: float = field(default=3e-4, metadata={"gt": 0.0, "doc": "stop when |xi| (m, rad) is below"})
+    icp_sigma: float = field(default=0.01, metadata={"unit": "m", "gt": 0.0, "doc": "point-to-plane residual std"})
+    information_scale: float = field(
+        default=0.02,
+        metadata={"gt": 0.0, "le": 1.0, "doc": "ICP information discount for correlated residuals (1 = independent)"},
+    )
+    gate_chi2: float = field(
+        default=50.0, metadata={"ge": 0.0, "doc": "reject ICP when its Mahalanobis^2 to the prior exceeds; 0 = off"}
+    )
+    min_correspondences: int = field(default=60, metadata={"ge": 6})
+    keyframe_distance: float = field(default=0.08, metadata={"unit": "m", "ge": 0.0})
+    keyframe_angle: float = field(default=0.10, metadata={"unit": "rad", "ge": 0.0})
+    map_radius: float = field(default=6.0, metadata={"unit": "m", "gt": 0.0})
+    degeneracy: DegeneracyConfig = field(default_factory=DegeneracyConfig)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RegistrationResult:
+    """The fused pose of one frame and what went into it."""
+
+    T_world_base: np.ndarray
+    covariance: np.ndarray  # 6x6 (v, w) body frame, of the increment from the previous frame
+    information_icp: np.ndarray  # 6x6, scaled ICP information at the solution
+    degeneracy: DegeneracyReport | None
+    correspondences: int
+    iterations: int
+    rmse: float  # m, point-to-plane residual of the inliers
+    gated: bool  # ICP rejected, prior used
+    mahalanobis2: float
+    seconds: float
+
+
+class LocalMap:
+    """World-frame points with normals on a voxel grid (first point per voxel kept), near the robot.
+
+    Keeping the first point makes the map an anchor: new keyframes only fill empty voxels,
+    so the registration drifts against old geometry rather than its own recent estimates.
+    """
+
+    def __init__(self, voxel: float, radius: float):
+        self.voxel = voxel
+        self.radius = radius
+        self.points = np.zeros((0, 3))
+        self.normals = np.zeros((0, 3))
+        self.keys = np.zeros(0, dtype=np.int64)
+        self.tree: cKDTree | None = None
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def _keys(self, P: np.ndarray) -> np.ndarray:
+        k = np.floor(P / self.voxel).astype(np.int64) + _OFF
+        return (k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2]
+
+    def add(self, cloud_world: Cloud, centre: np.ndarray) -> None:
+        P, idx = voxel_downsample(cloud_world.points, self.voxel, return_index=True)
+        N = cloud_world.normals[idx]
+        keys = self._keys(P)
+        new = ~np.isin(keys, self.keys)
+        pts = np.concatenate([self.points, P[new]])
+        nrm = np.concatenate([self.normals, N[new]])
+        ks = np.concatenate([self.keys, keys[new]])
+        keep = np.linalg.norm(pts - centre, axis=1) < self.radius
+        self.points, self.normals, self.keys = pts[keep], nrm[keep], ks[keep]
+        self.tree = cKDTree(self.points) if len(self.points) else None
+
+
+def _solve(H: np.ndarray, g: np.ndarray) -> np.ndarray:
+    d = 1e-9 * max(np.trace(H), 1e-9)
+    return -np.linalg.solve(H + d * np.eye(6), g)
+
+
+def register(
+    source: np.ndarray,
+    local_map: LocalMap,
+    T_prev: np.ndarray,
+    prior: PriorIncrement,
+    config: RegistrationConfig = RegistrationConfig(),
+) -> RegistrationResult:
+    """Fused pose of body-frame ``source`` points (N, 3), starting from ``T_prev @ prior.T``."""
+    t0 = time.perf_counter()
+    T_pred = T_prev @ prior.T
+    L_prior = prior.information()
+    has_prior = prior.covariance is not None
+    T = T_pred.copy()
+    if local_map.tree is None or len(source) < config.min_correspondences:
+        cov = prior.covariance if has_prior else np.eye(6) * 1e6
+        return RegistrationResult(
+            T_world_base=T, covariance=cov, information_icp=np.zeros((6, 6)), degeneracy=None, correspondences=0,
+            iterations=0, rmse=float("nan"), gated=False, mahalanobis2=0.0, seconds=time.perf_counter() - t0,
+        )  # fmt: skip
+    P = np.asarray(source, dtype=np.float64)
+    scale = config.information_scale / config.icp_sigma**2
+    k2 = config.kernel**2
+    H_icp = np.zeros((6, 6))
+    wsum, n_corr, rmse, it = 0.0, 0, float("nan"), 0
+    for it in range(1, config.max_iterations + 1):
+        frac = min(1.0, (it - 1) / 3)  # shrink the match distance over the first iterations
+        dmax = config.max_correspondence * (1 - frac) + config.final_correspondence * frac
+        R, t = T[:3, :3], T[:3, 3]
+        Q = P @ R.T + t
+        dist, idx = local_map.tree.query(Q, k=1, distance_upper_bound=dmax, workers=2)
+        ok = np.isfinite(dist)
+        n_corr = int(ok.sum())
+        if n_corr < config.min_correspondences:
+            break
+        q, p = Q[ok], P[ok]
+        m, n = local_map.points[idx[ok]], local_map.normals[idx[ok]]
+        r = np.einsum("ij,ij->i", n, q - m)
+        nb = n @ R  # normals in the body frame (R^T n)
+        J = np.hstack([nb, np.cross(p, nb)])
+        w = (k2 / (k2 + r * r)) ** 2
+        Jw = J * w[:, None]
+        H_icp = Jw.T @ J
+        g_icp = Jw.T @ r
+        wsum = float(w.sum())
+        rmse = float(np.sqrt(np.sum(w * r * r) / max(wsum, 1e-12)))
+        e0 = se3_log(invert(T_pred) @ T) if has_prior else np.zeros(6)
+        xi = _solve(scale * H_icp + L_prior, scale * g_icp + L_prior @ e0)
+        T = T @ se3_exp(xi)
+        if np.linalg.norm(xi) < config.convergence and dmax <= config.final_correspondence:
+            break
+    info_icp = scale * H_icp
+    L = info_icp + L_prior
+    cov = np.linalg.inv(L + 1e-9 * max(np.trace(L), 1e-9) * np.eye(6))
+    length = float(np.sqrt(np.mean(np.sum(P**2, axis=1)))) if len(P) else 1.0
+    report = analyse(H_icp, wsum, length, config.degeneracy) if wsum > 0 else None
+    gated, d2 = False, 0.0
+    if has_prior:
+        e = se3_log(invert(T_pred) @ T)
+        d2 = float(e @ L_prior @ e)
+        if n_corr < config.min_correspondences or (config.gate_chi2 > 0 and d2 > config.gate_chi2):
+            gated, T, cov = True, T_pred, prior.covariance
+    return RegistrationResult(
+        T_world_base=T, covariance=cov, information_icp=info_icp, degeneracy=report, correspondences=n_corr,
+        iterations=it, rmse=rmse, gated=gated, mahalanobis2=d2, seconds=time.perf_counter() - t0,
+    )  # fmt: skip

@@ -1,0 +1,194 @@
+"""SE(3) helpers, timestamped trajectories, TUM read/write and pose interpolation.
+
+Tangent vectors are ``xi = (v, w)``: translation part first, rotation second, the order
+open3d's pose graph uses for its 6x6 information matrices is (w, v) — see
+:func:`swap_information` — so every conversion is named instead of done inline.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from .errors import InputDataError
+
+__all__ = [
+    "Trajectory",
+    "adjoint",
+    "hat",
+    "invert",
+    "read_tum",
+    "se3_exp",
+    "se3_log",
+    "swap_information",
+    "write_tum",
+]
+
+
+def hat(w: np.ndarray) -> np.ndarray:
+    """The skew matrix [w]x with hat(w) @ p == cross(w, p)."""
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def invert(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid 4x4 transform without a general matrix inverse."""
+    out = np.eye(4)
+    R = T[:3, :3]
+    out[:3, :3] = R.T
+    out[:3, 3] = -R.T @ T[:3, 3]
+    return out
+
+
+def _v_matrix(w: np.ndarray) -> np.ndarray:
+    th = float(np.linalg.norm(w))
+    W = hat(w)
+    if th < 1e-8:
+        return np.eye(3) + 0.5 * W
+    return np.eye(3) + (1 - math.cos(th)) / th**2 * W + (th - math.sin(th)) / th**3 * (W @ W)
+
+
+def se3_exp(xi: np.ndarray) -> np.ndarray:
+    """4x4 transform of the tangent vector ``xi = (v, w)``."""
+    xi = np.asarray(xi, dtype=float)
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(xi[3:]).as_matrix()
+    T[:3, 3] = _v_matrix(xi[3:]) @ xi[:3]
+    return T
+
+
+def se3_log(T: np.ndarray) -> np.ndarray:
+    """Tangent vector ``(v, w)`` of a 4x4 rigid transform (inverse of :func:`se3_exp`)."""
+    w = Rotation.from_matrix(T[:3, :3]).as_rotvec()
+    v = np.linalg.solve(_v_matrix(w), T[:3, 3])
+    return np.concatenate([v, w])
+
+
+def adjoint(T: np.ndarray) -> np.ndarray:
+    """6x6 adjoint for ``(v, w)`` ordering: exp(Ad_T xi) = T exp(xi) T^-1."""
+    R, t = T[:3, :3], T[:3, 3]
+    A = np.zeros((6, 6))
+    A[:3, :3] = R
+    A[:3, 3:] = hat(t) @ R
+    A[3:, 3:] = R
+    return A
+
+
+def swap_information(M: np.ndarray) -> np.ndarray:
+    """Reorder a 6x6 matrix between (v, w) and (w, v) block order (the swap is its own inverse)."""
+    P = np.zeros((6, 6))
+    P[:3, 3:] = np.eye(3)
+    P[3:, :3] = np.eye(3)
+    return P @ M @ P.T
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Timestamped 4x4 poses (``T_world_x``), sorted by time."""
+
+    times: np.ndarray  # (N,) s
+    poses: np.ndarray  # (N, 4, 4) float64
+
+    def __post_init__(self) -> None:
+        if self.times.ndim != 1 or self.poses.shape != (len(self.times), 4, 4):
+            raise InputDataError(
+                f"trajectory: expected N timestamps and N 4x4 poses, found {self.times.shape} and {self.poses.shape}"
+            )
+
+    def __len__(self) -> int:
+        return len(self.times)
+
+    @classmethod
+    def from_lists(cls, times, poses) -> Trajectory:
+        t = np.asarray(times, dtype=float)
+        P = np.asarray(poses, dtype=float).reshape(-1, 4, 4)
+        order = np.argsort(t, kind="stable")
+        return cls(t[order], P[order])
+
+    @property
+    def positions(self) -> np.ndarray:
+        return self.poses[:, :3, 3]
+
+    def distance(self) -> float:
+        """Path length (m) along the positions."""
+        if len(self) < 2:
+            return 0.0
+        return float(np.linalg.norm(np.diff(self.positions, axis=0), axis=1).sum())
+
+    def interpolate(self, t: float | np.ndarray) -> np.ndarray:
+        """Pose(s) at time(s) ``t``: slerp rotation, linear translation.
+
+        Asking outside the time span is an :class:`InputDataError` (extrapolating odometry
+        silently would hand registration a wrong prior).
+        """
+        ts = np.atleast_1d(np.asarray(t, dtype=float))
+        lo, hi = self.times[0], self.times[-1]
+        eps = 1e-6
+        if np.any(ts < lo - eps) or np.any(ts > hi + eps):
+            bad = ts[(ts < lo - eps) | (ts > hi + eps)][0]
+            raise InputDataError(f"trajectory: time {bad:.6f} s is outside the poses' span [{lo:.6f}, {hi:.6f}] s")
+        ts = np.clip(ts, lo, hi)
+        if len(self) == 1:
+            out = np.repeat(self.poses[:1], len(ts), axis=0)
+        else:
+            slerp = Slerp(self.times, Rotation.from_matrix(self.poses[:, :3, :3]))
+            out = np.tile(np.eye(4), (len(ts), 1, 1))
+            out[:, :3, :3] = slerp(ts).as_matrix()
+            for k in range(3):
+                out[:, k, 3] = np.interp(ts, self.times, self.poses[:, k, 3])
+        return out[0] if np.ndim(t) == 0 else out
+
+    def transformed(self, T_left: np.ndarray | None = None, T_right: np.ndarray | None = None) -> Trajectory:
+        """``T_left @ pose @ T_right`` for every pose (change of world or of body frame)."""
+        P = self.poses
+        if T_left is not None:
+            P = np.einsum("ij,njk->nik", T_left, P)
+        if T_right is not None:
+            P = np.einsum("nij,jk->nik", P, T_right)
+        return Trajectory(self.times.copy(), P)
+
+
+def write_tum(path: str | os.PathLike[str], traj: Trajectory) -> None:
+    """TUM RGB-D format ``t x y z qx qy qz qw`` (what evo's ``evo_ape tum`` reads)."""
+    q = Rotation.from_matrix(traj.poses[:, :3, :3]).as_quat()  # x y z w
+    rows = np.column_stack([traj.times, traj.positions, q])
+    with open(path, "w", encoding="utf-8") as f:
+        f.write("# timestamp tx ty tz qx qy qz qw\n")
+        for r in rows:
+            f.write(" ".join(f"{x:.9f}" if i == 0 else f"{x:.7f}" for i, x in enumerate(r)) + "\n")
+
+
+def read_tum(path: str | os.PathLike[str]) -> Trajectory:
+    """Read a TUM trajectory; a malformed line fails naming the file and line."""
+    p = Path(path)
+    try:
+        lines = p.read_text(encoding="utf-8").splitlines()
+    except OSError as err:
+        raise InputDataError(f"{p}: expected a TUM trajectory file, found {err.strerror or err}") from None
+    times, poses = [], []
+    for n, line in enumerate(lines, 1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = s.replace(",", " ").split()
+        try:
+            vals = [float(x) for x in parts]
+        except ValueError:
+            raise InputDataError(f"{p}: line {n}: expected 8 numbers 't x y z qx qy qz qw', found {s[:40]!r}") from None
+        if len(vals) != 8:
+            raise InputDataError(f"{p}: line {n}: expected 8 numbers 't x y z qx qy qz qw', found {len(vals)}")
+        q = np.array(vals[4:8])
+        if not np.isfinite(q).all() or np.linalg.norm(q) < 1e-9:
+            raise InputDataError(f"{p}: line {n}: expected a unit quaternion, found {q.tolist()}")
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_quat(q / np.linalg.norm(q)).as_matrix()
+        T[:3, 3] = vals[1:4]
+        times.append(vals[0])
+        poses.append(T)
+    if not times:
+        raise InputDataError(f"{p}: expected at least one pose line, found none")
+    return Trajectory.from_lists(times, poses)
