@@ -5,8 +5,8 @@
 # and the CAN database (.dbc). Change it, regenerate, and the spec hash changes, so a PC
 # and a board built from different versions refuse each other at HELLO ("spec mismatch").
 #
-# Field types: u8 u16 u32 u64 i8 i16 i24 i32 f32, an array TYPE[N], or str[N] (UTF-8,
-# zero-padded to N bytes). All integers are little-endian on the wire.
+# Field types: u8 u16 u24 u32 u64 i8 i16 i24 i32 i64 f32 f64, an array TYPE[N] (quote it in
+# a flow mapping: "i16[2]"), or "str[N]" (UTF-8, zero-padded to N bytes). All integers are little-endian on the wire.
 # A field's Python value is in `unit`; the wire carries round(value / scale) in `type`.
 # `range` is in `unit` and is checked on encode (and on decode: an out-of-range value on
 # the wire is a corrupt frame). `enum` names a table below; `flags` names a bit table.
@@ -31,7 +31,7 @@ enums:
     values: {host: 0, slave: 1, simulator: 2}
   control_mode:
     description: How a motor's target is interpreted.
-    values: {off: 0, velocity: 1, position: 2}
+    values: {"off": 0, velocity: 1, position: 2}  # quoted: YAML 1.1 reads a bare off as false
   estop_source:
     description: Who asked for an emergency stop.
     values: {pc: 0, operator_button: 1, supervisor: 2}
@@ -104,12 +104,12 @@ messages:
     direction: both
     description: Sent by the board on start and after every reset, and by the PC to open the link; the board answers with its own HELLO. Carries the spec hash so mismatched builds refuse each other.
     fields:
-      - {name: protocol_version, type: u8, description: protocol_version of the sender's spec}
-      - {name: spec_hash, type: u32, description: the sender's spec hash (CRC-32C of the canonical spec)}
+      - {name: protocol_version, type: u8, description: "protocol_version of the sender's spec"}
+      - {name: spec_hash, type: u32, description: "the sender's spec hash (CRC-32C of the canonical spec)"}
       - {name: board_kind, type: u8, enum: board_kind}
-      - {name: board_id, type: u8, description: 0 for the host, the slave id for a slave}
-      - {name: firmware_version, type: str[16], description: "semantic version of the firmware, e.g. 1.4.2"}
-      - {name: uptime, type: u32, unit: s, scale: 0.001, range: [0, 4294967.295], description: time since the board started}
+      - {name: board_id, type: u8, description: "0 for the host, the slave id for a slave"}
+      - {name: firmware_version, type: "str[16]", description: "semantic version of the firmware, e.g. 1.4.2"}
+      - {name: uptime, type: u32, unit: s, scale: 0.001, range: [0, 4294967.295], description: "time since the board started"}
 
   - name: HEARTBEAT
     id: 0x02
@@ -117,8 +117,8 @@ messages:
     direction: both
     description: Periodic keep-alive. The host stops the motors when the PC's heartbeats stop for watchdog_timeout.
     fields:
-      - {name: sender_time, type: u64, unit: us, description: the sender's monotonic clock}
-      - {name: echo_time, type: u64, unit: us, description: sender_time of the last heartbeat received from the other end (for round-trip time), 0 if none}
+      - {name: sender_time, type: u64, unit: us, description: "the sender's monotonic clock"}
+      - {name: echo_time, type: u64, unit: us, description: "sender_time of the last heartbeat received from the other end (for round-trip time), 0 if none"}
 
   - name: MOTOR_TARGETS
     id: 0x10
@@ -127,10 +127,10 @@ messages:
     ack: true
     description: Targets for all six motors. Tracks run in velocity mode; flippers in position or velocity mode. A target clears a watchdog stop.
     fields:
-      - {name: track_mode, type: "u8[2]", enum: control_mode, description: left and right track mode}
-      - {name: track_velocity, type: "i16[2]", unit: m/s, scale: 0.001, range: [-5.0, 5.0], description: left and right track surface speed, positive forward}
-      - {name: flipper_mode, type: "u8[4]", enum: control_mode, description: front-left, front-right, rear-left, rear-right}
-      - {name: flipper_target, type: "i16[4]", unit: rad or rad/s, scale: 0.001, range: [-3.2, 3.2], description: arm angle (position mode, 0 = along the track, positive up) or angular speed (velocity mode)}
+      - {name: track_mode, type: "u8[2]", enum: control_mode, description: "left and right track mode"}
+      - {name: track_velocity, type: "i16[2]", unit: m/s, scale: 0.001, range: [-5.0, 5.0], description: "left and right track surface speed, positive forward"}
+      - {name: flipper_mode, type: "u8[4]", enum: control_mode, description: "front-left, front-right, rear-left, rear-right"}
+      - {name: flipper_target, type: "i16[4]", unit: rad or rad/s, scale: 0.001, range: [-3.2, 3.2], description: "arm angle (position mode, 0 = along the track, positive up) or angular speed (velocity mode)"}
 
   - name: ESTOP
     id: 0x11
@@ -155,12 +155,12 @@ messages:
     direction: board_to_pc
     description: The host's periodic state report (telemetry_rate, 100 Hz by default).
     fields:
-      - {name: board_time, type: u64, unit: us, description: host board monotonic clock at sampling}
-      - {name: encoder, type: "i32[6]", unit: ticks, description: accumulated quadrature counts per motor (wraps at 2^31)}
-      - {name: current, type: "i16[6]", unit: A, scale: 0.001, range: [-32.0, 32.0], description: motor currents}
-      - {name: pitch, type: i16, unit: rad, scale: 0.0001, range: [-3.1416, 3.1416], description: body pitch from the tilt sensor, positive nose down (REP-103 about y)}
-      - {name: roll, type: i16, unit: rad, scale: 0.0001, range: [-3.1416, 3.1416], description: body roll, positive left side up (about x)}
-      - {name: range, type: u16, unit: m, scale: 0.001, range: [0.0, 65.535], description: forward range sensor distance (valid when status.range_valid)}
+      - {name: board_time, type: u64, unit: us, description: "host board monotonic clock at sampling"}
+      - {name: encoder, type: "i32[6]", unit: ticks, description: "accumulated quadrature counts per motor (wraps at 2^31)"}
+      - {name: current, type: "i16[6]", unit: A, scale: 0.001, range: [-32.0, 32.0], description: "motor currents"}
+      - {name: pitch, type: i16, unit: rad, scale: 0.0001, range: [-3.1416, 3.1416], description: "body pitch from the tilt sensor, positive nose down (REP-103 about y)"}
+      - {name: roll, type: i16, unit: rad, scale: 0.0001, range: [-3.1416, 3.1416], description: "body roll, positive left side up (about x)"}
+      - {name: range, type: u16, unit: m, scale: 0.001, range: [0.0, 65.535], description: "forward range sensor distance (valid when status.range_valid)"}
       - {name: status, type: u16, flags: status}
 
   - name: SET_PARAM
@@ -197,8 +197,8 @@ messages:
     direction: board_to_pc
     description: A command was accepted.
     fields:
-      - {name: acked_id, type: u8, description: message id of the command}
-      - {name: acked_seq, type: u16, description: frame sequence number of the command}
+      - {name: acked_id, type: u8, description: "message id of the command"}
+      - {name: acked_seq, type: u16, description: "frame sequence number of the command"}
 
   - name: NACK
     id: 0x41
@@ -217,8 +217,8 @@ messages:
     description: A fault or reset the board detected.
     fields:
       - {name: code, type: u16, enum: fault_code}
-      - {name: source, type: u8, description: 0 for the host, the slave id for a slave}
-      - {name: detail, type: i32, description: code-specific detail (motor index, current in mA, ...)}
+      - {name: source, type: u8, description: "0 for the host, the slave id for a slave"}
+      - {name: detail, type: i32, description: "code-specific detail (motor index, current in mA, ...)"}
       - {name: board_time, type: u64, unit: us}
 
   - name: LOG
@@ -271,7 +271,7 @@ messages:
     fields:
       - {name: state, type: u8, enum: slave_state}
       - {name: faults, type: u8, flags: slave_faults}
-      - {name: uptime, type: u32, unit: s, scale: 0.001, range: [0, 4294967.295]}
+      - {name: uptime, type: u24, unit: s, scale: 0.1, range: [0, 1677721.5], description: "time since the slave started (the firmware sends it modulo 2^24 tenths, wrapping after 19.4 days; 8 CAN bytes hold no more)"}
       - {name: spec_hash16, type: u16}
       - {name: counter, type: u8}
 
@@ -283,7 +283,7 @@ messages:
     fields:
       - {name: param, type: u8, enum: param_id}
       - {name: value, type: f32}
-      - {name: get_only, type: u8, description: 1 to read without setting}
+      - {name: get_only, type: u8, description: "1 to read without setting"}
       - {name: counter, type: u8}
 
   - name: SLAVE_PARAM_VALUE
@@ -294,5 +294,5 @@ messages:
     fields:
       - {name: param, type: u8, enum: param_id}
       - {name: value, type: f32}
-      - {name: ok, type: u8, description: 1 when the parameter exists and was set/read}
+      - {name: ok, type: u8, description: "1 when the parameter exists and was set/read"}
       - {name: counter, type: u8}
