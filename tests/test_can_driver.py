@@ -102,7 +102,7 @@ def test_counter_gaps_counted_and_unknown_frames_kept(bus_pair):
 
 
 def test_send_targets_seen_by_peer(bus_pair):
-    drv, peer = bus_pair
+    drv, _ = bus_pair
     seen = []
     listener = can.Bus(interface="udp_multicast", channel=drv.name, fd=False)
     CanDriver._isolate(listener)
