@@ -1,0 +1,254 @@
+"""``tunnelbot reconstruct INPUT --out DIR``: registered trajectory, pose graph, TSDF map and metrics.
+
+INPUT is a directory of ``frame-N.{depth,color,pose}`` files (its poses are taken as
+ground truth, e.g. ../shared/data/7scenes-kitchen-a) or a recording made by capture
+(wheel odometry for ``--prior odometry``, twins' truth for ATE/RPE). The output directory
+layout is the one the report reads: map.ply, mesh.ply, trajectory*.tum, metrics.json,
+samples/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..firmware_protocol.schema import load_yaml
+from ..recon.errors import InputDataError, ReconError
+from ..recon.pipeline import ReconConfig, RGBDFrame, Sensor, reconstruct, write_outputs
+from ..recon.pointcloud import CameraIntrinsics, ray_table
+from ..recon.trajectory import Trajectory
+
+log = logging.getLogger(__name__)
+
+PRIORS = ("odometry", "constant-velocity", "none")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``reconstruct`` command."""
+    p = sub.add_parser(
+        "reconstruct",
+        help="register RGB-D frames (seeded by odometry), optimise, fuse a TSDF map; write PLY/TUM/metrics",
+        description=__doc__.split("\n\n")[0],
+    )
+    p.add_argument("input", metavar="INPUT", help="frame-N.* directory or recording")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
+    p.add_argument("--prior", choices=PRIORS, default=None, help="motion prior (default: the config's, else CV)")
+    p.add_argument("--config", metavar="FILE", help="reconstruction YAML (keys of ReconConfig)")
+    p.add_argument("--stride", type=int, default=1, metavar="N", help="use every N-th frame")
+    p.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N frames")
+    p.add_argument("--no-fusion", action="store_true", help="trajectory and metrics only (no TSDF map/mesh)")
+    p.set_defaults(func=_run)
+
+
+@dataclass
+class _Source:
+    """An input opened into plain recon data."""
+
+    name: str
+    sensor: Sensor
+    frames: Callable[[], Iterable[RGBDFrame]]
+    count: int
+    odometry: Trajectory | None
+    odometry_covariances: np.ndarray | None
+    ground_truth: Callable[[], Trajectory | None]
+    truth: dict | None
+
+
+def _check_out(path: Path) -> None:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise ReconError(f"{path}: expected a writable output directory (--out), found {err.strerror or err}") from None
+
+
+def _open_directory(path: Path, stride: int, limit: int | None) -> _Source:
+    from ..drivers.rgbd_dataset import FrameDirectory
+
+    ds = FrameDirectory(path, stride=stride, limit=limit)
+    full = FrameDirectory(path)
+    gaps = np.nonzero(np.diff(full.indices) != 1)[0]
+    if len(gaps):
+        a = full.indices[gaps[0]]
+        raise InputDataError(
+            f"{path}: expected consecutive frames, found frame-{a + 1:06d}.depth.png missing"
+            f" (after frame-{a:06d}; {len(gaps)} gap(s))"
+        )
+    i = ds.intrinsics
+    intr = CameraIntrinsics(width=i.width, height=i.height, fx=i.fx, fy=i.fy, cx=i.cx, cy=i.cy)
+    truth: dict[int, tuple[float, np.ndarray]] = {}
+    has_poses = ds.has_poses
+
+    def frames() -> Iterator[RGBDFrame]:
+        for f in ds:
+            if has_poses:
+                if f.T_world_camera is None:
+                    raise InputDataError(
+                        f"{path}: frame-{f.index:06d}.pose.txt missing (the first frame has a pose file)"
+                    )
+                truth[f.index] = (f.timestamp, f.T_world_camera)
+            yield RGBDFrame(f.timestamp, f.depth, f.color, f.index)
+
+    def ground_truth() -> Trajectory | None:
+        if not truth:
+            return None
+        ks = sorted(truth)
+        return Trajectory.from_lists([truth[k][0] for k in ks], [truth[k][1] for k in ks])
+
+    return _Source(str(path), Sensor(intr), frames, len(ds), None, None, ground_truth, None)
+
+
+def _open_recording(path: Path, stride: int, limit: int | None) -> _Source:
+    from ..drivers.recording import RecordingReader
+    from ..recon.kinect_geometry import DepthCamera, camera_from, undistort_normalized
+
+    reader = RecordingReader(path)
+    ci = reader.camera_info()
+    if not ci.get("depth"):
+        raise InputDataError(f"{path}: expected depth camera intrinsics in the recording, found none")
+    d = ci["depth"]
+    intr = CameraIntrinsics(
+        width=int(d["width"]), height=int(d["height"]), fx=d["fx"], fy=d["fy"], cx=d["cx"], cy=d["cy"]
+    )
+    cam = camera_from(d, DepthCamera)
+
+    def undistort(u, v):
+        return undistort_normalized((u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, cam)
+
+    T_bk = reader.T_base_kinect
+    sensor = Sensor(intr, np.eye(4) if T_bk is None else T_bk, ray_table(intr, undistort))
+    odo = reader.odometry()
+    odometry = Trajectory.from_lists(odo.t, odo.T) if len(odo) >= 2 else None
+    truth_poses: dict[int, tuple[float, np.ndarray]] = {}
+
+    def frames() -> Iterator[RGBDFrame]:
+        for k, (kf, _pose, _cov) in enumerate(reader.frames(every=stride, ir=False)):
+            if limit is not None and k >= limit:
+                return
+            if kf.depth.shape != (intr.height, intr.width):
+                raise InputDataError(
+                    f"{path}: frame {kf.sequence}: expected {intr.width}x{intr.height} depth like the recorded"
+                    f" intrinsics, found {kf.depth.shape[1]}x{kf.depth.shape[0]}"
+                )
+            color = kf.color if kf.color is not None and kf.color.shape[:2] == kf.depth.shape else None
+            if kf.T_world_base is not None:
+                truth_poses[kf.sequence] = (kf.host_time, np.asarray(kf.T_world_base, dtype=float))
+            yield RGBDFrame(kf.host_time, kf.depth, color, kf.sequence)
+
+    def ground_truth() -> Trajectory | None:
+        if not truth_poses:
+            return None
+        ks = sorted(truth_poses)
+        return Trajectory.from_lists([truth_poses[k][0] for k in ks], [truth_poses[k][1] for k in ks])
+
+    n = len(reader) // max(1, stride)
+    world = reader.truth()
+    world_truth = world.get("world") if world else None
+    return _Source(str(path), sensor, frames, min(n, limit or n), odometry, None, ground_truth, world_truth)
+
+
+def open_input(path: str, stride: int = 1, limit: int | None = None) -> _Source:
+    """A directory of frames or a recording, as plain reconstruction inputs."""
+    p = Path(path)
+    if not p.exists():
+        raise InputDataError(f"{p}: expected a frame-N.* directory or a recording, found no such path")
+    try:
+        from ..drivers.recording import is_recording
+    except ImportError:  # the recording module is optional in a partial install
+        is_recording = None
+    if is_recording is not None and is_recording(p):
+        return _open_recording(p, stride, limit)
+    if p.is_dir() and any(p.glob("frame-*.depth.png")):
+        return _open_directory(p, stride, limit)
+    raise InputDataError(f"{p}: expected frame-N.depth.png files or a recording (metadata.yaml + .mcap), found neither")
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.stride < 1:
+        raise InputDataError(f"--stride: expected an integer >= 1, found {args.stride}")
+    if args.max_frames is not None and args.max_frames < 1:
+        raise InputDataError(f"--max-frames: expected an integer >= 1, found {args.max_frames}")
+    config = load_yaml(ReconConfig, args.config) if args.config else ReconConfig()
+    if args.prior:
+        config = replace(config, prior=args.prior)
+    out = Path(args.out)
+    _check_out(out)
+    src = open_input(args.input, args.stride, args.max_frames)
+    if config.prior == "odometry" and src.odometry is None:
+        raise InputDataError(
+            f"{src.name}: --prior odometry needs wheel odometry, but this input has none"
+            " (use --prior constant-velocity or --prior none)"
+        )
+    n_samples = config.samples
+    pick = set(np.linspace(0, max(0, src.count - 1), n_samples).astype(int).tolist()) if n_samples else set()
+    samples: list[RGBDFrame] = []
+
+    def first_pass() -> Iterable[RGBDFrame]:
+        for k, f in enumerate(src.frames()):
+            if k in pick:
+                samples.append(f)
+            yield f
+
+    def progress(it: Iterable) -> Iterable:
+        if args.quiet:
+            return it
+        from tqdm import tqdm
+
+        return tqdm(it, total=src.count, desc="registering", unit="frame", file=sys.stderr, dynamic_ncols=True)
+
+    result = reconstruct(
+        first_pass,
+        src.sensor,
+        config,
+        odometry=src.odometry,
+        odometry_covariances=src.odometry_covariances,
+        ground_truth=None,
+        fuse=False,
+        progress=progress,
+        source=src.name,
+    )
+    gt = src.ground_truth()
+    if gt is not None:
+        from ..recon.metrics import compare
+
+        err = compare(result.after, gt)
+        result.metrics.update(err.as_dict())
+        result.metrics["distance_travelled_m"] = err.distance_m
+        result.metrics["before_pose_graph"] = compare(result.before, gt).as_dict()
+        if src.odometry is not None:
+            try:
+                result.metrics["odometry"] = compare(src.odometry, gt).as_dict()
+            except InputDataError:
+                log.info("odometry not comparable with the ground truth (no matching timestamps)")
+    if not args.no_fusion:
+        from ..recon.fusion import TSDFFusion
+
+        fusion = TSDFFusion(src.sensor.intrinsics, config.fusion, color=True)
+        it = src.frames()
+        if not args.quiet:
+            from tqdm import tqdm
+
+            it = tqdm(it, total=src.count, desc="fusing", unit="frame", file=sys.stderr, dynamic_ncols=True)
+        for k, f in enumerate(it):
+            if k < len(result.after) and k % config.fusion.every == 0:
+                fusion.integrate(f.depth, result.after.poses[k] @ src.sensor.T_base_camera, f.color)
+        result.fusion = fusion
+    write_outputs(out, result, odometry=src.odometry, ground_truth=gt, samples=samples, truth=src.truth)
+    if not args.quiet:
+        m = result.metrics
+        line = f"{out}: {m['frames']} frames, prior {m['prior']}, {m['distance_travelled_m']:.2f} m"
+        if "ate_rmse_m" in m:
+            line += f", ATE {m['ate_rmse_m'] * 100:.2f} cm, RPE {m['rpe_trans_m'] * 1000:.1f} mm"
+        t = m["timing"]
+        line += f", registration {t['registration_median_ms']:.1f} ms/frame (median)"
+        line += f", {m['degenerate_frames']} degenerate, {m['loop_closures']} loop closures"
+        print(line)
+    return 0
