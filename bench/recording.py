@@ -118,9 +118,9 @@ def main() -> None:
     depths, colors, what = source_frames()
     base = Path(args.dir)
     configs = [
-        {"name": "default: raw bgr8 + PNG depth, fsync 1 s"},
+        {"name": "default: raw bgr8 + PNG depth, fsync 0.25 s"},
         {"name": "fsync every frame", "fsync_interval": 0.0},
-        {"name": "fsync every 0.25 s", "fsync_interval": 0.25},
+        {"name": "fsync every 1 s", "fsync_interval": 1.0},
         {"name": "no fsync (flush only)", "fsync_interval": 1e9},
         {"name": "color JPEG q95", "color": "jpeg"},
         {"name": "zstd chunks", "compression": "zstd"},

@@ -45,7 +45,16 @@ recording that was not closed (SIGKILL, power loss, disk full) has no MCAP summa
 ``metadata.yaml``; :class:`RecordingReader` recognises that, cuts the torn tail, rebuilds
 the summary and ``metadata.yaml`` in place, says what it recovered, and records that in
 ``REC/recovery.json``. The writer holds an exclusive ``flock`` on the file so a reader
-never "repairs" a recording that is still being written.
+never "repairs" a recording that is still being written. A SIGKILL loses only the frame
+in flight (flushed data is in the page cache); a power cut loses at most the last
+``fsync_interval`` (0.25 s by default: fsyncing 1 s of 1080p frames at once stalls one
+frame by ~65 ms on this machine, 0.25 s keeps the stall inside the 33 ms budget; see
+``bench/recording.py``).
+
+Throughput (``bench/recording.py``, this 2-core machine): raw bgr8 color is 6.2 MB a frame,
+~190 MB/s at 30 Hz, and only just keeps up; ``color="jpeg"`` (q95, 1.4 MB a frame with
+depth and IR) keeps up with room to spare. Continuous 30 Hz capture should pass
+``color="jpeg"``; stop-and-scan capture can keep color exact.
 """
 
 from __future__ import annotations
@@ -387,7 +396,7 @@ class RecordingWriter:
         jpeg_quality: int = 95,
         png_level: int = 1,
         compression: Literal["none", "zstd"] = "none",
-        fsync_interval: float = 1.0,
+        fsync_interval: float = 0.25,
         flush_interval: float = 0.25,
         reserve_bytes: int = 256 * MIB,
         max_bytes: int | None = None,

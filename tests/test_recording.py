@@ -360,6 +360,34 @@ def test_truncated_anywhere_recovers_a_prefix(tmp_path: Path) -> None:
     assert last == 3  # cutting only the footer loses nothing
 
 
+def test_power_loss_zero_filled_tail(tmp_path: Path) -> None:
+    """After a power cut the file can end in zeros (allocated, never written): they are cut off."""
+    src = tmp_path / "src"
+    write_rec(src, 2)
+    data = (src / "src.mcap").read_bytes()
+    d = tmp_path / "p" / "src"
+    d.mkdir(parents=True)
+    (d / "src.mcap").write_bytes(data[: len(data) - 100_000] + bytes(1 << 16))  # inside frame 1
+    with RecordingReader(d) as r:
+        assert r.recovered.bytes_discarded > 1 << 16
+        frames = list(r.frames())
+    assert len(frames) == 1
+    check_frame(*frames[0], 0, color=True)
+
+
+def test_missing_metadata_only_is_regenerated(rec: Path, tmp_path: Path) -> None:
+    """Killed between the MCAP footer and metadata.yaml: nothing is cut, metadata.yaml comes back."""
+    d = tmp_path / "scan1"
+    shutil.copytree(rec, d)
+    (d / "metadata.yaml").unlink()
+    size = (d / "scan1.mcap").stat().st_size
+    with RecordingReader(d) as r:
+        assert r.recovered is not None and r.recovered.bytes_discarded == 0
+        assert len(r) == 4
+    assert (d / "scan1.mcap").stat().st_size == size and (d / "metadata.yaml").exists()
+    assert _rosbags_counts(d) == EXPECTED_COUNTS
+
+
 def test_recover_refuses_while_being_written(tmp_path: Path) -> None:
     w = RecordingWriter(tmp_path / "live", reserve_bytes=0)
     w.open()
