@@ -1,0 +1,606 @@
+"""The host-board twin: the robot's main firmware, serving the serial protocol on a pty.
+
+Behaviour (what a driver and its tests can rely on):
+
+* **HELLO** on every boot (power-on and after a reset), and in answer to the PC's HELLO.
+  A PC HELLO with another spec hash still gets an answer (seeded with 0, so the PC can read
+  it and report the mismatch) plus a LOG error; the PC's other frames then fail their CRC.
+* **Heartbeat watchdog.** Motors run only while the PC's HEARTBEATs arrive: more than
+  ``watchdog_timeout`` after the last one, all targets drop to zero (tracks held at 0 m/s,
+  flippers hold their angle), ``status.watchdog_stop`` is set, a FAULT ``watchdog_stop`` and a
+  TELEMETRY frame go out at once. Restarting needs heartbeats again *and* a fresh
+  MOTOR_TARGETS (which clears the flag). MOTOR_TARGETS while no heartbeat is alive is refused
+  (NACK ``not_ready``). The board sends its own HEARTBEAT at 10 Hz, echoing the PC's time.
+* **E-stop latch.** ESTOP zeroes the targets and latches ``status.estop``; MOTOR_TARGETS is
+  refused (NACK ``estopped``) until CLEAR_ESTOP, after which motors stay at zero until a
+  fresh MOTOR_TARGETS.
+* **Range stop.** When the range sensor reads below ``range_stop_distance`` while the tracks
+  are commanded forward (mean target > 0), the track targets drop to zero, ``status.range_stop``
+  is set and a FAULT ``range_stop`` (detail: range in mm) goes out. Reversing or turning on the
+  spot stays allowed; the flag clears when the obstacle is farther than the limit again (or a
+  non-forward command is accepted); driving on needs a fresh MOTOR_TARGETS.
+* **Parameters.** SET_PARAM / GET_PARAM answer PARAM_VALUE then ACK, or NACK ``bad_value``
+  for a value outside the parameter's range; loop gains, report rate and speed limits are
+  forwarded to the slaves with SLAVE_PARAM_SET.
+* **Telemetry** at ``telemetry_rate`` (sampled on the 1 kHz firmware tick): encoder counts
+  accumulated from the slaves' 24-bit reports, currents, tilt, range, status bits.
+* **Faults.** FAULT for watchdog and range stops, a slave lost or back after bus-off, slave
+  overcurrent / encoder faults, a slave built from another spec, and ``board_reset`` after a
+  reset. LOG lines say what happened in words.
+
+Units on the wire are the spec's: MOTOR_TARGETS are robot-frame (positive forward / arm up);
+the host applies each motor's wiring inversion when commanding the slaves. TELEMETRY encoder
+counts and currents are the motors' own (an inverted motor counts down while the robot drives
+forward), as the slaves measure them.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import can
+
+from ..firmware_protocol import codec
+from ..firmware_protocol import messages as m
+from ..firmware_protocol.errors import ProtocolError
+
+if TYPE_CHECKING:
+    from .pty_port import PtyPort
+
+__all__ = ["PARAM_LIMITS", "HostBoard", "HostSettings"]
+
+log = logging.getLogger(__name__)
+
+P = m.ParamId
+#: Accepted range of each host parameter (SI units); SET_PARAM outside it is NACKed bad_value.
+PARAM_LIMITS: dict[int, tuple[float, float]] = {
+    P.TRACK_KP: (0.0, 1e4),
+    P.TRACK_KI: (0.0, 1e5),
+    P.TRACK_KD: (0.0, 1e3),
+    P.FLIPPER_KP: (0.0, 1e5),
+    P.FLIPPER_KI: (0.0, 1e5),
+    P.FLIPPER_KD: (0.0, 1e3),
+    P.WATCHDOG_TIMEOUT: (0.005, 10.0),
+    P.TELEMETRY_RATE: (1.0, 1000.0),
+    P.RANGE_STOP_DISTANCE: (0.0, 10.0),
+    P.MAX_TRACK_SPEED: (0.01, 5.0),
+    P.SLAVE_REPORT_RATE: (1.0, 1000.0),
+    P.MAX_FLIPPER_SPEED: (0.01, 20.0),
+}
+_TRACK_PARAMS = {P.TRACK_KP, P.TRACK_KI, P.TRACK_KD, P.MAX_TRACK_SPEED}
+_FLIPPER_PARAMS = {P.FLIPPER_KP, P.FLIPPER_KI, P.FLIPPER_KD, P.MAX_FLIPPER_SPEED}
+_ALL_SLAVES_PARAMS = {P.SLAVE_REPORT_RATE}
+
+S = m.Status
+F = m.FaultCode
+_OFF, _VEL, _POS = m.ControlMode.OFF, m.ControlMode.VELOCITY, m.ControlMode.POSITION
+
+
+class ResetCause(enum.IntEnum):
+    """FAULT board_reset detail."""
+
+    POWER_ON = 0
+    EXTERNAL = 1  # reset line / injected
+    BROWNOUT = 2
+
+
+@dataclass(frozen=True, kw_only=True)
+class HostSettings:
+    """What the host firmware is built and wired with (from the robot configuration)."""
+
+    params: dict[int, float]  # ParamId -> default value
+    motor_slave: tuple[int, ...]  # slave id per motor (six motors, spec order)
+    motor_channel: tuple[int, ...]
+    motor_inverted: tuple[bool, ...]
+    motor_kind: tuple[str, ...]  # "track" / "flipper"
+    slave_ids: tuple[int, ...] = (1, 2, 3)
+    flipper_min_angle: float = -math.pi / 2
+    flipper_max_angle: float = math.pi / 2
+    firmware_version: str = "1.0.0-sim"
+    board_kind: int = int(m.BoardKind.SIMULATOR)
+    heartbeat_rate: float = 10.0  # Hz, the board's own HEARTBEAT
+    slave_command_rate: float = 100.0  # Hz, SLAVE_TARGETS to each slave
+    slave_timeout: float = 0.1  # s without any frame from a slave -> slave_lost
+    sensor_rate: float = 100.0  # Hz, tilt and range sampling
+    boot_time: float = 0.05  # s from reset release to HELLO
+
+
+@dataclass
+class _SlaveLink:
+    slave_id: int
+    seen: float | None = None
+    ok: bool = False
+    lost_reported: bool = False
+    raw: list[int | None] = None  # type: ignore[assignment]
+    state: int = int(m.SlaveState.BOOT)
+    faults: int = 0
+    spec_ok: bool = True
+
+    def __post_init__(self) -> None:
+        self.raw = [None, None]
+
+
+class HostBoard:
+    """Host firmware: serial protocol to the PC on ``port``, CAN to the slaves on ``bus``.
+
+    The simulation calls :meth:`poll` once per tick (I/O) and :meth:`step` on every 1 kHz
+    firmware tick; ``read_tilt`` / ``read_range`` sample the sensors (None = no reading).
+    """
+
+    def __init__(
+        self,
+        settings: HostSettings,
+        port: PtyPort,
+        bus: can.BusABC | None,
+        *,
+        read_tilt: Callable[[float], tuple[float, float] | None],
+        read_range: Callable[[float], float | None],
+    ) -> None:
+        self.settings = settings
+        self.port = port
+        self.bus = bus
+        self.read_tilt = read_tilt
+        self.read_range = read_range
+        self.decoder = codec.FrameDecoder()
+        self.stats = {"rx_frames": 0, "tx_frames": 0, "can_tx": 0, "can_rx": 0, "can_errors": 0, "resets": 0}
+        self.alive = False
+        self._power_on_at: float | None = 0.0
+        self._boot(0.0, ResetCause.POWER_ON, announce=False)
+
+    # -- power and reset -----------------------------------------------------------------
+    def _boot(self, t: float, cause: ResetCause, *, announce: bool = True) -> None:
+        st = self.settings
+        self.boot_t = t
+        self.cause = cause
+        self.params: dict[int, float] = dict(st.params)
+        self.seq = 0
+        self.decoder.reset()
+        self.last_hb: float | None = None
+        self.pc_time = 0
+        self.estop = False
+        self.watchdog_stop = False
+        self.range_stop = False
+        self.targets_valid = False  # a MOTOR_TARGETS is in force
+        self.modes = [_OFF] * 6
+        self.targets = [0.0] * 6  # robot frame
+        self.enc = [0] * 6
+        self.current = [0.0] * 6
+        self.tilt: tuple[float, float] | None = None
+        self.range: float | None = None
+        self.slaves = {sid: _SlaveLink(sid) for sid in st.slave_ids}
+        self.slave_counters = {sid: 0 for sid in st.slave_ids}
+        self.param_counter = 0
+        self.can_rx = codec.CounterTracker()
+        self.next_telemetry = t + st.boot_time
+        self.next_heartbeat = t + st.boot_time
+        self.next_command = t + st.boot_time
+        self.next_sensor = t + st.boot_time
+        self.hello_due: float | None = t + st.boot_time
+        self.announce = announce
+        self.alive = True
+
+    def reset(self, t: float, downtime: float = 0.2, cause: ResetCause = ResetCause.EXTERNAL) -> None:
+        """Pull the reset line: silent for ``downtime`` s, then boot with all state lost."""
+        self.alive = False
+        self.stats["resets"] += 1
+        self._power_on_at = t + downtime
+        self._pending_cause = cause
+        log.info("host twin: reset at %.3f s (%.3f s down)", t, downtime)
+
+    # -- helpers ------------------------------------------------------------------------
+    def uptime(self, t: float) -> float:
+        return max(0.0, t - self.boot_t)
+
+    def board_us(self, t: float) -> int:
+        return round(self.uptime(t) * 1e6)
+
+    def send(self, msg: object) -> None:
+        frame = codec.encode_frame(msg, self.seq)
+        self.seq = (self.seq + 1) & 0xFFFF
+        self.port.write(frame)
+        self.stats["tx_frames"] += 1
+
+    def fault(self, t: float, code: F, source: int = 0, detail: int = 0) -> None:
+        self.send(m.Fault(code=code, source=source, detail=int(detail), board_time=self.board_us(t)))
+
+    def log_line(self, level: m.LogLevel, text: str) -> None:
+        raw = text.encode("utf-8")[:96]
+        self.send(m.Log(level=level, text=raw.decode("utf-8", "ignore")))
+        log.debug("host twin LOG %s: %s", level.name, text)
+
+    def hello(self, t: float) -> None:
+        self.send(
+            m.Hello(
+                board_kind=self.settings.board_kind,
+                board_id=0,
+                firmware_version=self.settings.firmware_version[:16],
+                uptime=min(self.uptime(t), 4294967.0),
+            )
+        )
+
+    def heartbeat_alive(self, t: float) -> bool:
+        return self.last_hb is not None and t - self.last_hb <= self.params[P.WATCHDOG_TIMEOUT]
+
+    def status(self) -> int:
+        bits = 0
+        if self.estop:
+            bits |= S.ESTOP
+        if self.watchdog_stop:
+            bits |= S.WATCHDOG_STOP
+        if self.range_stop:
+            bits |= S.RANGE_STOP
+        if self.targets_valid and not self.estop and any(mo != _OFF for mo in self.modes):
+            bits |= S.MOTORS_ENABLED
+        for sid, flag in zip(self.settings.slave_ids[:3], (S.SLAVE1_OK, S.SLAVE2_OK, S.SLAVE3_OK), strict=False):
+            if self.slaves[sid].ok:
+                bits |= flag
+        if self.tilt is not None:
+            bits |= S.TILT_VALID
+        if self.range is not None:
+            bits |= S.RANGE_VALID
+        faults = 0
+        for link in self.slaves.values():
+            faults |= link.faults
+        if faults & m.SlaveFaults.OVERCURRENT:
+            bits |= S.OVERCURRENT
+        if faults & m.SlaveFaults.ENCODER_FAULT:
+            bits |= S.ENCODER_FAULT
+        return bits
+
+    def telemetry(self, t: float) -> None:
+        enc = tuple(((e + (1 << 31)) & 0xFFFFFFFF) - (1 << 31) for e in self.enc)
+        cur = tuple(max(-32.0, min(32.0, c)) for c in self.current)
+        pitch, roll = self.tilt if self.tilt is not None else (0.0, 0.0)
+        rng = self.range if self.range is not None else 0.0
+        self.send(
+            m.Telemetry(
+                board_time=self.board_us(t),
+                encoder=enc,
+                current=cur,
+                pitch=max(-3.1416, min(3.1416, pitch)),
+                roll=max(-3.1416, min(3.1416, roll)),
+                range=max(0.0, min(65.535, rng)),
+                status=m.Status(self.status()),
+            )
+        )
+
+    def stop_all(self, t: float) -> None:
+        """Targets to zero: tracks held at 0 m/s, flippers hold where they are."""
+        self.targets_valid = False
+        self.modes = [_VEL if mo != _OFF else _OFF for mo in self.modes]
+        self.targets = [0.0] * 6
+        self.next_command = t  # tell the slaves now
+
+    # -- the firmware's I/O tick -----------------------------------------------------------
+    def poll(self, t: float) -> None:
+        """Handle what arrived on the serial line and the CAN bus."""
+        chunks = self.port.read()
+        if not self.alive:
+            if self._power_on_at is not None and t >= self._power_on_at:
+                self._power_on_at = None
+                self._boot(t, getattr(self, "_pending_cause", ResetCause.EXTERNAL))
+            else:
+                self._drain_can(t, discard=True)
+                return
+        if self.hello_due is not None:  # still booting: the UART is not listening yet
+            self._drain_can(t, discard=True)
+            return
+        for _, data in chunks:
+            for d in self.decoder.feed(data):
+                self.stats["rx_frames"] += 1
+                try:
+                    self._on_serial(t, d.msg, d.seq)
+                except ProtocolError as err:  # a reply we could not encode: a firmware bug, say so
+                    log.error("host twin: %s", err)
+        self._drain_can(t)
+
+    def _drain_can(self, t: float, *, discard: bool = False) -> None:
+        bus = self.bus
+        if bus is None:
+            return
+        while True:
+            try:
+                msg = bus.recv(0)
+            except (can.CanError, OSError):
+                self.stats["can_errors"] += 1
+                return
+            if msg is None:
+                return
+            if discard or msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+                continue
+            base = msg.arbitration_id & ~0x7F
+            if base in (0x100, 0x300):
+                continue  # host-to-slave traffic (our own, echoed by the bus, or a user's)
+            try:
+                sid, decoded = codec.can_decode(msg.arbitration_id, bytes(msg.data))
+            except ProtocolError:
+                self.stats["can_errors"] += 1
+                continue
+            link = self.slaves.get(sid)
+            if link is None:
+                continue
+            self.stats["can_rx"] += 1
+            self.can_rx.update(msg.arbitration_id, decoded.counter)
+            self._on_slave(t, link, decoded)
+
+    def _on_slave(self, t: float, link: _SlaveLink, msg: object) -> None:
+        link.seen = t
+        if not link.ok:
+            link.ok = True
+            if link.lost_reported:
+                self.log_line(m.LogLevel.INFO, f"slave {link.slave_id} is back")
+            link.lost_reported = False
+        sid = link.slave_id
+        if isinstance(msg, m.SlaveEncoders):
+            for ch in (0, 1):
+                idx = self._motor_index(sid, ch)
+                raw = msg.encoder[ch]
+                last = link.raw[ch]
+                if idx is None:
+                    continue
+                if last is None:
+                    self.enc[idx] = raw  # re-based on the slave's count after a (host) boot
+                else:
+                    delta = ((raw - last + (1 << 23)) & 0xFFFFFF) - (1 << 23)
+                    self.enc[idx] += delta
+                link.raw[ch] = raw
+            self._slave_state(t, link, int(msg.state))
+        elif isinstance(msg, m.SlaveCurrents):
+            for ch in (0, 1):
+                idx = self._motor_index(sid, ch)
+                if idx is not None:
+                    self.current[idx] = msg.current[ch]
+        elif isinstance(msg, m.SlaveStatus):
+            self._slave_state(t, link, int(msg.state))
+            new = int(msg.faults) & ~link.faults
+            link.faults = int(msg.faults)
+            if new & m.SlaveFaults.OVERCURRENT:
+                self.fault(t, F.OVERCURRENT, sid, self._first_motor(sid))
+                self.log_line(m.LogLevel.ERROR, f"slave {sid}: motor at its current limit")
+            if new & m.SlaveFaults.ENCODER_FAULT:
+                self.fault(t, F.ENCODER_FAULT, sid, self._first_motor(sid))
+                self.log_line(m.LogLevel.ERROR, f"slave {sid}: a driven motor's encoder does not move")
+            if msg.spec_hash16 != (m.SPEC_HASH & 0xFFFF):
+                if link.spec_ok:
+                    self.fault(t, F.SLAVE_SPEC_MISMATCH, sid, msg.spec_hash16)
+                    self.log_line(m.LogLevel.ERROR, f"slave {sid} built from another spec ({msg.spec_hash16:04x})")
+                link.spec_ok = False
+            else:
+                link.spec_ok = True
+        elif isinstance(msg, m.SlaveParamValue) and not msg.ok:
+            self.log_line(m.LogLevel.WARNING, f"slave {sid} refused parameter {m.ParamId(msg.param).name.lower()}")
+
+    def _slave_state(self, t: float, link: _SlaveLink, state: int) -> None:
+        if state == m.SlaveState.BUS_OFF and link.state != m.SlaveState.BUS_OFF:
+            self.fault(t, F.CAN_BUS_OFF, link.slave_id, 0)
+            self.log_line(m.LogLevel.ERROR, f"slave {link.slave_id} recovered from CAN bus-off")
+        link.state = state
+
+    def _motor_index(self, sid: int, ch: int) -> int | None:
+        st = self.settings
+        for i in range(6):
+            if st.motor_slave[i] == sid and st.motor_channel[i] == ch:
+                return i
+        return None
+
+    def _first_motor(self, sid: int) -> int:
+        idx = self._motor_index(sid, 0)
+        return -1 if idx is None else idx
+
+    # -- serial commands -----------------------------------------------------------------
+    def _ack(self, msg: object, seq: int) -> None:
+        self.send(m.Ack(acked_id=type(msg).MSG_ID, acked_seq=seq))
+
+    def _nack(self, msg: object, seq: int, code: m.NackCode) -> None:
+        self.send(m.Nack(acked_id=type(msg).MSG_ID, acked_seq=seq, code=code))
+
+    def _on_serial(self, t: float, msg: object, seq: int) -> None:
+        if isinstance(msg, m.Heartbeat):
+            self.last_hb = t
+            self.pc_time = msg.sender_time
+        elif isinstance(msg, m.Hello):
+            if msg.spec_hash != m.SPEC_HASH or msg.protocol_version != m.PROTOCOL_VERSION:
+                self.log_line(
+                    m.LogLevel.ERROR,
+                    f"spec mismatch: PC {msg.spec_hash:08x} v{msg.protocol_version}, "
+                    f"board {m.SPEC_HASH:08x} v{m.PROTOCOL_VERSION}",
+                )
+            self.hello(t)
+        elif isinstance(msg, m.MotorTargets):
+            self._on_targets(t, msg, seq)
+        elif isinstance(msg, m.Estop):
+            if not self.estop:
+                self.log_line(m.LogLevel.WARNING, f"e-stop latched (source: {m.EstopSource(msg.source).name.lower()})")
+            self.estop = True
+            self.stop_all(t)
+            self._ack(msg, seq)
+            self.telemetry(t)
+        elif isinstance(msg, m.ClearEstop):
+            if self.estop:
+                self.log_line(m.LogLevel.INFO, "e-stop cleared; motors stay at zero until new targets")
+            self.estop = False
+            self._ack(msg, seq)
+        elif isinstance(msg, m.SetParam):
+            self._on_set_param(t, msg, seq)
+        elif isinstance(msg, m.GetParam):
+            pid = int(msg.param)
+            if pid not in self.params:
+                self._nack(msg, seq, m.NackCode.UNKNOWN_PARAM)
+                return
+            self.send(m.ParamValue(param=msg.param, value=self.params[pid]))
+            self._ack(msg, seq)
+        elif type(msg).DIRECTION in ("pc_to_board",):
+            self._nack(msg, seq, m.NackCode.UNKNOWN_MESSAGE)
+        # board-to-PC messages echoed back at us are ignored
+
+    def _on_targets(self, t: float, msg: m.MotorTargets, seq: int) -> None:
+        if self.estop:
+            self._nack(msg, seq, m.NackCode.ESTOPPED)
+            return
+        if not self.heartbeat_alive(t):
+            self._nack(msg, seq, m.NackCode.NOT_READY)
+            return
+        if any(int(mo) == _POS for mo in msg.track_mode):
+            self._nack(msg, seq, m.NackCode.BAD_VALUE)
+            return
+        vmax = self.params[P.MAX_TRACK_SPEED]
+        fmax = self.params[P.MAX_FLIPPER_SPEED]
+        lo, hi = self.settings.flipper_min_angle, self.settings.flipper_max_angle
+        modes = [int(x) for x in msg.track_mode] + [int(x) for x in msg.flipper_mode]
+        targets = [max(-vmax, min(vmax, v)) for v in msg.track_velocity]
+        for mode, value in zip(msg.flipper_mode, msg.flipper_target, strict=True):
+            if int(mode) == _POS:
+                targets.append(max(lo, min(hi, value)))
+            else:
+                targets.append(max(-fmax, min(fmax, value)))
+        forward = self._forward(modes, targets)
+        if forward and self.range is not None and self.range < self.params[P.RANGE_STOP_DISTANCE]:
+            targets[0] = targets[1] = 0.0  # the hardware stop holds: no driving into the obstacle
+            self.range_stop = True
+        elif self.range_stop and not forward:
+            self.range_stop = False
+        self.modes = modes
+        self.targets = targets
+        self.targets_valid = True
+        if self.watchdog_stop:
+            self.watchdog_stop = False
+            self.log_line(m.LogLevel.INFO, "watchdog stop cleared by new targets")
+        self.next_command = t
+        self._ack(msg, seq)
+
+    @staticmethod
+    def _forward(modes: list[int], targets: list[float]) -> bool:
+        left = targets[0] if modes[0] == _VEL else 0.0
+        right = targets[1] if modes[1] == _VEL else 0.0
+        return left + right > 1e-3
+
+    def _on_set_param(self, t: float, msg: m.SetParam, seq: int) -> None:
+        pid = int(msg.param)
+        if pid not in PARAM_LIMITS:
+            self._nack(msg, seq, m.NackCode.UNKNOWN_PARAM)
+            return
+        lo, hi = PARAM_LIMITS[pid]
+        value = float(msg.value)
+        if not (math.isfinite(value) and lo <= value <= hi):
+            self._nack(msg, seq, m.NackCode.BAD_VALUE)
+            return
+        self.params[pid] = value
+        if pid == P.TELEMETRY_RATE:
+            self.next_telemetry = min(self.next_telemetry, t + 1.0 / value)
+        self._forward_param(pid, value)
+        self.send(m.ParamValue(param=msg.param, value=value))
+        self._ack(msg, seq)
+
+    def _forward_param(self, pid: int, value: float) -> None:
+        st = self.settings
+        if pid in _TRACK_PARAMS:
+            kinds = {"track"}
+        elif pid in _FLIPPER_PARAMS:
+            kinds = {"flipper"}
+        elif pid in _ALL_SLAVES_PARAMS:
+            kinds = {"track", "flipper"}
+        else:
+            return
+        sids = sorted({st.motor_slave[i] for i in range(6) if st.motor_kind[i] in kinds})
+        for sid in sids:
+            self.param_counter = (self.param_counter + 1) & 0xFF
+            self._can_send(m.SlaveParamSet(param=pid, value=value, get_only=0, counter=self.param_counter), sid)
+
+    def _can_send(self, msg: object, sid: int) -> None:
+        if self.bus is None:
+            return
+        aid, data = codec.can_encode(msg, sid)
+        try:
+            self.bus.send(can.Message(arbitration_id=aid, data=data, is_extended_id=False), timeout=0.01)
+            self.stats["can_tx"] += 1
+        except (can.CanError, OSError):
+            self.stats["can_errors"] += 1
+
+    # -- the 1 kHz firmware tick -----------------------------------------------------------
+    def step(self, t: float) -> None:
+        """Timed work due at ``t``: boot messages, watchdog, sensors, telemetry, slave commands."""
+        if not self.alive:
+            return
+        if self.hello_due is not None and t >= self.hello_due:
+            self.hello_due = None
+            self._on_booted(t)
+        if self.targets_valid and not self.watchdog_stop and not self.heartbeat_alive(t):
+            self.watchdog_stop = True
+            self.stop_all(t)
+            self.fault(t, F.WATCHDOG_STOP, 0, round(self.params[P.WATCHDOG_TIMEOUT] * 1000))
+            self.log_line(m.LogLevel.WARNING, "no heartbeat from the PC: motors stopped")
+            self.telemetry(t)
+            self.next_telemetry = t + 1.0 / self.params[P.TELEMETRY_RATE]
+        if t >= self.next_sensor:
+            self.next_sensor = max(self.next_sensor + 1.0 / self.settings.sensor_rate, t)
+            self._sample_sensors(t)
+        if t >= self.next_command:
+            self.next_command = max(self.next_command + 1.0 / self.settings.slave_command_rate, t)
+            self._command_slaves(t)
+            self._check_slaves(t)
+        if t >= self.next_telemetry:
+            self.next_telemetry = max(self.next_telemetry + 1.0 / self.params[P.TELEMETRY_RATE], t)
+            self.telemetry(t)
+        if t >= self.next_heartbeat:
+            self.next_heartbeat = max(self.next_heartbeat + 1.0 / self.settings.heartbeat_rate, t)
+            self.send(m.Heartbeat(sender_time=self.board_us(t), echo_time=self.pc_time))
+
+    def _on_booted(self, t: float) -> None:
+        self.hello(t)
+        cause = self.cause
+        if self.announce and cause != ResetCause.POWER_ON:
+            self.fault(t, F.BOARD_RESET, 0, int(cause))
+        self.log_line(m.LogLevel.INFO, f"host twin {self.settings.firmware_version} booted ({cause.name.lower()})")
+        for pid, value in self.params.items():  # the slaves may hold values from before our reset
+            self._forward_param(pid, value)
+
+    def _sample_sensors(self, t: float) -> None:
+        self.tilt = self.read_tilt(t)
+        self.range = self.read_range(t)
+        limit = self.params[P.RANGE_STOP_DISTANCE]
+        if self.range is None:
+            return
+        if self.range < limit and self._forward(self.modes, self.targets) and not self.estop:
+            self.targets[0] = self.targets[1] = 0.0
+            self.next_command = t
+            if not self.range_stop:
+                self.range_stop = True
+                self.fault(t, F.RANGE_STOP, 0, round(self.range * 1000))
+                self.log_line(m.LogLevel.WARNING, f"range stop: obstacle at {self.range:.2f} m ahead")
+        elif self.range_stop and self.range >= limit:
+            self.range_stop = False
+
+    def _command_slaves(self, t: float) -> None:
+        st = self.settings
+        per_slave: dict[int, list] = {sid: [[_OFF, _OFF], [0.0, 0.0]] for sid in st.slave_ids}
+        for i in range(6):
+            sid, ch = st.motor_slave[i], st.motor_channel[i]
+            if sid not in per_slave:
+                continue
+            mode = self.modes[i] if not self.estop else (_VEL if self.modes[i] != _OFF else _OFF)
+            target = self.targets[i] if (self.targets_valid and not self.estop) else 0.0
+            if st.motor_inverted[i]:
+                target = -target
+            per_slave[sid][0][ch] = int(mode)
+            per_slave[sid][1][ch] = max(-5.0, min(5.0, target))
+        for sid, (modes, targets) in per_slave.items():
+            counter = self.slave_counters[sid]
+            self.slave_counters[sid] = (counter + 1) & 0xFF
+            self._can_send(m.SlaveTargets(mode=tuple(modes), target=tuple(targets), counter=counter), sid)
+
+    def _check_slaves(self, t: float) -> None:
+        timeout = self.settings.slave_timeout
+        for link in self.slaves.values():
+            ref = link.seen if link.seen is not None else self.boot_t + self.settings.boot_time
+            if t - ref > timeout and not link.lost_reported:
+                link.ok = False
+                link.lost_reported = True
+                self.fault(t, F.SLAVE_LOST, link.slave_id, round((t - ref) * 1000))
+                self.log_line(m.LogLevel.ERROR, f"slave {link.slave_id} silent for {t - ref:.2f} s: motors stopped")
+                if self.targets_valid:
+                    self.stop_all(t)
