@@ -1,0 +1,701 @@
+"""Numbers an inspection crew wants from the map: floor, axis, cross-sections, debris volumes, clearance.
+
+Input is the reconstructed map as plain numpy points (N, 3) in a world frame whose ``up``
+direction is known (REP-103 worlds: +z). Everything is computed from points, so the fused
+map, a dense sample of a mesh and a single back-projected depth frame all work.
+
+* floor: RANSAC plane with its normal near ``up`` and (almost) nothing below it.
+* axis: a smoothed centreline polyline — from the robot path when given, otherwise from the
+  centroids of the map cut along its principal horizontal direction.
+* cross-sections every ``spacing`` metres: a thin slab across the axis; local floor line
+  (cross slope), roof profile as the highest point per lateral bin, area = ∫ roof dl,
+  width at mid height, height at the middle between the walls — the definitions the
+  simulated world's truth uses.
+* debris: a height map over the floor plane (the 001 source's depth-map volume idea: Σ height
+  × cell area), objects found against a coarse floor, each integrated over its footprint
+  against a plane fitted to the ring of floor around it. :func:`volume_from_depth` does the
+  same from one depth frame (pinhole back-projection) as a per-frame check.
+* clearance: per station, the lowest overhead point over a driving corridor and the nearest
+  structure (props, walls, obstacles) left and right of the axis.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+from scipy import ndimage
+
+from .errors import InputDataError, ReconError
+
+__all__ = [
+    "Centerline",
+    "Clearance",
+    "FloorObject",
+    "MeasureConfig",
+    "Plane",
+    "Section",
+    "TunnelMeasurements",
+    "centerline",
+    "clearance",
+    "cross_sections",
+    "debris_piles",
+    "depth_to_points",
+    "fit_floor",
+    "measure_tunnel",
+    "volume_from_depth",
+]
+
+
+class MeasurementError(ReconError):
+    """The map does not contain what a measurement needs (no floor, too few points, ...)."""
+
+
+def _points(points: np.ndarray, name: str = "points") -> np.ndarray:
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise InputDataError(f"{name}: expected an (N, 3) array of map points in metres, got shape {p.shape}")
+    p = p[np.isfinite(p).all(axis=1)]
+    if len(p) < 10:
+        raise MeasurementError(f"{name}: expected at least 10 finite points, got {len(p)}")
+    return p
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, dtype=np.float64).reshape(3)
+    n = np.linalg.norm(v)
+    if not np.isfinite(n) or n == 0:
+        raise InputDataError(f"up: expected a non-zero 3-vector, got {v.tolist()}")
+    return v / n
+
+
+# ---------------------------------------------------------------------------- floor
+
+
+@dataclass(frozen=True, kw_only=True)
+class Plane:
+    """n·p + offset = 0 with unit ``normal`` pointing up: :meth:`height` is the signed height above it."""
+
+    normal: np.ndarray
+    offset: float
+
+    def height(self, p: np.ndarray) -> np.ndarray:
+        return np.asarray(p) @ self.normal + self.offset
+
+    def basis(self) -> tuple[np.ndarray, np.ndarray]:
+        """Two orthonormal in-plane directions (e1, e2) with e1 × e2 = normal."""
+        n = self.normal
+        a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        e1 = a - (a @ n) * n
+        e1 /= np.linalg.norm(e1)
+        return e1, np.cross(n, e1)
+
+    def to_dict(self) -> dict:
+        return {"normal": [float(x) for x in self.normal], "offset": float(self.offset)}
+
+
+def _plane_from(p: np.ndarray, up: np.ndarray) -> Plane:
+    c = p.mean(axis=0)
+    _, _, vt = np.linalg.svd(p - c, full_matrices=False)
+    n = vt[-1]
+    if n @ up < 0:
+        n = -n
+    return Plane(normal=n, offset=float(-n @ c))
+
+
+def fit_floor(
+    points: np.ndarray,
+    up=(0.0, 0.0, 1.0),
+    *,
+    max_tilt: float = np.deg2rad(35.0),
+    threshold: float = 0.03,
+    iterations: int = 300,
+    max_below: float = 0.03,
+    min_support: float = 0.05,
+    seed: int = 0,
+) -> Plane:
+    """The floor plane: RANSAC over planes tilted < ``max_tilt`` from ``up`` that leave at most
+    ``max_below`` of the points under them (so a flat roof cannot win), refined by least squares."""
+    p = _points(points)
+    up = _unit(up)
+    rng = np.random.default_rng(seed)
+    sub = p if len(p) <= 30_000 else p[rng.choice(len(p), 30_000, replace=False)]  # scoring sample
+    h = sub @ up
+    low = sub[h <= np.quantile(h, 0.35)]
+    best, best_score, tri_of_best = None, -1, None
+    cos_tilt = np.cos(max_tilt)
+    for _ in range(iterations):
+        tri = low[rng.choice(len(low), 3, replace=False)]
+        n = np.cross(tri[1] - tri[0], tri[2] - tri[0])
+        nn = np.linalg.norm(n)
+        if nn < 1e-9:
+            continue
+        n /= nn
+        if n @ up < 0:
+            n = -n
+        if n @ up < cos_tilt:
+            continue
+        d = sub @ n - n @ tri[0]
+        if np.mean(d < -threshold) > max_below:
+            continue
+        score = int(np.count_nonzero(np.abs(d) < threshold))
+        if score > best_score:
+            best, best_score, tri_of_best = (n, d), score, tri[0]
+    if best is not None and best_score < min_support * len(sub):
+        best = None
+    if best is None:
+        raise MeasurementError(
+            f"floor: found no plane within {np.rad2deg(max_tilt):.0f}° of up={up.tolist()} with "
+            f"{min_support:.0%} of the points on it and < {max_below:.0%} below it; is `up` right for this map?"
+        )
+    n, _ = best
+    d = p @ n - n @ tri_of_best
+    inl = p[np.abs(d) < threshold]
+    plane = _plane_from(inl, up)
+    r = plane.height(inl)
+    return _plane_from(inl[np.abs(r) < threshold * 0.66], up)
+
+
+# ---------------------------------------------------------------------------- axis
+
+
+@dataclass(frozen=True, kw_only=True)
+class Centerline:
+    """A polyline on the floor: arc length ``s`` (K,), positions (K, 3), unit tangents (K, 3) along the floor."""
+
+    s: np.ndarray
+    xyz: np.ndarray
+    tangent: np.ndarray
+
+    @property
+    def length(self) -> float:
+        return float(self.s[-1])
+
+    def at(self, s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Position and unit tangent at arc length ``s`` (linear interpolation)."""
+        p = np.array([np.interp(s, self.s, self.xyz[:, k]) for k in range(3)])
+        t = np.array([np.interp(s, self.s, self.tangent[:, k]) for k in range(3)])
+        return p, t / np.linalg.norm(t)
+
+
+def _resample(poly: np.ndarray, floor: Plane, step: float, smooth: float) -> Centerline:
+    n = floor.normal
+    q = poly - np.outer(floor.height(poly), n)  # onto the floor plane
+    seg = np.linalg.norm(np.diff(q, axis=0), axis=1)
+    keep = np.concatenate([[True], seg > 1e-6])
+    q = q[keep]
+    if len(q) < 2:
+        raise MeasurementError("centerline: the path/map spans less than 2 distinct points along the floor")
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q, axis=0), axis=1))])
+    if s[-1] < step:
+        raise MeasurementError(f"centerline: the path/map is {s[-1]:.2f} m long, shorter than one step ({step} m)")
+    ss = np.arange(0.0, s[-1] + 1e-9, step)
+    xyz = np.column_stack([np.interp(ss, s, q[:, k]) for k in range(3)])
+    if smooth > 0 and len(ss) > 3:
+        # pad by point reflection about the ends so smoothing does not pull the ends inward
+        k = min(len(xyz) - 1, int(np.ceil(3 * smooth / step)))
+        pad = np.vstack([2 * xyz[0] - xyz[k:0:-1], xyz, 2 * xyz[-1] - xyz[-2 : -k - 2 : -1]])
+        xyz = ndimage.gaussian_filter1d(pad, smooth / step, axis=0, mode="nearest")[k : k + len(xyz)]
+    t = np.gradient(xyz, axis=0)
+    t -= np.outer(t @ n, n)
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    s2 = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xyz, axis=0), axis=1))])
+    return Centerline(s=s2, xyz=xyz, tangent=t)
+
+
+def centerline(
+    points: np.ndarray, floor: Plane, *, path: np.ndarray | None = None, step: float = 0.25, smooth: float = 1.0
+) -> Centerline:
+    """The tunnel axis on the floor. With ``path`` (the robot's positions, (M, 3)) it is the smoothed
+    path; otherwise the map is cut every ``step`` along its principal horizontal direction and the
+    cut centroids (midway between the walls of a closed section) are joined. Without a path, a
+    tunnel that turns more than ~60° over its length is not followed well."""
+    if path is not None:
+        return _resample(_points(path, "path"), floor, step, smooth)
+    p = _points(points)
+    e1, e2 = floor.basis()
+    uv = np.column_stack([p @ e1, p @ e2])
+    c = uv.mean(axis=0)
+    _, _, vt = np.linalg.svd(uv[:: max(1, len(uv) // 100_000)] - c, full_matrices=False)
+    a = vt[0]
+    t = (uv - c) @ a
+    lo, hi = np.quantile(t, [0.001, 0.999])
+    edges = np.arange(lo, hi + step, step)
+    idx = np.digitize(t, edges) - 1
+    inr = (idx >= 0) & (idx < len(edges) - 1)
+    idx, uvr = idx[inr], uv[inr]
+    nb = len(edges) - 1
+    cnt = np.bincount(idx, minlength=nb)
+    cu = np.bincount(idx, weights=uvr[:, 0], minlength=nb)
+    cv = np.bincount(idx, weights=uvr[:, 1], minlength=nb)
+    ok = cnt > 20
+    cu, cv = cu[ok] / cnt[ok], cv[ok] / cnt[ok]
+    poly = np.outer(cu, e1) + np.outer(cv, e2) - floor.offset * floor.normal
+    return _resample(poly, floor, step, smooth)
+
+
+def _frame_coords(p: np.ndarray, floor: Plane, line: Centerline) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Arc length s, lateral offset l (left +) and height h above the floor plane of each point."""
+    n = floor.normal
+    h = floor.height(p)
+    q = p - np.outer(h, n)
+    # nearest polyline vertex (the polyline is dense: step ≤ 0.25 m) by a KD-tree
+    from scipy.spatial import cKDTree
+
+    _, k = cKDTree(line.xyz).query(q)
+    rel = q - line.xyz[k]
+    t = line.tangent[k]
+    s = line.s[k] + np.sum(rel * t, axis=1)
+    lat = np.cross(n, t)
+    l = np.sum(rel * lat, axis=1)
+    return s, l, h
+
+
+# ---------------------------------------------------------------------------- sections
+
+
+@dataclass(frozen=True, kw_only=True)
+class Section:
+    """One cross-section: s along the axis, and the profile in (lateral, height above local floor)."""
+
+    s: float
+    width_m: float
+    height_m: float
+    area_m2: float
+    centre_offset_m: float  # lateral offset of the middle between the walls from the axis
+    n_points: int
+    centre: tuple[float, float, float] = (0.0, 0.0, 0.0)  # world point on the axis at the floor
+    lateral: np.ndarray = field(repr=False)  # bin centres (m)
+    roof: np.ndarray = field(repr=False)  # highest point per bin above the local floor line (m)
+
+    def to_dict(self) -> dict:
+        d = {k: v for k, v in asdict(self).items() if k not in ("lateral", "roof")}
+        d["profile"] = {"lateral_m": np.round(self.lateral, 4).tolist(), "roof_m": np.round(self.roof, 4).tolist()}
+        return d
+
+
+def _section(s0: float, s: np.ndarray, l: np.ndarray, h: np.ndarray, bin_width: float) -> Section | None:
+    if len(l) < 50:
+        return None
+    # local floor line h = a + b l (cross slope, floor waves): low points, positive outliers dropped
+    # (the middle 80 % of the width only: walls reach below the floor in meshes and fused maps)
+    l10, l90 = np.quantile(l, [0.1, 0.9])
+    h5 = np.quantile(h, 0.05)
+    sel = (h < h5 + 0.15) & (l > l10) & (l < l90)
+    if sel.sum() < 10:
+        return None
+    A = np.column_stack([np.ones(sel.sum()), l[sel]])
+    hh = h[sel]
+    coef = np.linalg.lstsq(A, hh, rcond=None)[0]
+    keep = np.ones(len(hh), bool)
+    for _ in range(5):
+        r = hh - A @ coef
+        keep = np.abs(r) < max(0.01, 2.0 * np.std(r[keep]))
+        if keep.sum() < 10:
+            break
+        coef = np.linalg.lstsq(A[keep], hh[keep], rcond=None)[0]
+    hf = h - (coef[0] + coef[1] * l)
+    top = np.quantile(hf, 0.999)
+    if top <= 0.2:
+        return None
+    # the profile spans the walls (points above the floor band); floor beyond the walls, as
+    # meshes and fused maps have, is not part of the section
+    up = hf > 0.1
+    if up.sum() < 20:
+        return None
+    l, hf = l[up], hf[up]
+    lo, hi = float(l.min()), float(l.max())
+    nb = max(2, int(np.ceil((hi - lo) / bin_width)))
+    edges = np.linspace(lo, hi, nb + 1)
+    idx = np.clip(np.digitize(l, edges) - 1, 0, nb - 1)
+    # roof per bin: the median of the points within 8 cm of the bin's highest one, i.e. the roof
+    # surface at the middle of the slab (the maximum would pick the roughest bump inside the slab)
+    roof = _near_max_median(idx, hf, nb, 0.08)
+    ok = np.isfinite(roof)
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    roof = np.interp(centres, centres[ok], roof[ok])
+    roof = np.maximum(ndimage.median_filter(roof, size=7, mode="nearest"), 0.0)
+    H = float(roof.max())
+    band = np.abs(hf - H / 2) < max(0.05, 0.02 * H)
+    if band.sum() >= 2:
+        wl, wr = float(l[band].min()), float(l[band].max())
+    else:
+        wl, wr = lo, hi
+    mid = 0.5 * (wl + wr)
+    height = float(np.interp(mid, centres, roof))
+    area = _polar_area(l, hf, mid, 0.5 * H)
+    return Section(
+        s=float(s0),
+        width_m=wr - wl,
+        height_m=height,
+        area_m2=area,
+        centre_offset_m=mid,
+        n_points=len(l),
+        lateral=centres,
+        roof=roof,
+    )
+
+
+def _near_max_median(idx: np.ndarray, r: np.ndarray, nb: int, band: float) -> np.ndarray:
+    """Per bin, the median of the values within ``band`` of the bin's largest one (nan: empty bin)."""
+    top = np.full(nb, -np.inf)
+    np.maximum.at(top, idx, r)
+    near = r > top[idx] - band
+    order = np.lexsort((r[near], idx[near]))
+    bi, rv = idx[near][order], r[near][order]
+    starts = np.searchsorted(bi, np.arange(nb))
+    cnt = np.searchsorted(bi, np.arange(nb), side="right") - starts
+    out = np.full(nb, np.nan)
+    has = cnt > 0
+    out[has] = 0.5 * (rv[starts[has] + (cnt[has] - 1) // 2] + rv[starts[has] + cnt[has] // 2])
+    return out
+
+
+def _polar_area(l: np.ndarray, hf: np.ndarray, lc: float, hc: float, nbins: int = 360) -> float:
+    """Area above the floor line (hf = 0) inside the section boundary, seen from (lc, hc).
+
+    The boundary radius per angular bin is the median of the outermost points (within 5 cm of
+    the farthest, so props in front of the wall and the slab's thickness do not bias it); rays
+    pointing down end on the floor line. A rough wall is followed, not enveloped, which a
+    column-by-column integral would do.
+    """
+    dl, dh = l - lc, hf - hc
+    th = np.arctan2(dh, dl)
+    r = np.hypot(dl, dh)
+    idx = np.clip(((th + np.pi) / (2 * np.pi) * nbins).astype(np.int64), 0, nbins - 1)
+    above = hf > 0.03
+    rb = _near_max_median(idx[above], r[above], nbins, 0.05)
+    tc = -np.pi + (np.arange(nbins) + 0.5) * 2 * np.pi / nbins
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r_floor = np.where(np.sin(tc) < 0, hc / -np.sin(tc), np.inf)
+    r_all = np.where(np.isfinite(rb), np.minimum(rb, r_floor), np.nan)
+    ok = np.isfinite(r_all)
+    if ok.sum() < 8:
+        return float("nan")
+    r_all = np.interp(tc, tc[ok], r_all[ok], period=2 * np.pi)
+    # an isolated short bin is a support beam seen where the roof behind it has no points: drop it
+    r_all = ndimage.median_filter(r_all, size=7, mode="wrap")
+    r_all = np.minimum(r_all, r_floor)
+    return float(0.5 * np.sum(r_all * np.roll(r_all, -1)) * np.sin(2 * np.pi / nbins))
+
+
+def cross_sections(
+    points: np.ndarray,
+    floor: Plane,
+    line: Centerline,
+    *,
+    spacing: float = 1.0,
+    thickness: float = 0.05,
+    bin_width: float = 0.02,
+    start: float = 0.0,
+    coords: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> list[Section]:
+    """Sections every ``spacing`` m from ``start`` along the axis (stations with too few points are skipped)."""
+    if spacing <= 0 or thickness <= 0:
+        raise InputDataError(f"cross_sections: expected spacing > 0 and thickness > 0, got {spacing}, {thickness}")
+    p = _points(points)
+    s, l, h = coords if coords is not None else _frame_coords(p, floor, line)
+    out = []
+    order = np.argsort(s)
+    ss = s[order]
+    for s0 in np.arange(start, line.length + 1e-9, spacing):
+        i0, i1 = np.searchsorted(ss, [s0 - thickness / 2, s0 + thickness / 2])
+        k = order[i0:i1]
+        sec = _section(float(s0), s[k], l[k], h[k], bin_width)
+        if sec is not None:
+            c, _ = line.at(float(s0))
+            out.append(replace(sec, centre=(float(c[0]), float(c[1]), float(c[2]))))
+    return out
+
+
+# ---------------------------------------------------------------------------- debris
+
+
+@dataclass(frozen=True, kw_only=True)
+class FloorObject:
+    """Something standing on the floor (a debris pile, a fallen block): its volume above the floor."""
+
+    index: int
+    centre: tuple[float, float, float]  # world, on the floor under the object
+    volume_m3: float
+    footprint_m2: float
+    max_height_m: float
+    s: float | None = None  # along the axis, when an axis is known
+    offset: float | None = None
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _heightmap(uv: np.ndarray, h: np.ndarray, cell: float):
+    lo = uv.min(axis=0) - 2 * cell
+    ij = np.floor((uv - lo) / cell).astype(np.int64)
+    shape = tuple(int(x) + 3 for x in ij.max(axis=0))
+    flat = ij[:, 0] * shape[1] + ij[:, 1]
+    size = shape[0] * shape[1]
+    cnt = np.bincount(flat, minlength=size).reshape(shape)
+    sm = np.bincount(flat, weights=h, minlength=size).reshape(shape)
+    hmin = np.full(size, np.inf)
+    hmax = np.full(size, -np.inf)
+    np.minimum.at(hmin, flat, h)
+    np.maximum.at(hmax, flat, h)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(cnt > 0, sm / np.maximum(cnt, 1), np.nan)
+    return lo, mean, cnt, hmin.reshape(shape), hmax.reshape(shape)
+
+
+def debris_piles(
+    points: np.ndarray,
+    floor: Plane,
+    *,
+    line: Centerline | None = None,
+    cell: float = 0.05,
+    min_height: float = 0.05,
+    min_footprint: float = 0.05,
+    max_height: float = 1.5,
+    tall_spread: float = 0.25,
+) -> list[FloorObject]:
+    """Objects on the floor and their volumes (m³) above it.
+
+    Height map over the floor plane (mean height of the points below ``max_height`` per
+    ``cell``); cells whose points span more than ``tall_spread`` are walls/props and are left
+    out. Objects are cells ``min_height`` above a coarse floor (0.5 m block floor, grey-opened
+    over 2.5 m so piles vanish from it). Each object's volume is Σ (height − local floor) ×
+    cell² over its footprint grown by 0.2 m (so the thin rim under the threshold counts),
+    with the local floor a plane fitted to the ring of floor 0.2–0.45 m around it; empty
+    cells inside take their nearest neighbour's height.
+    """
+    p = _points(points)
+    h = floor.height(p)
+    sel = (h > -0.3) & (h < max_height)
+    if sel.sum() < 10:
+        raise MeasurementError("debris: fewer than 10 map points near the floor")
+    e1, e2 = floor.basis()
+    q = p[sel]
+    uv = np.column_stack([q @ e1, q @ e2])
+    lo, hm, cnt, hmin, hmax = _heightmap(uv, h[sel], cell)
+    tall = ndimage.binary_dilation((hmax - hmin) > tall_spread, iterations=2)
+    valid = (cnt > 0) & ~tall
+    # coarse floor: 0.5 m blocks, low percentile, grey opening over 2.5 m, back to cells
+    b = max(1, round(0.5 / cell))
+    H = np.where(valid, hm, np.nan)
+    pad = (-H.shape[0] % b, -H.shape[1] % b)
+    Hb = np.pad(H, ((0, pad[0]), (0, pad[1])), constant_values=np.nan)
+    blocks = Hb.reshape(Hb.shape[0] // b, b, Hb.shape[1] // b, b).transpose(0, 2, 1, 3).reshape(
+        Hb.shape[0] // b, Hb.shape[1] // b, -1
+    )
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            bf = np.nanpercentile(blocks, 30, axis=2)
+    bok = np.isfinite(bf)
+    if not bok.any():
+        raise MeasurementError("debris: no floor cells found in the map")
+    ind = ndimage.distance_transform_edt(~bok, return_distances=False, return_indices=True)
+    bf = bf[tuple(ind)]
+    bf = ndimage.grey_opening(bf, size=(5, 5))
+    coarse = np.kron(bf, np.ones((b, b)))[: H.shape[0], : H.shape[1]]
+    coarse = ndimage.uniform_filter(coarse, size=b)
+    cand = valid & (H - coarse > min_height)
+    labels, nlab = ndimage.label(cand, structure=np.ones((3, 3)))
+    grow = max(1, round(0.2 / cell))
+    ring_out = max(grow + 1, round(0.45 / cell))
+    # fill empty cells (occlusions) from their nearest valid neighbour for the integration
+    ind = ndimage.distance_transform_edt(~valid, return_distances=False, return_indices=True)
+    Hf = np.where(valid, H, H[tuple(ind)]) if valid.any() else H
+    out: list[FloorObject] = []
+    objs = ndimage.find_objects(labels)
+    ii, jj = np.indices(H.shape)
+    for lab, sl in enumerate(objs, start=1):
+        if sl is None:
+            continue
+        comp = labels == lab
+        if comp.sum() * cell * cell < min_footprint:
+            continue
+        region = ndimage.binary_dilation(comp, iterations=grow) & ~tall
+        ring = ndimage.binary_dilation(comp, iterations=ring_out) & ~ndimage.binary_dilation(comp, iterations=grow)
+        ring &= valid & ~cand
+        if ring.sum() < 6:
+            continue
+        A = np.column_stack([np.ones(ring.sum()), ii[ring], jj[ring]])
+        z = H[ring]
+        coef = np.linalg.lstsq(A, z, rcond=None)[0]
+        for _ in range(2):
+            r = z - A @ coef
+            keep = np.abs(r) < max(0.01, 2.5 * np.std(r))
+            coef = np.linalg.lstsq(A[keep], z[keep], rcond=None)[0]
+        base = coef[0] + coef[1] * ii + coef[2] * jj
+        rel = Hf - base
+        vol = float(np.sum(rel[region]) * cell * cell)
+        w = np.clip(rel[comp], 0, None)
+        ci = float(np.sum(ii[comp] * w) / max(w.sum(), 1e-12))
+        cj = float(np.sum(jj[comp] * w) / max(w.sum(), 1e-12))
+        uvc = lo + (np.array([ci, cj]) + 0.5) * cell
+        zc = float(coef[0] + coef[1] * ci + coef[2] * cj)
+        world = uvc[0] * e1 + uvc[1] * e2 + (zc - floor.offset) * floor.normal
+        s_ax = off = None
+        if line is not None:
+            s_arr, l_arr, _ = _frame_coords(world[None, :], floor, line)
+            s_ax, off = float(s_arr[0]), float(l_arr[0])
+        out.append(
+            FloorObject(
+                index=len(out),
+                centre=(float(world[0]), float(world[1]), float(world[2])),
+                volume_m3=vol,
+                footprint_m2=float(comp.sum() * cell * cell),
+                max_height_m=float(rel[comp].max()),
+                s=s_ax,
+                offset=off,
+            )
+        )
+    return out
+
+
+def depth_to_points(depth: np.ndarray, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    """Pinhole back-projection of a depth image (metres, 0 = invalid) to camera-frame points (N, 3)."""
+    d = np.asarray(depth, dtype=np.float64)
+    if d.ndim != 2:
+        raise InputDataError(f"depth: expected a 2-D depth image in metres, got shape {d.shape}")
+    v, u = np.nonzero(np.isfinite(d) & (d > 0))
+    z = d[v, u]
+    return np.column_stack([(u - cx) / fx * z, (v - cy) / fy * z, z])
+
+
+def volume_from_depth(
+    depth: np.ndarray,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    floor_in_camera: Plane,
+    *,
+    cell: float = 0.02,
+    min_height: float = 0.03,
+) -> list[FloorObject]:
+    """Per-frame check: objects and volumes above the floor seen in ONE depth frame.
+
+    The depth map is back-projected with the pinhole model and integrated as a height map
+    over the given floor plane (in the camera frame, normal pointing up, away from the floor).
+    A single view only sees the near side of a pile: the hidden back side is filled from the
+    nearest visible cells, so expect an over- or under-estimate that the fused map avoids.
+    """
+    pts = depth_to_points(depth, fx, fy, cx, cy)
+    return debris_piles(pts, floor_in_camera, cell=cell, min_height=min_height)
+
+
+# ---------------------------------------------------------------------------- clearance
+
+
+@dataclass(frozen=True, kw_only=True)
+class Clearance:
+    """Per station: lowest overhead point over the corridor, nearest structure left and right of the axis."""
+
+    s: np.ndarray
+    overhead_m: np.ndarray  # nan where nothing was seen overhead
+    left_m: np.ndarray
+    right_m: np.ndarray
+
+    def summary(self) -> dict:
+        def worst(a):
+            if not np.isfinite(a).any():
+                return {"min_m": None, "at_s_m": None}
+            k = int(np.nanargmin(a))
+            return {"min_m": float(a[k]), "at_s_m": float(self.s[k])}
+
+        return {"overhead": worst(self.overhead_m), "left": worst(self.left_m), "right": worst(self.right_m)}
+
+
+def clearance(
+    points: np.ndarray,
+    floor: Plane,
+    line: Centerline,
+    *,
+    spacing: float = 0.25,
+    corridor_width: float = 1.0,
+    body_height: float = 1.2,
+    coords: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> Clearance:
+    """Clearance to the roof supports, props and walls along the axis.
+
+    Overhead: the lowest point higher than ``body_height`` within ±corridor/2 of the axis
+    (roof, arch sets, hanging cables). Left/right: the nearest point between 0.1 m and
+    ``body_height`` above the floor, measured laterally from the axis (props, walls, blocks).
+    """
+    p = _points(points)
+    s, l, h = coords if coords is not None else _frame_coords(p, floor, line)
+    stations = np.arange(0.0, line.length + 1e-9, spacing)
+    k = np.clip(np.round(s / spacing).astype(np.int64), 0, len(stations) - 1)
+    inside = np.abs(s - stations[k]) <= spacing / 2
+    over = inside & (np.abs(l) <= corridor_width / 2) & (h > body_height)
+    side = inside & (h > 0.1) & (h < body_height)
+    n = len(stations)
+    oh = np.full(n, np.inf)
+    np.minimum.at(oh, k[over], h[over])
+    lm = np.full(n, np.inf)
+    np.minimum.at(lm, k[side & (l > 0)], l[side & (l > 0)])
+    rm = np.full(n, np.inf)
+    np.minimum.at(rm, k[side & (l < 0)], -l[side & (l < 0)])
+    fix = lambda a: np.where(np.isfinite(a), a, np.nan)  # noqa: E731
+    return Clearance(s=stations, overhead_m=fix(oh), left_m=fix(lm), right_m=fix(rm))
+
+
+# ---------------------------------------------------------------------------- all together
+
+
+@dataclass(frozen=True, kw_only=True)
+class MeasureConfig:
+    """Settings of :func:`measure_tunnel`."""
+
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    section_spacing: float = 1.0
+    section_thickness: float = 0.05
+    cell: float = 0.05
+    corridor_width: float = 1.0
+    body_height: float = 1.2
+
+
+@dataclass(frozen=True, kw_only=True)
+class TunnelMeasurements:
+    floor: Plane
+    line: Centerline
+    sections: list[Section]
+    objects: list[FloorObject]
+    clearance: Clearance
+
+    def to_dict(self) -> dict:
+        return {
+            "format": "tunnelbot-measurements/1",
+            "units": {"length": "m", "area": "m^2", "volume": "m^3"},
+            "floor": self.floor.to_dict(),
+            "axis_length_m": self.line.length,
+            "sections": [s.to_dict() for s in self.sections],
+            "floor_objects": [o.to_dict() for o in self.objects],
+            "clearance": {
+                **self.clearance.summary(),
+                "s_m": np.round(self.clearance.s, 3).tolist(),
+                "overhead_m": [None if not np.isfinite(x) else round(float(x), 4) for x in self.clearance.overhead_m],
+                "left_m": [None if not np.isfinite(x) else round(float(x), 4) for x in self.clearance.left_m],
+                "right_m": [None if not np.isfinite(x) else round(float(x), 4) for x in self.clearance.right_m],
+            },
+        }
+
+
+def measure_tunnel(
+    points: np.ndarray, *, path: np.ndarray | None = None, config: MeasureConfig | None = None
+) -> TunnelMeasurements:
+    """Floor, axis, sections, floor objects and clearance of a map (points (N, 3), metres)."""
+    cfg = config or MeasureConfig()
+    p = _points(points, "map")
+    floor = fit_floor(p, cfg.up)
+    line = centerline(p, floor, path=path)
+    coords = _frame_coords(p, floor, line)
+    secs = cross_sections(
+        p, floor, line, spacing=cfg.section_spacing, thickness=cfg.section_thickness, coords=coords
+    )
+    objs = debris_piles(p, floor, line=line, cell=cfg.cell)
+    clr = clearance(
+        p, floor, line, corridor_width=cfg.corridor_width, body_height=cfg.body_height, coords=coords
+    )
+    return TunnelMeasurements(floor=floor, line=line, sections=secs, objects=objs, clearance=clr)

@@ -1,0 +1,124 @@
+"""Tunnel measurements on synthetic point clouds of known geometry (no simulator needed)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from tunnelbot.recon import measure as me
+from tunnelbot.recon.errors import ReconError
+
+W, WALL_H, RISE = 4.0, 2.0, 1.0  # arch: vertical walls to 2 m, half-elliptic roof of 1 m rise
+AREA = W * WALL_H + math.pi * (W / 2) * RISE / 2
+
+
+def arch_tunnel(length=10.0, density=4000, rng=None, cone=None, tilt=0.0):
+    """Points on an arched tunnel along +x (floor z=0), optionally with a cone on the floor."""
+    rng = rng or np.random.default_rng(0)
+    a = W / 2
+    per = 2 * WALL_H + math.pi * math.sqrt((a * a + RISE * RISE) / 2)  # ellipse perimeter approx
+    n_wall = int(length * per * density)
+    t = rng.uniform(0, per, n_wall)
+    x = rng.uniform(0, length, n_wall)
+    y = np.empty(n_wall)
+    z = np.empty(n_wall)
+    left = t < WALL_H
+    y[left], z[left] = a, t[left]
+    right = (t >= WALL_H) & (t < 2 * WALL_H)
+    y[right], z[right] = -a, t[right] - WALL_H
+    roof = t >= 2 * WALL_H
+    ph = rng.uniform(0, math.pi, roof.sum())
+    y[roof], z[roof] = a * np.cos(ph), WALL_H + RISE * np.sin(ph)
+    n_floor = int(length * W * density)
+    fx, fy = rng.uniform(0, length, n_floor), rng.uniform(-a, a, n_floor)
+    fz = np.zeros(n_floor)
+    if cone is not None:
+        cx, cy, r, h = cone
+        d = np.hypot(fx - cx, fy - cy)
+        fz = np.where(d < r, h * (1 - d / r), 0.0)
+    pts = np.column_stack([np.concatenate([x, fx]), np.concatenate([y, fy]), np.concatenate([z, fz])])
+    if tilt:
+        c, s = math.cos(tilt), math.sin(tilt)
+        pts = pts @ np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]]).T  # a climbing roadway
+    return pts
+
+
+def test_floor_plane_is_found_not_the_roof():
+    pts = arch_tunnel(tilt=0.1)
+    floor = me.fit_floor(pts)
+    assert floor.normal @ np.array([-math.sin(0.1), 0, math.cos(0.1)]) > math.cos(np.deg2rad(0.5))
+    assert abs(floor.offset) < 0.01
+
+
+def test_cross_section_of_an_arched_tunnel():
+    pts = arch_tunnel(density=2500, rng=np.random.default_rng(1))
+    pts += np.random.default_rng(2).normal(scale=0.005, size=pts.shape)  # 5 mm map noise
+    m = me.measure_tunnel(pts)
+    secs = [s for s in m.sections if 1.0 <= s.s <= m.line.length - 1.0]
+    assert len(secs) >= 6
+    for s in secs:
+        assert s.area_m2 == pytest.approx(AREA, rel=0.02)
+        assert s.width_m == pytest.approx(W, abs=0.03)
+        assert s.height_m == pytest.approx(WALL_H + RISE, abs=0.03)
+    assert m.line.length == pytest.approx(10.0, abs=0.3)
+    assert abs(m.line.tangent[:, 0]).min() > 0.999
+
+
+def test_volume_of_a_cone_pile_on_the_floor():
+    r, h = 0.6, 0.4
+    true = math.pi * r * r * h / 3
+    pts = arch_tunnel(cone=(5.0, 0.5, r, h), density=6000, rng=np.random.default_rng(3))
+    pts += np.random.default_rng(4).normal(scale=0.003, size=pts.shape)
+    m = me.measure_tunnel(pts)
+    assert len(m.objects) == 1
+    obj = m.objects[0]
+    assert obj.volume_m3 == pytest.approx(true, rel=0.05)
+    assert obj.centre[0] == pytest.approx(5.0, abs=0.05) and obj.centre[1] == pytest.approx(0.5, abs=0.05)
+    assert obj.max_height_m == pytest.approx(h, abs=0.05)
+
+
+def test_per_frame_volume_from_a_depth_map():
+    """A camera 2 m above the floor looking straight down at a paraboloid pile (the 001 setting)."""
+    fx = fy = 365.0
+    w, hgt = 512, 424
+    cx, cy = 256.0, 212.0
+    r, h = 0.5, 0.3
+    true = math.pi * r * r * h / 2  # paraboloid: half the cylinder
+    u, v = np.meshgrid(np.arange(w), np.arange(hgt))
+    # camera optical z points down at the floor: a floor point at depth 2 has height 2 - z
+    z = np.full((hgt, w), 2.0)
+    for _ in range(5):  # fixed point: depth where the ray meets the pile surface
+        X, Y = (u - cx) / fx * z, (v - cy) / fy * z
+        d2 = X**2 + Y**2
+        z = 2.0 - np.where(d2 < r * r, h * (1 - d2 / (r * r)), 0.0)
+    floor = me.Plane(normal=np.array([0.0, 0.0, -1.0]), offset=2.0)  # height = 2 - z
+    objs = me.volume_from_depth(z.astype(np.float32), fx, fy, cx, cy, floor)
+    assert len(objs) == 1
+    assert objs[0].volume_m3 == pytest.approx(true, rel=0.05)
+
+
+def test_clearance_sees_a_low_beam_and_a_prop():
+    pts = arch_tunnel(rng=np.random.default_rng(5))
+    rng = np.random.default_rng(6)
+    beam = np.column_stack([rng.uniform(4.9, 5.1, 4000), rng.uniform(-2, 2, 4000), np.full(4000, 2.2)])
+    prop = np.column_stack(
+        [7.0 + 0.05 * np.cos(t := rng.uniform(0, 6.3, 3000)), -1.5 + 0.05 * np.sin(t), rng.uniform(0, 2.2, 3000)]
+    )
+    m = me.measure_tunnel(np.vstack([pts, beam, prop]))
+    summ = m.clearance.summary()
+    assert summ["overhead"]["min_m"] == pytest.approx(2.2, abs=0.02)
+    assert summ["overhead"]["at_s_m"] == pytest.approx(5.0 - m.line.xyz[0, 0], abs=0.3)
+    assert summ["right"]["min_m"] == pytest.approx(1.45, abs=0.05)
+    assert summ["left"]["min_m"] == pytest.approx(2.0, abs=0.05)
+
+
+def test_measurements_serialise_and_bad_input_is_clear():
+    import json
+
+    m = me.measure_tunnel(arch_tunnel(length=4.0, density=2000))
+    json.dumps(m.to_dict())
+    with pytest.raises(ReconError, match=r"\(N, 3\)"):
+        me.measure_tunnel(np.zeros((10, 2)))
+    with pytest.raises(ReconError, match="up"):
+        me.fit_floor(arch_tunnel(length=4.0, density=500), up=(1.0, 0.0, 0.0))
