@@ -235,7 +235,7 @@ def centerline(
 
 
 def _frame_coords(p: np.ndarray, floor: Plane, line: Centerline) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Arc length s, lateral offset l (left +) and height h above the floor plane of each point."""
+    """Arc length s, lateral offset lat (left +) and height h above the floor plane of each point."""
     n = floor.normal
     h = floor.height(p)
     q = p - np.outer(h, n)
@@ -246,9 +246,9 @@ def _frame_coords(p: np.ndarray, floor: Plane, line: Centerline) -> tuple[np.nda
     rel = q - line.xyz[k]
     t = line.tangent[k]
     s = line.s[k] + np.sum(rel * t, axis=1)
-    lat = np.cross(n, t)
-    l = np.sum(rel * lat, axis=1)
-    return s, l, h
+    left = np.cross(n, t)
+    lat = np.sum(rel * left, axis=1)
+    return s, lat, h
 
 
 # ---------------------------------------------------------------------------- sections
@@ -274,17 +274,17 @@ class Section:
         return d
 
 
-def _section(s0: float, s: np.ndarray, l: np.ndarray, h: np.ndarray, bin_width: float) -> Section | None:
-    if len(l) < 50:
+def _section(s0: float, s: np.ndarray, lat: np.ndarray, h: np.ndarray, bin_width: float) -> Section | None:
+    if len(lat) < 50:
         return None
-    # local floor line h = a + b l (cross slope, floor waves): low points, positive outliers dropped
+    # local floor line h = a + b lat (cross slope, floor waves): low points, positive outliers dropped
     # (the middle 80 % of the width only: walls reach below the floor in meshes and fused maps)
-    l10, l90 = np.quantile(l, [0.1, 0.9])
+    l10, l90 = np.quantile(lat, [0.1, 0.9])
     h5 = np.quantile(h, 0.05)
-    sel = (h < h5 + 0.15) & (l > l10) & (l < l90)
+    sel = (h < h5 + 0.15) & (lat > l10) & (lat < l90)
     if sel.sum() < 10:
         return None
-    A = np.column_stack([np.ones(sel.sum()), l[sel]])
+    A = np.column_stack([np.ones(sel.sum()), lat[sel]])
     hh = h[sel]
     coef = np.linalg.lstsq(A, hh, rcond=None)[0]
     keep = np.ones(len(hh), bool)
@@ -294,7 +294,7 @@ def _section(s0: float, s: np.ndarray, l: np.ndarray, h: np.ndarray, bin_width: 
         if keep.sum() < 10:
             break
         coef = np.linalg.lstsq(A[keep], hh[keep], rcond=None)[0]
-    hf = h - (coef[0] + coef[1] * l)
+    hf = h - (coef[0] + coef[1] * lat)
     top = np.quantile(hf, 0.999)
     if top <= 0.2:
         return None
@@ -303,11 +303,11 @@ def _section(s0: float, s: np.ndarray, l: np.ndarray, h: np.ndarray, bin_width: 
     up = hf > 0.1
     if up.sum() < 20:
         return None
-    l, hf = l[up], hf[up]
-    lo, hi = float(l.min()), float(l.max())
+    lat, hf = lat[up], hf[up]
+    lo, hi = float(lat.min()), float(lat.max())
     nb = max(2, int(np.ceil((hi - lo) / bin_width)))
     edges = np.linspace(lo, hi, nb + 1)
-    idx = np.clip(np.digitize(l, edges) - 1, 0, nb - 1)
+    idx = np.clip(np.digitize(lat, edges) - 1, 0, nb - 1)
     # roof per bin: the median of the points within 8 cm of the bin's highest one, i.e. the roof
     # surface at the middle of the slab (the maximum would pick the roughest bump inside the slab)
     roof = _near_max_median(idx, hf, nb, 0.08)
@@ -318,19 +318,19 @@ def _section(s0: float, s: np.ndarray, l: np.ndarray, h: np.ndarray, bin_width: 
     H = float(roof.max())
     band = np.abs(hf - H / 2) < max(0.05, 0.02 * H)
     if band.sum() >= 2:
-        wl, wr = float(l[band].min()), float(l[band].max())
+        wl, wr = float(lat[band].min()), float(lat[band].max())
     else:
         wl, wr = lo, hi
     mid = 0.5 * (wl + wr)
     height = float(np.interp(mid, centres, roof))
-    area = _polar_area(l, hf, mid, 0.5 * H)
+    area = _polar_area(lat, hf, mid, 0.5 * H)
     return Section(
         s=float(s0),
         width_m=wr - wl,
         height_m=height,
         area_m2=area,
         centre_offset_m=mid,
-        n_points=len(l),
+        n_points=len(lat),
         lateral=centres,
         roof=roof,
     )
@@ -351,7 +351,7 @@ def _near_max_median(idx: np.ndarray, r: np.ndarray, nb: int, band: float) -> np
     return out
 
 
-def _polar_area(l: np.ndarray, hf: np.ndarray, lc: float, hc: float, nbins: int = 360) -> float:
+def _polar_area(lat: np.ndarray, hf: np.ndarray, lc: float, hc: float, nbins: int = 360) -> float:
     """Area above the floor line (hf = 0) inside the section boundary, seen from (lc, hc).
 
     The boundary radius per angular bin is the median of the outermost points (within 5 cm of
@@ -359,7 +359,7 @@ def _polar_area(l: np.ndarray, hf: np.ndarray, lc: float, hc: float, nbins: int 
     pointing down end on the floor line. A rough wall is followed, not enveloped, which a
     column-by-column integral would do.
     """
-    dl, dh = l - lc, hf - hc
+    dl, dh = lat - lc, hf - hc
     th = np.arctan2(dh, dl)
     r = np.hypot(dl, dh)
     idx = np.clip(((th + np.pi) / (2 * np.pi) * nbins).astype(np.int64), 0, nbins - 1)
@@ -394,14 +394,14 @@ def cross_sections(
     if spacing <= 0 or thickness <= 0:
         raise InputDataError(f"cross_sections: expected spacing > 0 and thickness > 0, got {spacing}, {thickness}")
     p = _points(points)
-    s, l, h = coords if coords is not None else _frame_coords(p, floor, line)
+    s, lat, h = coords if coords is not None else _frame_coords(p, floor, line)
     out = []
     order = np.argsort(s)
     ss = s[order]
     for s0 in np.arange(start, line.length + 1e-9, spacing):
         i0, i1 = np.searchsorted(ss, [s0 - thickness / 2, s0 + thickness / 2])
         k = order[i0:i1]
-        sec = _section(float(s0), s[k], l[k], h[k], bin_width)
+        sec = _section(float(s0), s[k], lat[k], h[k], bin_width)
         if sec is not None:
             c, _ = line.at(float(s0))
             out.append(replace(sec, centre=(float(c[0]), float(c[1]), float(c[2]))))
@@ -481,8 +481,10 @@ def debris_piles(
     H = np.where(valid, hm, np.nan)
     pad = (-H.shape[0] % b, -H.shape[1] % b)
     Hb = np.pad(H, ((0, pad[0]), (0, pad[1])), constant_values=np.nan)
-    blocks = Hb.reshape(Hb.shape[0] // b, b, Hb.shape[1] // b, b).transpose(0, 2, 1, 3).reshape(
-        Hb.shape[0] // b, Hb.shape[1] // b, -1
+    blocks = (
+        Hb.reshape(Hb.shape[0] // b, b, Hb.shape[1] // b, b)
+        .transpose(0, 2, 1, 3)
+        .reshape(Hb.shape[0] // b, Hb.shape[1] // b, -1)
     )
     with np.errstate(all="ignore"):
         import warnings
@@ -499,7 +501,7 @@ def debris_piles(
     coarse = np.kron(bf, np.ones((b, b)))[: H.shape[0], : H.shape[1]]
     coarse = ndimage.uniform_filter(coarse, size=b)
     cand = valid & (H - coarse > min_height)
-    labels, nlab = ndimage.label(cand, structure=np.ones((3, 3)))
+    labels, _ = ndimage.label(cand, structure=np.ones((3, 3)))
     grow = max(1, round(0.2 / cell))
     ring_out = max(grow + 1, round(0.45 / cell))
     # fill empty cells (occlusions) from their nearest valid neighbour for the integration
@@ -624,19 +626,19 @@ def clearance(
     ``body_height`` above the floor, measured laterally from the axis (props, walls, blocks).
     """
     p = _points(points)
-    s, l, h = coords if coords is not None else _frame_coords(p, floor, line)
+    s, lat, h = coords if coords is not None else _frame_coords(p, floor, line)
     stations = np.arange(0.0, line.length + 1e-9, spacing)
     k = np.clip(np.round(s / spacing).astype(np.int64), 0, len(stations) - 1)
     inside = np.abs(s - stations[k]) <= spacing / 2
-    over = inside & (np.abs(l) <= corridor_width / 2) & (h > body_height)
+    over = inside & (np.abs(lat) <= corridor_width / 2) & (h > body_height)
     side = inside & (h > 0.1) & (h < body_height)
     n = len(stations)
     oh = np.full(n, np.inf)
     np.minimum.at(oh, k[over], h[over])
     lm = np.full(n, np.inf)
-    np.minimum.at(lm, k[side & (l > 0)], l[side & (l > 0)])
+    np.minimum.at(lm, k[side & (lat > 0)], lat[side & (lat > 0)])
     rm = np.full(n, np.inf)
-    np.minimum.at(rm, k[side & (l < 0)], -l[side & (l < 0)])
+    np.minimum.at(rm, k[side & (lat < 0)], -lat[side & (lat < 0)])
     fix = lambda a: np.where(np.isfinite(a), a, np.nan)  # noqa: E731
     return Clearance(s=stations, overhead_m=fix(oh), left_m=fix(lm), right_m=fix(rm))
 
@@ -691,11 +693,7 @@ def measure_tunnel(
     floor = fit_floor(p, cfg.up)
     line = centerline(p, floor, path=path)
     coords = _frame_coords(p, floor, line)
-    secs = cross_sections(
-        p, floor, line, spacing=cfg.section_spacing, thickness=cfg.section_thickness, coords=coords
-    )
+    secs = cross_sections(p, floor, line, spacing=cfg.section_spacing, thickness=cfg.section_thickness, coords=coords)
     objs = debris_piles(p, floor, line=line, cell=cfg.cell)
-    clr = clearance(
-        p, floor, line, corridor_width=cfg.corridor_width, body_height=cfg.body_height, coords=coords
-    )
+    clr = clearance(p, floor, line, corridor_width=cfg.corridor_width, body_height=cfg.body_height, coords=coords)
     return TunnelMeasurements(floor=floor, line=line, sections=secs, objects=objs, clearance=clr)
