@@ -302,7 +302,9 @@ class Registration:
             self._map_x = wx / (c.fx * COLOR_Q) - c.shift_m / c.shift_d
             self._map_yi = np.trunc(wy / COLOR_Q + c.cy + 0.5).astype(np.int64)
         else:
-            self._ray = np.stack(((u - self.depth.cx) / self.depth.fx, (v - self.depth.cy) / self.depth.fy), axis=-1)
+            # rotated viewing ray of each undistorted pixel: P_color = z * (R ray) + t
+            ray = np.stack(((u - self.depth.cx) / self.depth.fx, (v - self.depth.cy) / self.depth.fy, np.ones_like(u)))
+            self._rot_ray = (self.T_color_depth[:3, :3] @ ray.reshape(3, -1)).copy()
 
     # -- steps ------------------------------------------------------------------------
     def _oriented(self, img: np.ndarray | None) -> np.ndarray | None:
@@ -335,27 +337,31 @@ class Registration:
 
     def color_pixels(self, undistorted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Integer color pixel (col, row) of each undistorted depth pixel (-1 where none)."""
-        z = undistorted.astype(np.float64)
-        valid = z > 0
-        zs = np.where(valid, z, 1.0)
+        z = undistorted.ravel()
+        sel = np.flatnonzero(z > 0)
+        zv = z[sel].astype(np.float64)
         if self.factory is not None:
             c = self.factory
-            rx = (self._map_x + c.shift_m / zs) * c.fx + c.cx + 0.5
-            cols = np.trunc(rx).astype(np.int64)
-            rows = self._map_yi
+            rx = (self._map_x.ravel()[sel] + c.shift_m / zv) * c.fx + (c.cx + 0.5)
+            cols = np.trunc(rx).astype(np.int64)  # C's (int) cast, as libfreenect2
+            rows = self._map_yi.ravel()[sel]
+            ok = np.ones(sel.size, dtype=bool)
         else:
-            zm = zs / 1000.0
-            P = np.stack((self._ray[..., 0] * zm, self._ray[..., 1] * zm, zm), axis=-1)
-            R, t = self.T_color_depth[:3, :3], self.T_color_depth[:3, 3]
-            Pc = P @ R.T + t
-            front = Pc[..., 2] > 1e-6
-            zc = np.where(front, Pc[..., 2], 1.0)
-            xd, yd = distort_normalized(Pc[..., 0] / zc, Pc[..., 1] / zc, self.color)
-            cols = np.floor(self.color.fx * xd + self.color.cx + 0.5).astype(np.int64)
-            rows = np.floor(self.color.fy * yd + self.color.cy + 0.5).astype(np.int64)
-            valid = valid & front
-        inside = valid & (cols >= 0) & (cols < self.color.width) & (rows >= 0) & (rows < self.color.height)
-        return np.where(inside, cols, -1), np.where(inside, rows, -1)
+            zm = zv * 1e-3
+            t = self.T_color_depth[:3, 3]
+            r = self._rot_ray
+            Z = r[2, sel] * zm + t[2]
+            ok = Z > 1e-6
+            inv = 1.0 / np.where(ok, Z, 1.0)
+            xd, yd = distort_normalized((r[0, sel] * zm + t[0]) * inv, (r[1, sel] * zm + t[1]) * inv, self.color)
+            cols = np.floor(self.color.fx * xd + (self.color.cx + 0.5)).astype(np.int64)
+            rows = np.floor(self.color.fy * yd + (self.color.cy + 0.5)).astype(np.int64)
+        ok &= (cols >= 0) & (cols < self.color.width) & (rows >= 0) & (rows < self.color.height)
+        out_c = np.full(z.size, -1, dtype=np.int64)
+        out_r = np.full(z.size, -1, dtype=np.int64)
+        out_c[sel[ok]] = cols[ok]
+        out_r[sel[ok]] = rows[ok]
+        return out_c.reshape(undistorted.shape), out_r.reshape(undistorted.shape)
 
     def apply(
         self,
