@@ -57,7 +57,8 @@ class TelemetrySample:
     seq: int
     board_time_us: int  # board monotonic clock at sampling (µs)
     host_time_ns: int  # host time.monotonic_ns() at receive
-    encoder: tuple[int, ...]  # raw accumulated counts, motor order of the spec (i32, wrapping)
+    encoder: tuple[int, ...]  # raw accumulated counts as the motors count, spec motor order (i32, wrapping)
+    track_ticks: tuple[int, int]  # left, right counts in the robot's sense (positive = forward)
     track_velocity: tuple[float, float]  # m/s from the last two samples (0 for the first)
     flipper_angle: tuple[float, float, float, float]  # rad, from the counts since the board started
     current: tuple[float, ...]  # A
@@ -111,6 +112,7 @@ class HostBoard:
         *,
         metres_per_tick: float,
         radians_per_flipper_tick: float,
+        inverted: Sequence[bool] = (False,) * 6,
         baudrate: int = 1_000_000,
         queue_size: int = 2048,
         link: SerialLink | None = None,
@@ -119,6 +121,10 @@ class HostBoard:
         self.address = address
         self.metres_per_tick = float(metres_per_tick)
         self.radians_per_flipper_tick = float(radians_per_flipper_tick)
+        if len(inverted) != 6:
+            raise DriverError(f"{address}: 6 motor inversion flags expected, got {len(inverted)}")
+        #: +1 / -1 per motor: the board reports the motors' own counts (an inverted motor counts down forward)
+        self.signs = tuple(-1 if inv else 1 for inv in inverted)
         self.link = link or SerialLink(address, baudrate=baudrate, **link_options)
         self.telemetry: queue.Queue[TelemetrySample] = queue.Queue(maxsize=queue_size)
         self._tel_callbacks: list[Callable[[TelemetrySample], None]] = []
@@ -307,11 +313,13 @@ class HostBoard:
         st = t.status
         prev = self._last
         vel = (0.0, 0.0)
+        sg = self.signs
+        ticks = (sg[0] * t.encoder[0], sg[1] * t.encoder[1])
         if prev is not None and t.board_time > prev.board_time_us:
             dt = (t.board_time - prev.board_time_us) * 1e-6
             vel = (
-                _wrap_delta(t.encoder[0], prev.encoder[0]) * self.metres_per_tick / dt,
-                _wrap_delta(t.encoder[1], prev.encoder[1]) * self.metres_per_tick / dt,
+                _wrap_delta(ticks[0], prev.track_ticks[0]) * self.metres_per_tick / dt,
+                _wrap_delta(ticks[1], prev.track_ticks[1]) * self.metres_per_tick / dt,
             )
         rpt = self.radians_per_flipper_tick
         sample = TelemetrySample(
@@ -319,8 +327,9 @@ class HostBoard:
             board_time_us=int(t.board_time),
             host_time_ns=rx_ns,
             encoder=tuple(t.encoder),
+            track_ticks=ticks,
             track_velocity=vel,
-            flipper_angle=tuple(e * rpt for e in t.encoder[2:6]),
+            flipper_angle=tuple(sg[i] * t.encoder[i] * rpt for i in range(2, 6)),
             current=tuple(t.current),
             pitch=t.pitch if st & m.Status.TILT_VALID else None,
             roll=t.roll if st & m.Status.TILT_VALID else None,

@@ -87,7 +87,7 @@ class LinkStats:
     retries: int
     timeouts: int
     heartbeats_rx: int
-    rtt_last: float | None  # heartbeat echo round trip (includes the board's heartbeat phase)
+    rtt_last: float | None  # heartbeat echo age: round trip + up to one PC heartbeat period of waiting
     rtt_median: float | None
     ack_median: float | None  # command write -> ACK receive
     ack_p99: float | None
@@ -210,6 +210,7 @@ class SerialLink:
         self._running = True
         self._stop.clear()
         self._connected.set()
+        self._send_heartbeat()  # at once: the board refuses targets until it has heard one
         self._emit_state("connected", f"{self.address}: {self._describe_hello()}")
         self._reader = threading.Thread(target=self._read_loop, args=(leftover,), name="serial-link-rx", daemon=True)
         self._reader.start()
@@ -477,6 +478,7 @@ class SerialLink:
             self._port = port
             self._c["reconnects"] += 1
             self._connected.set()
+        self._send_heartbeat()
         self._emit_state("connected", f"{self.address}: reconnected ({self._describe_hello()})", self.hello)
         for msg, seq, rx in leftover:
             self._dispatch(msg, seq, rx)
@@ -551,7 +553,6 @@ class SerialLink:
 
     # -- heartbeats ----------------------------------------------------------------------
     def _heartbeat_loop(self) -> None:
-        hb = self._ms.by_name["HEARTBEAT"]
         nxt = time.monotonic()
         while not self._stop.is_set():
             nxt += self.heartbeat_period
@@ -563,10 +564,14 @@ class SerialLink:
                 return
             if not self.heartbeats_enabled or not self._connected.is_set():
                 continue
-            try:
-                self.send(hb(sender_time=time.monotonic_ns() // 1000, echo_time=self._last_board_hb_time))
-            except LinkLostError:
-                pass
+            self._send_heartbeat()
+
+    def _send_heartbeat(self) -> None:
+        hb = self._ms.by_name["HEARTBEAT"]
+        try:
+            self.send(hb(sender_time=time.monotonic_ns() // 1000, echo_time=self._last_board_hb_time))
+        except LinkLostError:
+            pass
 
     # -- statistics ----------------------------------------------------------------------
     def decoder_stats(self) -> codec.DecoderStats:

@@ -83,6 +83,7 @@ class Supervisor:
         clock: Callable[[], int] = time.monotonic_ns,
         on_stop: Callable[[SafetyEvent], None] | None = None,
         max_events: int = 1000,
+        tilt_persistence_s: float = 0.1,
     ) -> None:
         """``limits`` is a :class:`robot.config.Limits` (stop distance, tilt limits, link timeout)."""
         self.limits = limits
@@ -96,6 +97,9 @@ class Supervisor:
         self._link_up = False
         self._commanded_v = 0.0
         self.last_input: SafetyInput | None = None
+        # the tilt sensor is an accelerometer: a hard stop or a bump reads as tilt for a moment
+        self.tilt_persistence_ns = int(tilt_persistence_s * 1e9)
+        self._tilt_since: int | None = None
 
     # -- observers ---------------------------------------------------------------------
     def subscribe(self, callback: Callable[[SafetyEvent], None]) -> None:
@@ -234,8 +238,12 @@ class Supervisor:
             else:
                 self._clear(StopReason.BOARD_RANGE_STOP, "hardware range stop released", now)
             msg = self._tilt_message(s)
-            if msg is not None:
-                self._set(StopReason.TILT, msg, now)
+            if msg is None:
+                self._tilt_since = None
+            else:
+                self._tilt_since = now if self._tilt_since is None else self._tilt_since
+                if now - self._tilt_since >= self.tilt_persistence_ns:
+                    self._set(StopReason.TILT, f"{msg} for {(now - self._tilt_since) * 1e-6:.0f} ms", now)
             if s.board_estop:
                 self._set(StopReason.ESTOP, "e-stop latched on the host board", now)
 

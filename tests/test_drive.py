@@ -37,7 +37,7 @@ def test_accel_and_speed_limits(v, w, dt):
 
 def test_supervisor_stop_is_immediate():
     t = [0]
-    sup = Supervisor(LIM, clock=lambda: t[0])
+    sup = Supervisor(LIM, clock=lambda: t[0], tilt_persistence_s=0.0)
     ctl = DriveController(KIN, LIM, sup)
     ctl.request(0.5, 0.0)
     for _ in range(100):

@@ -107,6 +107,9 @@ def test_heartbeat_watchdog_reported():
 def test_tilt_latches_until_cleared(pitch, roll):
     sup, clock, stops = make()
     sup.update(sample(clock, pitch=pitch, roll=roll))
+    assert not stops  # one sample over the limit is a bump (the sensor is an accelerometer)
+    clock.t += 150_000_000
+    sup.update(sample(clock, pitch=pitch, roll=roll))
     assert stops[-1].reason is StopReason.TILT
     sup.update(sample(clock))  # level again: still latched
     assert StopReason.TILT in sup.active
@@ -115,8 +118,18 @@ def test_tilt_latches_until_cleared(pitch, roll):
     assert sup.ok
 
 
+def test_tilt_spike_ignored():
+    sup, clock, _ = make()
+    for k in range(20):
+        clock.t += 10_000_000
+        sup.update(sample(clock, pitch=0.7 if k % 5 == 0 else 0.0))
+    assert sup.ok
+
+
 def test_clear_keeps_tilt_while_still_tilted():
     sup, clock, _ = make()
+    sup.update(sample(clock, pitch=0.7))
+    clock.t += 200_000_000
     sup.update(sample(clock, pitch=0.7))
     assert sup.clear() == [StopReason.TILT]
 
@@ -137,6 +150,6 @@ def test_failing_stop_action_does_not_break_supervisor():
         raise RuntimeError("port gone")
 
     clock = Clock()
-    sup = Supervisor(LIM, clock=clock, on_stop=boom)
+    sup = Supervisor(LIM, clock=clock, on_stop=boom, tilt_persistence_s=0.0)
     sup.update(sample(clock, pitch=1.0))
     assert StopReason.TILT in sup.active

@@ -1,0 +1,371 @@
+"""The robot as one object: host-board driver + odometry + safety supervisor + drive controller.
+
+``Robot.open(config, address)`` opens the serial link (handshake and spec check), wires the
+telemetry into the odometry and the supervisor, and starts a control thread that sends
+MOTOR_TARGETS at ``control_rate`` from the drive controller (with the supervisor in the
+loop). Used by ``tunnelbot status|drive|params`` and by scan capture::
+
+    with Robot.open(load_config(), "/dev/ttyUSB0") as robot:
+        robot.follow_route([(0, 0), (5, 0), (5, 2)])
+        pose = robot.odometry.pose_at(frame.host_time_ns)   # host monotonic ns
+
+Stops. Every stop the supervisor decides or the board reports is a
+:class:`~robot.safety.SafetyEvent` (``robot.supervisor.events``, ``robot.on_safety``). On a
+stop other than an obstacle ahead, the drive request is dropped, so the robot does not
+drive off again by itself when the cause goes away: a new command is needed. An obstacle
+only blocks forward motion while it is inside the stop distance.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from ..drivers.errors import DriverError
+from ..drivers.host_board import FaultReport, HostBoard, TelemetrySample
+from ..drivers.serial_link import LinkEvent, LinkStats
+from ..firmware_protocol import messages as m
+from .drive import DriveCommand, DriveController, RouteFollower
+from .errors import RobotError, SafetyStopError
+from .kinematics import TrackKinematics
+from .odometry import Odometry, OdometryNoise, Pose
+from .safety import SafetyEvent, SafetyInput, StopReason, Supervisor
+
+__all__ = ["Robot", "RobotStatus"]
+
+log = logging.getLogger(__name__)
+
+#: Board faults that mean the robot must not move on.
+_STOPPING_FAULTS = {"overcurrent", "encoder_fault", "slave_lost", "can_bus_off", "slave_spec_mismatch", "brownout"}
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobotStatus:
+    """A snapshot for displays: the last telemetry, link health, pose and safety state."""
+
+    telemetry: TelemetrySample | None
+    link: LinkStats
+    pose: Pose | None
+    safety: str
+    safety_ok: bool
+    command: DriveCommand | None
+    hello: Any
+    odometry_stats: dict[str, int]
+
+
+class Robot:
+    """One robot on one serial link; a context manager (use :meth:`open`)."""
+
+    def __init__(
+        self,
+        config,
+        address: str | None = None,
+        *,
+        control_rate: float = 50.0,
+        odometry_noise: OdometryNoise | None = None,
+        handshake_timeout: float = 1.0,
+        control: bool = True,
+        **link_options: Any,
+    ) -> None:
+        """``control=False``: no control thread, no targets sent (a monitor, e.g. ``tunnelbot status``)."""
+        self.config = config
+        self.control = control
+        geo, lim = config.geometry, config.limits
+        self.address = address or config.devices.host_serial
+        self.kinematics = TrackKinematics.from_geometry(geo)
+        self.board = HostBoard(
+            self.address,
+            metres_per_tick=geo.metres_per_tick,
+            radians_per_flipper_tick=geo.radians_per_flipper_tick,
+            inverted=tuple(config.motor(n).inverted for n in _MOTORS),
+            baudrate=config.devices.baudrate,
+            heartbeat_period=lim.heartbeat_period,
+            handshake_timeout=handshake_timeout,
+            **link_options,
+        )
+        self.link = self.board.link
+        self.odometry = Odometry(
+            self.kinematics,
+            geo.metres_per_tick,
+            noise=odometry_noise or OdometryNoise(tilt_noise=config.sensors.tilt.noise_std),
+            max_speed=max(2 * lim.max_track_speed, 1.0),
+        )
+        self.supervisor = Supervisor(lim, on_stop=self._on_stop)
+        self.controller = DriveController(self.kinematics, lim, self.supervisor)
+        self.control_rate = control_rate
+        self.last_command: DriveCommand | None = None
+        self._running = False
+        self._thread: threading.Thread | None = None
+        self._stopped_sent = False
+        self.board.add_telemetry_callback(self._on_telemetry)
+        self.board.add_state_callback(self._on_link)
+        self.board.add_fault_callback(self._on_fault)
+
+    # -- lifecycle -----------------------------------------------------------------------
+    @classmethod
+    def open(cls, config, address: str | None = None, **kw: Any) -> Robot:
+        """Open and start a robot; use as ``with Robot.open(cfg, addr) as robot:``."""
+        robot = cls(config, address, **kw)
+        robot.start()
+        return robot
+
+    def start(self) -> Robot:
+        self.board.open()
+        try:
+            self.wait_for_telemetry(max(2.0, 2 * self.link.handshake_timeout))
+        except RobotError:
+            self.board.close()
+            raise
+        self.supervisor.link_changed(True)
+        self._running = True
+        if self.control:
+            self._thread = threading.Thread(target=self._control_loop, name="robot-control", daemon=True)
+            self._thread.start()
+        return self
+
+    def close(self) -> None:
+        """Stop the motors (best effort), the control thread and the link."""
+        self._running = False
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        try:
+            if self.control and self.link.connected:
+                self.board.stop_motors()
+        except DriverError as err:
+            log.debug("final stop not sent: %s", err)
+        self.board.close()
+
+    def __enter__(self) -> Robot:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- wiring --------------------------------------------------------------------------
+    def on_safety(self, fn: Callable[[SafetyEvent], None]) -> None:
+        """Call ``fn(event)`` on every stop and clear."""
+        self.supervisor.subscribe(fn)
+
+    def _on_telemetry(self, s: TelemetrySample) -> None:
+        pose = self.odometry.update(
+            board_time_us=s.board_time_us,
+            host_rx_ns=s.host_time_ns,
+            left_ticks=s.track_ticks[0],
+            right_ticks=s.track_ticks[1],
+            pitch=s.pitch,
+            roll=s.roll,
+        )
+        speed = pose.v if pose is not None else 0.5 * sum(s.track_velocity)
+        self.supervisor.update(
+            SafetyInput(
+                host_time_ns=s.host_time_ns,
+                speed=speed,
+                range_m=s.range,
+                pitch=s.pitch,
+                roll=s.roll,
+                board_estop=s.estop,
+                board_watchdog_stop=s.watchdog_stop,
+                board_range_stop=s.range_stop,
+            )
+        )
+
+    def _on_link(self, ev: LinkEvent) -> None:
+        if ev.kind == "lost":
+            self.supervisor.link_changed(False, ev.detail)
+        elif ev.kind == "connected":
+            self.supervisor.link_changed(True, ev.detail)
+        elif ev.kind == "reset":
+            self.odometry.notify_reset()
+            self.supervisor.board_fault(f"host board restarted: {ev.detail}", stopping=False)
+        elif ev.kind == "refused":
+            self.supervisor.link_changed(False, ev.detail)
+
+    def _on_fault(self, f: FaultReport) -> None:
+        name = getattr(f.code, "name", str(f.code)).lower()
+        self.supervisor.board_fault(f"board fault: {f}", stopping=name in _STOPPING_FAULTS)
+
+    def _on_stop(self, ev: SafetyEvent) -> None:
+        if ev.reason is not StopReason.OBSTACLE and ev.reason is not StopReason.BOARD_RANGE_STOP:
+            self.controller.stop()  # a new command is needed once the cause is gone
+        if self.control and self.link.connected:
+            try:
+                self.board.stop_motors()
+            except DriverError as err:
+                log.debug("stop not sent: %s", err)
+
+    def _control_loop(self) -> None:
+        period = 1.0 / self.control_rate
+        nxt = time.monotonic()
+        last = nxt
+        while self._running:
+            nxt += period
+            delay = nxt - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                nxt = time.monotonic()
+            now = time.monotonic()
+            dt, last = now - last, now
+            self.supervisor.check_timeouts()
+            cmd = self.controller.step(min(dt, 0.2))
+            self.last_command = cmd
+            if not self.link.connected:
+                continue
+            try:
+                self.board.set_tracks(cmd.left, cmd.right)
+            except DriverError as err:
+                log.debug("targets not sent: %s", err)
+
+    # -- commands ------------------------------------------------------------------------
+    def drive(self, v: float, omega: float) -> None:
+        """Request a body twist (m/s, rad/s); ramped at the accel limits, gated by the supervisor."""
+        self.controller.request(v, omega)
+
+    def stop(self) -> None:
+        """Zero the request (ramped down by the motor loops, not an e-stop)."""
+        self.controller.stop()
+
+    def estop(self) -> None:
+        """Latch the e-stop on the board and in the supervisor."""
+        self.controller.stop()
+        self.supervisor.estop("e-stop requested from the PC")
+        self.board.estop(m.EstopSource.PC)
+
+    def clear(self) -> list[StopReason]:
+        """Release the board's e-stop and the supervisor's latched stops whose cause is gone."""
+        if self.board.latest is not None and self.board.latest.estop:
+            self.board.clear_estop()
+            deadline = time.monotonic() + 1.0
+            while time.monotonic() < deadline and self.board.latest.estop:
+                time.sleep(0.01)
+        self.supervisor.clear_fault()
+        return self.supervisor.clear()
+
+    def set_flippers(self, angles: Sequence[float]) -> None:
+        """Flipper arm angles (rad, FL FR RL RR), clipped to the configured range."""
+        g = self.config.geometry
+        self.board.set_flipper_positions([min(g.flipper_max_angle, max(g.flipper_min_angle, a)) for a in angles])
+
+    def pose(self) -> Pose | None:
+        return self.odometry.latest()
+
+    def wait_for_telemetry(self, timeout: float = 2.0) -> Pose:
+        """Block until the odometry has a pose (first telemetry)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            p = self.odometry.latest()
+            if p is not None:
+                return p
+            time.sleep(0.01)
+        raise RobotError(f"{self.address}: no telemetry within {timeout:g} s after the handshake")
+
+    def status(self) -> RobotStatus:
+        return RobotStatus(
+            telemetry=self.board.latest,
+            link=self.link.stats(),
+            pose=self.odometry.latest(),
+            safety=self.supervisor.describe(),
+            safety_ok=self.supervisor.ok,
+            command=self.last_command,
+            hello=self.board.hello,
+            odometry_stats=dict(self.odometry.stats.__dict__),
+        )
+
+    def follow_route(
+        self,
+        waypoints,
+        *,
+        max_v: float | None = None,
+        max_omega: float | None = None,
+        lookahead: float = 0.5,
+        tolerance: float = 0.1,
+        timeout: float = 300.0,
+        stop_timeout: float = 2.0,
+        on_step: Callable[[Pose, RouteFollower], None] | None = None,
+    ) -> Pose:
+        """Drive along waypoints (x, y in the odometry frame) and stop at the last one.
+
+        Raises :class:`SafetyStopError` (with the supervisor's reasons) when the robot is
+        held stopped for ``stop_timeout`` s, :class:`RobotError` after ``timeout`` s.
+        """
+        lim = self.config.limits
+        follower = RouteFollower(
+            waypoints,
+            max_v=min(max_v or lim.max_linear_speed, lim.max_linear_speed),
+            max_omega=min(max_omega or lim.max_angular_speed, lim.max_angular_speed),
+            lookahead=lookahead,
+            tolerance=tolerance,
+        )
+        period = 1.0 / self.control_rate
+        start = time.monotonic()
+        blocked_since: float | None = None
+        try:
+            while True:
+                pose = self.wait_for_telemetry()
+                x, y, _ = pose.position
+                v, w, done = follower.command(x, y, pose.yaw)
+                if done:
+                    self.controller.stop()
+                    return pose
+                self.controller.request(v, w)
+                if on_step is not None:
+                    on_step(pose, follower)
+                now = time.monotonic()
+                if not self.supervisor.ok:
+                    blocked_since = blocked_since or now
+                    if now - blocked_since > stop_timeout:
+                        raise SafetyStopError(f"route stopped by the safety supervisor: {self.supervisor.describe()}")
+                else:
+                    blocked_since = None
+                if now - start > timeout:
+                    raise RobotError(
+                        f"route not finished within {timeout:g} s ({follower.progress:.1f} of {follower.length:.1f} m)"
+                    )
+                time.sleep(period)
+        finally:
+            self.controller.stop()
+
+    def drive_to(self, x: float, y: float, **kw: Any) -> Pose:
+        """Drive to one point (odometry frame); see :meth:`follow_route` for the options."""
+        p = self.wait_for_telemetry()
+        return self.follow_route([(p.position[0], p.position[1]), (x, y)], **kw)
+
+
+_MOTORS = (
+    "left_track",
+    "right_track",
+    "front_left_flipper",
+    "front_right_flipper",
+    "rear_left_flipper",
+    "rear_right_flipper",
+)
+
+
+def add_robot_options(p) -> None:
+    """The options every robot command shares: ``--robot ADDR``, ``--config FILE``."""
+    p.add_argument(
+        "--robot",
+        metavar="ADDR",
+        help="host board serial port or pyserial URL (default: devices.host_serial of the config)",
+    )
+    p.add_argument("--config", metavar="FILE", help="robot configuration YAML (default: the shipped one)")
+    p.add_argument("--baudrate", type=int, help="override devices.baudrate")
+    p.add_argument("--timeout", type=float, default=1.0, metavar="S", help="handshake timeout (default 1 s)")
+
+
+def config_from_args(args):
+    """Load the config named by ``--config`` with the ``--robot`` / ``--baudrate`` overrides."""
+    from .config import load_config
+
+    cfg = load_config(args.config)
+    changes: dict[str, Any] = {}
+    if getattr(args, "robot", None):
+        changes["host_serial"] = args.robot
+    if getattr(args, "baudrate", None):
+        changes["baudrate"] = args.baudrate
+    return cfg.with_devices(**changes) if changes else cfg
