@@ -59,8 +59,7 @@ def real_renderer():
         return None
     try:
         w = world.TunnelWorld(world.WorldConfig())
-        build = getattr(kinect_sim, "default_kinect_sim", None)
-        sim = build(w) if build else kinect_sim.KinectSim(w, T_base_kinect=np.eye(4))
+        sim = kinect_sim.KinectSim(w)  # default mount, intrinsics and noise
         T = w.centerline(3.0)
     except Exception as err:  # the renderer's constructor is another engineer's; report, don't crash
         print(f"(KinectSim not usable here: {type(err).__name__}: {err})")

@@ -181,26 +181,32 @@ def test_sim_camera_link_lost_when_the_server_process_dies(tmp_path):
         proc.wait(timeout=10)
 
 
+@pytest.mark.slow
 def test_sim_camera_with_the_real_renderer():
+    """hil_mocks.kinect_sim's frames through the transport keep the real backend's shapes and units."""
     kinect_sim = pytest.importorskip("tunnelbot.hil_mocks.kinect_sim")
     world_mod = pytest.importorskip("tunnelbot.hil_mocks.world")
-    build = getattr(kinect_sim, "default_kinect_sim", None)
-    if build is None:
-        pytest.skip("hil_mocks.kinect_sim has no default_kinect_sim(world) helper to build it with")
     world = world_mod.TunnelWorld(world_mod.WorldConfig())
-    sim = build(world)
-    T = world.centerline(2.0)
+    sim = kinect_sim.KinectSim(world, seed=3)
+    T = world.centerline(3.0)
     with (
         KinectServer(sim, lambda: (T, 0.5), pacing="sim") as srv,
         open_camera(srv.address) as cam,
     ):
-        while srv.clients == 0:
+        deadline = time.monotonic() + 10
+        while srv.clients == 0 and time.monotonic() < deadline:
             time.sleep(0.01)
         srv.request()
-        f = cam.read(timeout=30)
+        f = cam.read(timeout=60)
+        cal = cam.calibration
     _check_kinect_frame(f)
     valid = f.depth[f.depth > 0]
-    assert valid.size > 0.3 * f.depth.size and 400 < np.median(valid) < 8000  # mm
+    assert valid.size > 0.3 * f.depth.size
+    assert 450 <= valid.min() and valid.max() <= 4650  # mm: the 0.5-4.5 m range, plus noise
+    assert f.device_time == pytest.approx(0.5, abs=1.25e-4)
+    np.testing.assert_array_equal(f.T_world_base, T)
+    assert cal.depth.fx == sim.depth_intrinsics.fx and cal.color.width == 1920
+    np.testing.assert_allclose(cal.T_depth_color, sim.T_depth_color)
 
 
 def test_sim_address_without_server():
