@@ -267,9 +267,11 @@ class Section:
     centre: tuple[float, float, float] = (0.0, 0.0, 0.0)  # world point on the axis at the floor
     lateral: np.ndarray = field(repr=False)  # bin centres (m)
     roof: np.ndarray = field(repr=False)  # highest point per bin above the local floor line (m)
+    floor_line: tuple[float, float] = (0.0, 0.0)  # local floor: height above the floor plane = a + b·lateral
+    boundary: np.ndarray | None = field(default=None, repr=False)  # (K, 2) lateral, height: the area's polygon
 
     def to_dict(self) -> dict:
-        d = {k: v for k, v in asdict(self).items() if k not in ("lateral", "roof")}
+        d = {k: v for k, v in asdict(self).items() if k not in ("lateral", "roof", "boundary")}
         d["profile"] = {"lateral_m": np.round(self.lateral, 4).tolist(), "roof_m": np.round(self.roof, 4).tolist()}
         return d
 
@@ -303,6 +305,7 @@ def _section(s0: float, s: np.ndarray, lat: np.ndarray, h: np.ndarray, bin_width
     up = hf > 0.1
     if up.sum() < 20:
         return None
+    lat_all, hf_all = lat, hf
     lat, hf = lat[up], hf[up]
     lo, hi = float(lat.min()), float(lat.max())
     nb = max(2, int(np.ceil((hi - lo) / bin_width)))
@@ -323,7 +326,7 @@ def _section(s0: float, s: np.ndarray, lat: np.ndarray, h: np.ndarray, bin_width
         wl, wr = lo, hi
     mid = 0.5 * (wl + wr)
     height = float(np.interp(mid, centres, roof))
-    area = _polar_area(lat, hf, mid, 0.5 * H)
+    area, boundary = _polar_area(lat_all, hf_all, mid, 0.5 * H)
     return Section(
         s=float(s0),
         width_m=wr - wl,
@@ -333,6 +336,8 @@ def _section(s0: float, s: np.ndarray, lat: np.ndarray, h: np.ndarray, bin_width
         n_points=len(lat),
         lateral=centres,
         roof=roof,
+        floor_line=(float(coef[0]), float(coef[1])),
+        boundary=boundary,
     )
 
 
@@ -351,7 +356,9 @@ def _near_max_median(idx: np.ndarray, r: np.ndarray, nb: int, band: float) -> np
     return out
 
 
-def _polar_area(lat: np.ndarray, hf: np.ndarray, lc: float, hc: float, nbins: int = 360) -> float:
+def _polar_area(
+    lat: np.ndarray, hf: np.ndarray, lc: float, hc: float, nbins: int = 360
+) -> tuple[float, np.ndarray | None]:
     """Area above the floor line (hf = 0) inside the section boundary, seen from (lc, hc).
 
     The boundary radius per angular bin is the median of the outermost points (within 5 cm of
@@ -363,7 +370,11 @@ def _polar_area(lat: np.ndarray, hf: np.ndarray, lc: float, hc: float, nbins: in
     th = np.arctan2(dh, dl)
     r = np.hypot(dl, dh)
     idx = np.clip(((th + np.pi) / (2 * np.pi) * nbins).astype(np.int64), 0, nbins - 1)
-    above = hf > 0.03
+    # floor points count only between the walls (meshes and fused maps run the floor under them);
+    # with them, props in front of the lower corners do not cut the corners off
+    low = (hf > 0.05) & (hf < 0.3)
+    wl, wr = (lat[low].min(), lat[low].max()) if low.sum() >= 2 else (-np.inf, np.inf)
+    above = (hf > 0.03) | ((hf > -0.03) & (lat > wl) & (lat < wr))
     rb = _near_max_median(idx[above], r[above], nbins, 0.05)
     tc = -np.pi + (np.arange(nbins) + 0.5) * 2 * np.pi / nbins
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -371,12 +382,13 @@ def _polar_area(lat: np.ndarray, hf: np.ndarray, lc: float, hc: float, nbins: in
     r_all = np.where(np.isfinite(rb), np.minimum(rb, r_floor), np.nan)
     ok = np.isfinite(r_all)
     if ok.sum() < 8:
-        return float("nan")
+        return float("nan"), None
     r_all = np.interp(tc, tc[ok], r_all[ok], period=2 * np.pi)
     # an isolated short bin is a support beam seen where the roof behind it has no points: drop it
     r_all = ndimage.median_filter(r_all, size=7, mode="wrap")
     r_all = np.minimum(r_all, r_floor)
-    return float(0.5 * np.sum(r_all * np.roll(r_all, -1)) * np.sin(2 * np.pi / nbins))
+    area = float(0.5 * np.sum(r_all * np.roll(r_all, -1)) * np.sin(2 * np.pi / nbins))
+    return area, np.column_stack([lc + r_all * np.cos(tc), hc + r_all * np.sin(tc)])
 
 
 def cross_sections(
