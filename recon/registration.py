@@ -43,9 +43,7 @@ class RegistrationConfig:
     final_correspondence: float = field(
         default=0.03, metadata={"unit": "m", "gt": 0.0, "doc": "match distance it shrinks to"}
     )
-    kernel: float = field(
-        default=0.01, metadata={"unit": "m", "gt": 0.0, "doc": "Geman-McClure scale at the final match distance"}
-    )
+    kernel: float = field(default=0.01, metadata={"unit": "m", "gt": 0.0, "doc": "Geman-McClure scale"})
     max_iterations: int = field(default=10, metadata={"ge": 1, "le": 200})
     convergence: float = field(default=3e-4, metadata={"gt": 0.0, "doc": "stop when |xi| (m, rad) is below"})
     icp_sigma: float = field(default=0.01, metadata={"unit": "m", "gt": 0.0, "doc": "point-to-plane residual std"})
@@ -140,12 +138,12 @@ def register(
         )  # fmt: skip
     P = np.asarray(source, dtype=np.float64)
     scale = config.information_scale / config.icp_sigma**2
+    k2 = config.kernel**2
     H_icp = np.zeros((6, 6))
     wsum, n_corr, rmse, it = 0.0, 0, float("nan"), 0
     for it in range(1, config.max_iterations + 1):
         frac = min(1.0, (it - 1) / 3)  # shrink the match distance over the first iterations
         dmax = config.max_correspondence * (1 - frac) + config.final_correspondence * frac
-        k2 = max(config.kernel, dmax / 3) ** 2  # a wide kernel while far off, so the prior cannot drown ICP
         R, t = T[:3, :3], T[:3, 3]
         Q = P @ R.T + t
         dist, idx = local_map.tree.query(Q, k=1, distance_upper_bound=dmax, workers=2)
