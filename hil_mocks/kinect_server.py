@@ -261,6 +261,8 @@ class KinectServer:
         Cheap enough to call on every physics step. Returns True when a frame was requested.
         The pose is taken from ``pose_source`` now, so it is the pose at this instant.
         """
+        if sim_time is not None and self._next_due is not None and sim_time + 1e-9 < self._next_due:
+            return False  # not due: don't even ask for the pose
         pose, t = self.pose_source()
         if sim_time is None:
             sim_time = t

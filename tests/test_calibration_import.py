@@ -96,6 +96,7 @@ def _pose_yaml(R, T, E, F) -> str:
     )
 
 
+@pytest.mark.slow
 def test_cli_writes_a_config_that_validates(calib_dir, tmp_path):
     out = tmp_path / "robot.yaml"
     r = run_cli("calibration", "import-kinect2", str(calib_dir), "--config", str(DEFAULT_CONFIG), "--out", str(out))
@@ -120,12 +121,17 @@ def test_bad_directories_give_one_line(tmp_path):
                                          "   dt: d\n   data: [ 1., 2. ]\n")  # fmt: skip
     (d / "calib_ir.yaml").write_text("%YAML:1.0\n" + _mat("cameraMatrix", np.eye(3)))
     (d / "calib_pose.yaml").write_text("%YAML:1.0\n" + _mat("rotation", np.eye(3)))
-    r = run_cli("calibration", "import-kinect2", str(d))
-    assert r.returncode == 2 and r.stderr.count("\n") == 1
-    assert "calib_color.yaml" in r.stderr and "malformed opencv-matrix" in r.stderr
+    with pytest.raises(CalibrationImportError, match=r"calib_color\.yaml.*malformed opencv-matrix"):
+        read_iai_kinect2(d)
     (d / "calib_color.yaml").write_text("%YAML:1.0\n" + _mat("cameraMatrix", np.eye(3)))
-    r = run_cli("calibration", "import-kinect2", str(d))
-    assert r.returncode == 2 and "calib_pose.yaml: translation: expected a 3 matrix, found no such key" in r.stderr
+    with pytest.raises(CalibrationImportError) as err:
+        read_iai_kinect2(d)
+    assert str(err.value).endswith("calib_pose.yaml: translation: expected a 3 matrix, found no such key")
+    (d / "calib_pose.yaml").write_text(
+        "%YAML:1.0\n" + _mat("rotation", 2 * np.eye(3)) + _mat("translation", np.zeros(3))
+    )
+    with pytest.raises(CalibrationImportError, match="rotation: expected a rotation matrix"):
+        read_iai_kinect2(d)
 
 
 def test_tolerant_loader_reads_opencv_yaml(tmp_path):

@@ -301,3 +301,22 @@ def test_replay_of_a_recording(tmp_path):
 def test_replay_missing_path():
     with pytest.raises(DeviceNotFoundError, match="no such file"):
         open_camera(f"replay://{os.devnull}-missing").open()
+
+
+def test_stream_format_rejects_foreign_or_inconsistent_data():
+    from tunnelbot.firmware_protocol import camera_stream as cs
+    from tunnelbot.firmware_protocol.errors import ProtocolError
+
+    parts = cs.encode_frame(
+        sequence=7, device_timestamp=800, server_time_ns=1, sim_time=0.1, depth=np.zeros((4, 6), np.float32)
+    )
+    header = cs.decode_header(parts[0])
+    assert (header.sequence, header.depth_shape, header.payload_len) == (7, (4, 6), 96)
+    frame = cs.decode_frame(header, b"".join(bytes(p) for p in parts[1:]))
+    assert frame.depth.shape == (4, 6) and frame.ir is None and frame.T_world_base is None
+    with pytest.raises(ProtocolError, match="magic"):
+        cs.decode_header(b"HTTP" + bytes(parts[0])[4:])
+    bad = bytearray(parts[0])
+    bad[-8:] = (95).to_bytes(8, "little")
+    with pytest.raises(ProtocolError, match="payload is 95 bytes"):
+        cs.decode_header(bytes(bad))
