@@ -306,6 +306,35 @@ class Registration:
             ray = np.stack(((u - self.depth.cx) / self.depth.fx, (v - self.depth.cy) / self.depth.fy, np.ones_like(u)))
             self._rot_ray = (self.T_color_depth[:3, :3] @ ray.reshape(3, -1)).copy()
 
+    @classmethod
+    def from_calibration(cls, cal: Any) -> Registration:
+        """From any calibration object: a camera's (``depth``, ``color``, ``T_depth_color``,
+        ``factory_color``, ``mirrored_factory``) or the robot config's ``kinect_calibration``
+        (``depth``, ``color``, ``R_depth_color``, ``t_depth_color``, ``depth_shift``).
+
+        The device's factory parameters win when present (that is what libfreenect2 would use).
+        """
+
+        def get(name: str) -> Any:
+            return cal.get(name) if isinstance(cal, dict) else getattr(cal, name, None)
+
+        factory = get("factory_color")
+        shift = float(get("depth_shift") or 0.0)
+        if factory is not None:
+            mirrored = get("mirrored_factory")
+            return cls(get("depth"), factory=factory, factory_mirrored=True if mirrored is None else bool(mirrored),
+                       depth_shift=shift)  # fmt: skip
+        T = get("T_depth_color")
+        if callable(T):
+            T = T()
+        if T is None and get("R_depth_color") is not None:
+            T = np.eye(4)
+            T[:3, :3] = np.asarray(get("R_depth_color"), dtype=np.float64).reshape(3, 3)
+            T[:3, 3] = np.asarray(get("t_depth_color"), dtype=np.float64)
+        if get("color") is None or T is None:
+            raise InputDataError("Registration: the calibration has no color camera or color-depth extrinsics")
+        return cls(get("depth"), get("color"), T_depth_color=T, depth_shift=shift)
+
     # -- steps ------------------------------------------------------------------------
     def _oriented(self, img: np.ndarray | None) -> np.ndarray | None:
         return None if img is None else (img[:, ::-1] if self.flip else img)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import fields
+
 import cv2
 import numpy as np
 import pytest
@@ -215,3 +217,24 @@ def test_depth_shift_is_added_to_valid_pixels_only(scene):
     ref = Registration(IR, COLOR, T_depth_color=T_DEPTH_COLOR).undistort(depth)
     np.testing.assert_allclose(und[ref > 0], ref[ref > 0] - 13.4, atol=1e-3)
     assert np.all(und[ref == 0] == 0)
+
+
+def test_registration_from_the_robot_config_and_a_camera_calibration(scene):
+    from tunnelbot.drivers.camera import CameraCalibration, CameraModel
+    from tunnelbot.robot.config import load_config
+
+    depth, color = scene
+    k = load_config().kinect_calibration  # plain numbers of the shipped config
+    reg = Registration.from_calibration(k)
+    assert reg.depth.fx == k.depth.fx and reg.color.cx == k.color.cx
+    np.testing.assert_allclose(np.linalg.inv(reg.T_color_depth), k.T_depth_color())
+    cam = CameraCalibration(
+        depth=CameraModel(**{f.name: getattr(IR, f.name) for f in fields(IR)}),
+        color=CameraModel(**{f.name: getattr(COLOR, f.name) for f in fields(COLOR)}),
+        T_depth_color=T_DEPTH_COLOR,
+    )
+    direct = Registration(IR, COLOR, T_depth_color=T_DEPTH_COLOR).apply(depth, color)
+    via = Registration.from_calibration(cam).apply(depth, color)
+    np.testing.assert_array_equal(via.color_index, direct.color_index)
+    with pytest.raises(InputDataError, match="no color camera"):
+        Registration.from_calibration({"depth": IR})
