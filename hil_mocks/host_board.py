@@ -17,8 +17,8 @@ Behaviour (what a driver and its tests can rely on):
 * **Range stop.** When the range sensor reads below ``range_stop_distance`` while the tracks
   are commanded forward (mean target > 0), the track targets drop to zero, ``status.range_stop``
   is set and a FAULT ``range_stop`` (detail: range in mm) goes out. Reversing or turning on the
-  spot stays allowed; the flag clears when the obstacle is farther than the limit again (or a
-  non-forward command is accepted); driving on needs a fresh MOTOR_TARGETS.
+  spot stays allowed; the flag clears when the obstacle is 10 % (at least 5 cm) farther than the
+  limit again (or a non-forward command is accepted); driving on needs a fresh MOTOR_TARGETS.
 * **Parameters.** SET_PARAM / GET_PARAM answer PARAM_VALUE then ACK, or NACK ``bad_value``
   for a value outside the parameter's range; loop gains, report rate and speed limits are
   forwarded to the slaves with SLAVE_PARAM_SET.
@@ -140,12 +140,14 @@ class HostBoard:
         *,
         read_tilt: Callable[[float], tuple[float, float] | None],
         read_range: Callable[[float], float | None],
+        clock: Callable[[float], float] | None = None,
     ) -> None:
         self.settings = settings
         self.port = port
         self.bus = bus
         self.read_tilt = read_tilt
         self.read_range = read_range
+        self.clock = clock  # time.monotonic() of a received chunk -> simulation time
         self.decoder = codec.FrameDecoder()
         self.stats = {"rx_frames": 0, "tx_frames": 0, "can_tx": 0, "can_rx": 0, "can_errors": 0, "resets": 0}
         self.alive = False
@@ -174,7 +176,7 @@ class HostBoard:
         self.range: float | None = None
         self.slaves = {sid: _SlaveLink(sid) for sid in st.slave_ids}
         self.slave_counters = {sid: 0 for sid in st.slave_ids}
-        self.param_counter = 0
+        self.param_counters = {sid: 0 for sid in st.slave_ids}
         self.can_rx = codec.CounterTracker()
         self.next_telemetry = t + st.boot_time
         self.next_heartbeat = t + st.boot_time
@@ -290,11 +292,12 @@ class HostBoard:
         if self.hello_due is not None:  # still booting: the UART is not listening yet
             self._drain_can(t, discard=True)
             return
-        for _, data in chunks:
+        for stamp, data in chunks:
+            t_rx = t if self.clock is None else min(t, max(self.boot_t, self.clock(stamp)))
             for d in self.decoder.feed(data):
                 self.stats["rx_frames"] += 1
                 try:
-                    self._on_serial(t, d.msg, d.seq)
+                    self._on_serial(t, d.msg, d.seq, t_rx)
                 except ProtocolError as err:  # a reply we could not encode: a firmware bug, say so
                     log.error("host twin: %s", err)
         self._drain_can(t)
@@ -399,9 +402,10 @@ class HostBoard:
     def _nack(self, msg: object, seq: int, code: m.NackCode) -> None:
         self.send(m.Nack(acked_id=type(msg).MSG_ID, acked_seq=seq, code=code))
 
-    def _on_serial(self, t: float, msg: object, seq: int) -> None:
+    def _on_serial(self, t: float, msg: object, seq: int, t_rx: float | None = None) -> None:
         if isinstance(msg, m.Heartbeat):
-            self.last_hb = t
+            # the watchdog counts from when the bytes arrived, not from the tick that read them
+            self.last_hb = t if t_rx is None else t_rx
             self.pc_time = msg.sender_time
         elif isinstance(msg, m.Hello):
             if msg.spec_hash != m.SPEC_HASH or msg.protocol_version != m.PROTOCOL_VERSION:
@@ -508,8 +512,9 @@ class HostBoard:
             return
         sids = sorted({st.motor_slave[i] for i in range(6) if st.motor_kind[i] in kinds})
         for sid in sids:
-            self.param_counter = (self.param_counter + 1) & 0xFF
-            self._can_send(m.SlaveParamSet(param=pid, value=value, get_only=0, counter=self.param_counter), sid)
+            counter = self.param_counters[sid]
+            self.param_counters[sid] = (counter + 1) & 0xFF
+            self._can_send(m.SlaveParamSet(param=pid, value=value, get_only=0, counter=counter), sid)
 
     def _can_send(self, msg: object, sid: int) -> None:
         if self.bus is None:
@@ -572,7 +577,7 @@ class HostBoard:
                 self.range_stop = True
                 self.fault(t, F.RANGE_STOP, 0, round(self.range * 1000))
                 self.log_line(m.LogLevel.WARNING, f"range stop: obstacle at {self.range:.2f} m ahead")
-        elif self.range_stop and self.range >= limit:
+        elif self.range_stop and self.range >= limit + max(0.05, 0.1 * limit):  # hysteresis over the noise
             self.range_stop = False
 
     def _command_slaves(self, t: float) -> None:

@@ -243,6 +243,7 @@ class Simulation:
         self.overruns = 0
         self._replug_at: float | None = None
         self._slave_bus: Any = None
+        self._clock_ref: tuple[float, float, float] | None = None
         self._gt_period = 1.0 / cfg.ground_truth_rate
         self._gt_next = 0.0
         self._build_drivetrain()
@@ -338,7 +339,16 @@ class Simulation:
 
     # -- lifecycle ---------------------------------------------------------------------
     def start(self) -> Simulation:
-        """Open the pty and the CAN bus, start the boards and the simulation thread."""
+        """:meth:`open` and :meth:`run`: the twins are up and the clock runs."""
+        self.open()
+        return self.run()
+
+    def open(self) -> Simulation:
+        """Create the pty and the CAN sockets and build the boards, without starting the clock.
+
+        A test can open the tty in between and see the boot HELLO; :meth:`tick` can also be
+        called by hand to step the simulation deterministically.
+        """
         if self._started:
             return self
         cfg = self.config
@@ -361,7 +371,14 @@ class Simulation:
                 flipper_max_angle=cfg.flipper_max_angle,
                 firmware_version=cfg.firmware_version,
             )
-            self.host = HostBoard(settings, self.port, host_bus, read_tilt=self._read_tilt, read_range=self._read_range)
+            self.host = HostBoard(
+                settings,
+                self.port,
+                host_bus,
+                read_tilt=self._read_tilt,
+                read_range=self._read_range,
+                clock=self.wall_to_sim,
+            )
             self._open_ground_truth()
             if self.kinect_enabled:
                 self._start_kinect()
@@ -369,8 +386,17 @@ class Simulation:
             self._close_resources()
             raise
         self._started = True
-        self._stop.clear()
+        self.vehicle.range_true()  # the first ray cast builds the scene's BVH (~0.3 s): not inside a tick
         self._snapshot()
+        return self
+
+    def run(self) -> Simulation:
+        """Start the simulation thread (real time, or faster)."""
+        if not self._started:
+            self.open()
+        if self._thread is not None:
+            return self
+        self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="sim-loop", daemon=True)
         self._thread.start()
         log.info("simulation: serial %s, CAN %s", self.serial_port, self.can_channel)
@@ -526,12 +552,28 @@ class Simulation:
         return self.vehicle.T_world_base, self.time
 
     # -- the loop ----------------------------------------------------------------------
+    def wall_to_sim(self, mono: float) -> float:
+        """Simulation time of a ``time.monotonic()`` instant (paced runs; else the current time).
+
+        The pty stamps each chunk it receives, so the host knows when a heartbeat really
+        arrived, not just the tick that handled it.
+        """
+        ref = self._clock_ref
+        if ref is None:
+            return self.time
+        wall0, sim0, speed = ref
+        # a chunk stamped before this tick's slot arrived during the previous tick (late if the machine stalled)
+        earliest = max(0.0, sim0 - self.tick_steps * self.dt)
+        return min(self.time, max(earliest, sim0 + (mono - wall0) * speed))
+
     def _run(self) -> None:
         period = self.tick_steps * self.dt
         wall_per_tick = None if self.speed is None else period / self.speed
         next_wall = time.monotonic()
         try:
             while not self._stop.is_set():
+                if wall_per_tick is not None:
+                    self._clock_ref = (next_wall, self.time, self.speed)
                 self.tick()
                 if wall_per_tick is None:
                     time.sleep(0)  # let the pty thread and the PC in
@@ -543,9 +585,11 @@ class Simulation:
                 elif delay < -0.1:  # fell behind by 100 ms (machine busy): do not try to catch up in a burst
                     self.overruns += 1
                     next_wall = time.monotonic()
-        except BaseException as err:
+        except BaseException as err:  # record it for the owner, then stop
             self._error = err
             log.exception("simulation thread stopped")
+        finally:
+            self._clock_ref = None
 
     def tick(self) -> None:
         """One I/O tick and ``steps_per_tick`` physics steps (the loop thread calls this)."""

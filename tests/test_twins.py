@@ -1,0 +1,338 @@
+"""The board twins driven through firmware_protocol + pyserial on the real pty + python-can (no drivers)."""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+
+import can
+import pytest
+from tunnelbot.firmware_protocol import codec
+from tunnelbot.firmware_protocol import messages as m
+from tunnelbot.hil_mocks import can_bus
+from tunnelbot.hil_mocks.faults import Fault
+from tunnelbot.hil_mocks.pytest_plugin import ProtocolClient, make_sim, pc, sim, sim_world  # noqa: F401
+
+pytestmark = pytest.mark.hil
+
+S = m.Status
+P = m.ParamId
+
+
+def test_boot_hello_carries_the_spec_hash(make_sim):
+    s = make_sim(start=False)  # ports exist, clock not running: we can listen before the boot HELLO
+    with ProtocolClient(s.serial_port) as client:
+        s.run()
+        _, hello = client.wait_for(m.Hello, timeout=3.0, since=0)
+        codec.check_hello(hello)  # raises on a spec or version mismatch
+        assert hello.spec_hash == m.SPEC_HASH
+        assert hello.board_kind == m.BoardKind.SIMULATOR and hello.board_id == 0
+        assert hello.uptime < 0.5
+        # and a PC HELLO is answered
+        answer = client.hello()
+        assert answer.spec_hash == m.SPEC_HASH and answer.uptime >= hello.uptime
+
+
+def test_pc_with_another_spec_hash_is_answered_but_ignored(sim):
+    sim.wait_until(0.2, timeout=5)  # booted
+    with ProtocolClient(sim.serial_port) as client:
+        mark = client.mark()
+        other = (m.SPEC_HASH ^ 0x1234) & 0xFFFFFFFF
+        client.send(m.Hello(spec_hash=other, board_kind=m.BoardKind.SIMULATOR, board_id=0, firmware_version="x",
+                            uptime=0.0))  # fmt: skip
+        _, hello = client.wait_for(m.Hello, since=mark)
+        with pytest.raises(codec.SpecMismatchError, match="spec mismatch"):
+            codec.check_hello(hello, local_hash=other)
+        _, line = client.wait_for(lambda x: isinstance(x, m.Log) and x.level == m.LogLevel.ERROR, since=mark)
+        assert f"spec mismatch: PC {other:08x}" in line.text
+        # a frame CRC-seeded with the other hash never reaches the firmware
+        before = sim.host.decoder.stats.crc_errors
+        client._ser.write(codec.encode_frame(m.GetParam(param=P.TELEMETRY_RATE), 7, spec_hash=other))
+        time.sleep(0.1)
+        assert sim.host.decoder.stats.crc_errors == before + 1
+
+
+def test_motors_need_a_live_heartbeat(sim):
+    with ProtocolClient(sim.serial_port) as client:
+        client.hello()
+        reply = client.drive(0.3, 0.3)
+        assert isinstance(reply, m.Nack) and reply.code == m.NackCode.NOT_READY
+        client.heartbeats(True)
+        time.sleep(0.05)
+        assert isinstance(client.drive(0.3, 0.3), m.Ack)
+
+
+def test_watchdog_stops_within_the_timeout_and_needs_fresh_targets(pc, sim):
+    timeout = sim.config.watchdog_timeout
+    assert isinstance(pc.drive(0.4, 0.4), m.Ack)
+    time.sleep(0.4)
+    tel = pc.telemetry()
+    assert tel.status & S.MOTORS_ENABLED and not tel.status & S.WATCHDOG_STOP
+    assert sim.truth()["v"] > 0.2
+    mark = pc.mark()
+    last = pc.heartbeats(False)
+    t_stop, tel = pc.wait_for(lambda x: isinstance(x, m.Telemetry) and x.status & S.WATCHDOG_STOP, since=mark)
+    assert not tel.status & S.MOTORS_ENABLED
+    elapsed = t_stop - last
+    # the firmware tick is 1 ms and the pty adds ~1 ms; allow for a busy machine's scheduling
+    assert timeout * 0.8 <= elapsed <= timeout + 0.04, f"watchdog stop {elapsed * 1000:.1f} ms after the last heartbeat"
+    _, fault = pc.wait_for(m.Fault, since=mark)
+    assert fault.code == m.FaultCode.WATCHDOG_STOP
+    # heartbeats back: still stopped until a fresh MOTOR_TARGETS
+    pc.heartbeats(True)
+    time.sleep(0.6)
+    tel = pc.telemetry()
+    assert tel.status & S.WATCHDOG_STOP and not tel.status & S.MOTORS_ENABLED
+    assert abs(sim.truth()["v"]) < 0.02
+    assert isinstance(pc.drive(0.4, 0.4), m.Ack)
+    tel = pc.telemetry()
+    assert tel.status & S.MOTORS_ENABLED and not tel.status & S.WATCHDOG_STOP
+
+
+def test_watchdog_timeout_is_a_parameter(pc):
+    mark = pc.mark()
+    assert isinstance(pc.command(m.SetParam(param=P.WATCHDOG_TIMEOUT, value=0.3)), m.Ack)
+    _, value = pc.wait_for(m.ParamValue, since=mark)
+    assert value.param == P.WATCHDOG_TIMEOUT and value.value == pytest.approx(0.3)
+    assert isinstance(pc.drive(0.2, 0.2), m.Ack)
+    time.sleep(0.1)
+    mark = pc.mark()
+    last = pc.heartbeats(False)
+    t_stop, _ = pc.wait_for(lambda x: isinstance(x, m.Telemetry) and x.status & S.WATCHDOG_STOP, since=mark)
+    assert 0.25 <= t_stop - last <= 0.34
+
+
+def test_estop_latch_is_cleared_only_by_clear_estop(pc, sim):
+    assert isinstance(pc.drive(0.3, 0.3), m.Ack)
+    assert isinstance(pc.command(m.Estop(source=m.EstopSource.OPERATOR_BUTTON)), m.Ack)
+    tel = pc.telemetry()
+    assert tel.status & S.ESTOP and not tel.status & S.MOTORS_ENABLED
+    reply = pc.drive(0.3, 0.3)
+    assert isinstance(reply, m.Nack) and reply.code == m.NackCode.ESTOPPED
+    time.sleep(0.8)  # heartbeats keep flowing; the latch holds
+    assert pc.telemetry().status & S.ESTOP
+    assert abs(sim.truth()["v"]) < 0.02
+    assert isinstance(pc.command(m.ClearEstop()), m.Ack)
+    tel = pc.telemetry()
+    assert not tel.status & S.ESTOP and not tel.status & S.MOTORS_ENABLED  # zero until fresh targets
+    assert isinstance(pc.drive(0.3, 0.3), m.Ack)
+    assert pc.telemetry().status & S.MOTORS_ENABLED
+
+
+@pytest.mark.slow
+def test_range_stop_before_an_obstacle_and_reverse_allowed(make_sim):
+    from tunnelbot.hil_mocks.world import Obstacle, TunnelWorld, default_world_config
+
+    world = TunnelWorld(
+        default_world_config(length=8.0, support_kind="none", obstacles=(Obstacle(s=3.2, height=0.6, width=1.0),))
+    )
+    s = make_sim(world=world, range_stop_distance=0.8)
+    with ProtocolClient(s.serial_port) as client:
+        client.hello()
+        client.heartbeats(True)
+        tel = client.telemetry()
+        assert tel.status & S.RANGE_VALID and tel.range > 1.0
+        mark = client.mark()
+        assert isinstance(client.drive(0.5, 0.5), m.Ack)
+        _, fault = client.wait_for(m.Fault, since=mark, timeout=8.0)
+        assert fault.code == m.FaultCode.RANGE_STOP and fault.detail < 800
+        time.sleep(0.8)
+        tel = client.telemetry()
+        assert tel.status & S.RANGE_STOP
+        truth = s.truth()
+        assert abs(truth["v"]) < 0.02 and not truth["blocked"]
+        assert 0.5 < tel.range < 0.8
+        # forward again is held, reverse drives away
+        client.drive(0.3, 0.3)
+        time.sleep(0.3)
+        assert abs(s.truth()["v"]) < 0.02
+        assert isinstance(client.drive(-0.3, -0.3), m.Ack)
+        time.sleep(0.6)
+        assert s.truth()["v"] < -0.2
+        assert not client.telemetry().status & S.RANGE_STOP
+
+
+def test_reset_sends_hello_again_and_loses_state(pc, sim):
+    assert isinstance(pc.command(m.SetParam(param=P.TELEMETRY_RATE, value=50.0)), m.Ack)
+    mark = pc.mark()
+    sim.inject(Fault(kind="board_reset", duration=0.2))
+    _, hello = pc.wait_for(m.Hello, since=mark, timeout=3.0)
+    assert hello.uptime < 0.2 and hello.spec_hash == m.SPEC_HASH
+    _, fault = pc.wait_for(m.Fault, since=mark)
+    assert fault.code == m.FaultCode.BOARD_RESET
+    mark = pc.mark()
+    assert isinstance(pc.command(m.GetParam(param=P.TELEMETRY_RATE)), m.Ack)
+    _, value = pc.wait_for(m.ParamValue, since=mark)
+    assert value.value == pytest.approx(sim.config.telemetry_rate)  # the parameter reverted
+
+
+def test_telemetry_rate_default_and_set(pc):
+    def periods(n: int) -> list[float]:
+        mark = pc.mark()
+        deadline = time.monotonic() + 5
+        while len(pc.messages(m.Telemetry, since=mark)) < n and time.monotonic() < deadline:
+            time.sleep(0.02)
+        stamps = [msg.board_time for _, msg in pc.messages(m.Telemetry, since=mark)]
+        return [(b - a) * 1e-6 for a, b in zip(stamps, stamps[1:], strict=False)]
+
+    assert statistics.median(periods(40)) == pytest.approx(0.01, abs=1e-4)
+    mark = pc.mark()
+    t0 = time.monotonic()
+    time.sleep(1.0)
+    n = len(pc.messages(m.Telemetry, since=mark))
+    assert 70 <= n / (time.monotonic() - t0) <= 130
+    assert isinstance(pc.command(m.SetParam(param=P.TELEMETRY_RATE, value=25.0)), m.Ack)
+    time.sleep(0.1)
+    assert statistics.median(periods(15)) == pytest.approx(0.04, abs=1e-3)
+
+
+def test_param_get_set_and_nack(pc):
+    mark = pc.mark()
+    assert isinstance(pc.command(m.GetParam(param=P.WATCHDOG_TIMEOUT)), m.Ack)
+    _, value = pc.wait_for(m.ParamValue, since=mark)
+    assert value.value == pytest.approx(0.1)
+    reply = pc.command(m.SetParam(param=P.TELEMETRY_RATE, value=-5.0))
+    assert isinstance(reply, m.Nack) and reply.code == m.NackCode.BAD_VALUE
+    reply = pc.command(m.SetParam(param=P.MAX_TRACK_SPEED, value=50.0))  # m/s: beyond the spec range of targets
+    assert isinstance(reply, m.Nack) and reply.code == m.NackCode.BAD_VALUE
+
+
+def _listener(channel: str) -> can.BusABC:
+    interface, name = can_bus.parse_channel(channel)
+    return can_bus.isolate(can.Bus(interface=interface, channel=name, fd=False))
+
+
+def test_slave_reports_seen_by_an_independent_listener(sim):
+    bus = _listener(sim.can_channel)
+    try:
+        counters = codec.CounterTracker()
+        seen: dict[tuple[str, int], int] = {}
+        status: dict[int, m.SlaveStatus] = {}
+        gaps: dict[int, int] = {}
+        t_end = time.monotonic() + 1.0
+        while time.monotonic() < t_end:
+            msg = bus.recv(0.05)
+            if msg is None:
+                continue
+            sid, decoded = codec.can_decode(msg.arbitration_id, bytes(msg.data))
+            if counters.update(msg.arbitration_id, decoded.counter):
+                gaps[msg.arbitration_id] = gaps.get(msg.arbitration_id, 0) + 1
+            seen[(type(decoded).__name__, sid)] = seen.get((type(decoded).__name__, sid), 0) + 1
+            if isinstance(decoded, m.SlaveStatus):
+                status[sid] = decoded
+        for sid in (1, 2, 3):
+            assert 60 <= seen.get(("SlaveEncoders", sid), 0) <= 140  # 100 Hz for ~1 s
+            assert 60 <= seen.get(("SlaveCurrents", sid), 0) <= 140
+            assert 5 <= seen.get(("SlaveStatus", sid), 0) <= 15  # 10 Hz
+            assert seen.get(("SlaveTargets", sid), 0) > 50  # the host commands each slave
+            assert status[sid].spec_hash16 == m.SPEC_HASH & 0xFFFF
+            assert status[sid].state in (m.SlaveState.READY, m.SlaveState.RUNNING)
+        assert counters.lost <= 5 and counters.repeated == 0, {hex(k): v for k, v in gaps.items()}
+    finally:
+        bus.shutdown()
+
+
+def test_a_user_can_query_a_slave_directly_on_can(sim, pc):
+    bus = _listener(sim.can_channel)
+    try:
+        aid, data = codec.can_encode(m.SlaveParamSet(param=P.TRACK_KP, value=0.0, get_only=1, counter=0), 1)
+        bus.send(can.Message(arbitration_id=aid, data=data, is_extended_id=False))
+        answer = None
+        t_end = time.monotonic() + 1.0
+        while answer is None and time.monotonic() < t_end:
+            msg = bus.recv(0.05)
+            if msg is not None and msg.arbitration_id == m.SlaveParamValue.BASE_ID + 1:
+                answer = codec.can_decode(msg.arbitration_id, bytes(msg.data))[1]
+        assert answer is not None and answer.ok == 1
+        assert answer.value == pytest.approx(sim.config.track_kp)
+        # a host SET_PARAM is forwarded to the slave that drives the tracks
+        assert isinstance(pc.command(m.SetParam(param=P.TRACK_KP, value=33.0)), m.Ack)
+        forwarded = None
+        t_end = time.monotonic() + 1.0
+        while forwarded is None and time.monotonic() < t_end:
+            msg = bus.recv(0.05)
+            if msg is not None and msg.arbitration_id == m.SlaveParamValue.BASE_ID + 1:
+                forwarded = codec.can_decode(msg.arbitration_id, bytes(msg.data))[1]
+        assert forwarded is not None and forwarded.value == pytest.approx(33.0) and forwarded.ok == 1
+    finally:
+        bus.shutdown()
+
+
+def _wait_still(pc: ProtocolClient, s, timeout: float = 3.0) -> m.Telemetry:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        a = pc.telemetry()
+        time.sleep(0.1)
+        b = pc.telemetry()
+        # holding 0 m/s, a PI loop may dither by a few counts (50 counts are 0.5 mm of track)
+        if all(abs(x - y) <= 50 for x, y in zip(a.encoder[:2], b.encoder[:2], strict=True)):
+            return b
+    raise AssertionError("the robot did not come to rest")
+
+
+@pytest.mark.slow
+def test_straight_drive_and_in_place_turn_follow_the_track_kinematics(pc, sim):
+    cfg = sim.config
+    mpt = cfg.metres_per_tick
+    sign = [-1 if inv else 1 for inv in cfg.motor_inverted]
+    start = sim.truth()
+    enc0 = pc.telemetry().encoder
+    # straight: 0.5 m/s for 2 s
+    assert isinstance(pc.drive(0.5, 0.5), m.Ack)
+    time.sleep(1.0)
+    mid = sim.truth()
+    assert mid["v"] == pytest.approx(0.5, abs=0.03)
+    assert abs(mid["omega"]) < 0.01
+    assert 0.0 <= mid["slip_left"] <= 0.02 and 0.0 <= mid["slip_right"] <= 0.02
+    time.sleep(1.0)
+    assert isinstance(pc.drive(0.0, 0.0), m.Ack)
+    tel = _wait_still(pc, sim)
+    end = sim.truth()
+    track = [(tel.encoder[i] - enc0[i]) * sign[i] * mpt for i in (0, 1)]  # m of track surface, by the encoders
+    moved = math.hypot(end["x"] - start["x"], end["y"] - start["y"])
+    assert track[0] == pytest.approx(track[1], rel=0.01)
+    assert 0.7 < track[0] < 1.2  # ~2 s at 0.5 m/s, ramps included (wall-clock sleeps on a busy machine)
+    # encoder counts agree with the true motion: track travel >= ground travel, slip only a few percent
+    assert 0.97 * track[0] <= moved <= track[0] * 1.001
+    # and with the sprocket truth (the same motion, seen by the model)
+    sprocket = (end["sprocket_left"] - start["sprocket_left"]) * cfg.sprocket_radius
+    assert track[0] == pytest.approx(sprocket, abs=2 * mpt * 100)
+    # in-place turn: ideal yaw rate (vr - vl) / B = 1.2 rad/s, the slip model delivers ~80 % of it
+    yaw0 = sim.truth()["yaw"]
+    assert isinstance(pc.drive(-0.3, 0.3), m.Ack)
+    time.sleep(1.0)
+    turning = sim.truth()
+    ideal = 0.6 / cfg.track_gauge
+    assert 0.65 * ideal <= turning["omega"] <= 0.9 * ideal
+    assert abs(turning["v"]) < 0.02
+    assert isinstance(pc.drive(0.0, 0.0), m.Ack)
+    tel2 = _wait_still(pc, sim)
+    d_left = (tel2.encoder[0] - tel.encoder[0]) * sign[0] * mpt
+    d_right = (tel2.encoder[1] - tel.encoder[1]) * sign[1] * mpt
+    assert d_left < -0.2 and d_right > 0.2 and d_left == pytest.approx(-d_right, rel=0.02)
+    turned = math.remainder(sim.truth()["yaw"] - yaw0, 2 * math.pi)
+    ideal_turn = (d_right - d_left) / cfg.track_gauge
+    assert 0.65 * ideal_turn <= turned <= 0.9 * ideal_turn
+
+
+def test_physics_is_deterministic_for_a_seed(make_sim):
+    def run(seed: int) -> dict:
+        s = make_sim(start=False, seed=seed, watchdog_timeout=10.0)
+        with ProtocolClient(s.serial_port) as client:
+            for _ in range(10):
+                s.tick()
+            client.send(m.Heartbeat(sender_time=1, echo_time=0))
+            client.send(m.MotorTargets(track_mode=(m.ControlMode.VELOCITY,) * 2, track_velocity=(0.4, 0.2),
+                                       flipper_mode=(m.ControlMode.POSITION,) * 4, flipper_target=(0.3,) * 4))  # fmt: skip
+            time.sleep(0.2)  # the bytes wait in the pty; the clock only moves when we tick
+            for _ in range(150):
+                s.tick()
+                time.sleep(0)  # host -> slave frames are on the loopback bus before the next tick
+        truth = s.truth()
+        s.stop()
+        return {k: v for k, v in truth.items() if k != "host_time_ns"}
+
+    a, b = run(3), run(3)
+    assert a == b
+    assert a["v"] > 0.1 and a["omega"] < -0.1
