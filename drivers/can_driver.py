@@ -247,7 +247,7 @@ class CanDriver:
         bus = self._bus
         if bus is None:
             raise DriverError(f"CAN channel {self.channel}: not open")
-        base = msg.BASE_ID + slave_id
+        base = msg.BASE_ID + slave_id  # one rolling counter per arbitration id
         counter = self._counters.get(base, 0)
         self._counters[base] = (counter + 1) & 0xFF
         msg = type(msg)(**{**{k: getattr(msg, k) for k in msg.__dataclass_fields__}, "counter": counter})
