@@ -168,7 +168,7 @@ def test_lost_heartbeat_stops_motors_and_says_why(make_hil_sim):
         robot.link.heartbeats_enabled = False  # the PC "hangs": targets still flow, heartbeats do not
         assert wait_for(lambda: StopReason.HEARTBEAT_LOST in robot.supervisor.active, 2.0)
         assert wait_for(lambda: abs(sim.truth()["v"]) < 0.02, 3.0)
-        ev = [e for e in robot.supervisor.events if e.reason is StopReason.HEARTBEAT_LOST][0]
+        ev = next(e for e in robot.supervisor.events if e.reason is StopReason.HEARTBEAT_LOST)
         assert "no PC heartbeat" in ev.message
         assert robot.board.latest.watchdog_stop
         robot.link.heartbeats_enabled = True
@@ -187,7 +187,7 @@ def test_obstacle_ahead_stops_before_range_limit(make_hil_sim):
         time.sleep(0.3)
         t = robot.board.latest
         lim = CFG.limits
-        ev = [e for e in robot.supervisor.events if e.reason is StopReason.OBSTACLE][0]
+        ev = next(e for e in robot.supervisor.events if e.reason is StopReason.OBSTACLE)
         assert "ahead, inside the stop distance" in ev.message
         # stopped by the supervisor, short of the obstacle and of the board's hardware range limit
         assert t.range is not None and t.range > lim.min_stop_distance
