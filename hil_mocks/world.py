@@ -54,6 +54,7 @@ from .errors import SimError
 __all__ = [
     "CLASS_NAMES",
     "DebrisPile",
+    "MeshWorld",
     "Obstacle",
     "TunnelWorld",
     "WorldConfig",
@@ -472,6 +473,18 @@ class TunnelWorld:
         if debris and self.piles:
             z = z + self._debris_xy(x, y)
         return z[0] if scalar else z
+
+    def height_above_floor_level(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Cheap, for texturing: (height above the nominal floor line without bumps, debris height) at points (N, 3)."""
+        p = np.asarray(points, dtype=float).reshape(-1, 3)
+        s, d = self.project(p[:, 0], p[:, 1])
+        h = p[:, 2] - self.centre_z(s) - d * self._tan_cross
+        deb = self._debris_xy(p[:, 0], p[:, 1]) if self.piles else np.zeros(len(p))
+        return h, deb
+
+    def debris_height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Height (m) of the debris piles above the floor at world x, y (0 off the piles)."""
+        return self._debris_xy(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
 
     def floor_normal(self, x: np.ndarray | float, y: np.ndarray | float, *, eps: float = 0.01) -> np.ndarray:
         """Unit upward floor normal(s) at world x, y by central differences of :meth:`floor_height`."""
@@ -899,3 +912,50 @@ def default_world_config(**overrides: Any) -> WorldConfig:
     """The built-in default world with a few overrides, validated as a YAML file would be."""
     data = {k: to_mapping(v) for k, v in overrides.items()}
     return from_mapping(WorldConfig, data, source="<default world>")
+
+
+class MeshWorld:
+    """Any triangle mesh as a world the sensors can see (a scanned site, a test target such as a flat wall).
+
+    ``meshes`` maps a surface class name (one of :data:`CLASS_NAMES`) to an open3d legacy
+    ``TriangleMesh``. It offers the ray-casting part of :class:`TunnelWorld`'s interface;
+    :meth:`floor_height` casts a ray down (slower than the tunnel's analytic floor).
+    """
+
+    def __init__(self, meshes: dict[str, Any]) -> None:
+        import open3d as o3d
+
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.geometry_class: dict[int, int] = {}
+        self._parts: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        for name, mesh in meshes.items():
+            if name not in CLASS_NAMES[1:]:
+                raise SimError(
+                    f"mesh world: unknown surface class {name!r}; expected one of {', '.join(CLASS_NAMES[1:])}"
+                )
+            v = np.asarray(mesh.vertices, dtype=np.float64)
+            t = np.asarray(mesh.triangles, dtype=np.int64)
+            if len(t) == 0:
+                raise SimError(f"mesh world: the {name!r} mesh has no triangles")
+            cls = CLASS_NAMES.index(name)
+            gid = self.scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(t.astype(np.uint32)))
+            self.geometry_class[int(gid)] = cls
+            self._parts[cls] = (v, t)
+        lut = np.zeros(max(self.geometry_class) + 2, dtype=np.uint8)
+        for gid, cls in self.geometry_class.items():
+            lut[gid] = cls
+        self._class_lut = lut
+
+    raycast = TunnelWorld.raycast
+    raycast_full = TunnelWorld.raycast_full
+    mesh_legacy = TunnelWorld.mesh_legacy
+
+    def floor_height(self, x: np.ndarray | float, y: np.ndarray | float, *, debris: bool = True) -> np.ndarray:
+        """Height of the highest surface below z = 1000 m at x, y (NaN where there is none)."""
+        scalar = np.ndim(x) == 0 and np.ndim(y) == 0
+        x = np.atleast_1d(np.asarray(x, dtype=float))
+        y = np.atleast_1d(np.asarray(y, dtype=float))
+        o = np.column_stack([x, y, np.full_like(x, 1000.0)])
+        t, _ = self.raycast(o, np.tile([0.0, 0.0, -1.0], (len(x), 1)))
+        z = np.where(np.isfinite(t), 1000.0 - t, np.nan)
+        return z[0] if scalar else z

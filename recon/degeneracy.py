@@ -23,7 +23,7 @@ class DegeneracyConfig:
     """When a direction counts as unconstrained."""
 
     min_eigenvalue: float = field(
-        default=0.01,
+        default=0.002,
         metadata={"ge": 0.0, "le": 1.0, "doc": "normalised eigenvalue below which a direction is unconstrained"},
     )
 

@@ -43,7 +43,9 @@ class RegistrationConfig:
     final_correspondence: float = field(
         default=0.03, metadata={"unit": "m", "gt": 0.0, "doc": "match distance it shrinks to"}
     )
-    kernel: float = field(default=0.01, metadata={"unit": "m", "gt": 0.0, "doc": "Geman-McClure scale"})
+    kernel: float = field(
+        default=0.01, metadata={"unit": "m", "gt": 0.0, "doc": "Geman-McClure scale at the final match distance"}
+    )
     max_iterations: int = field(default=10, metadata={"ge": 1, "le": 200})
     convergence: float = field(default=3e-4, metadata={"gt": 0.0, "doc": "stop when |xi| (m, rad) is below"})
     icp_sigma: float = field(default=0.01, metadata={"unit": "m", "gt": 0.0, "doc": "point-to-plane residual std"})
@@ -57,7 +59,10 @@ class RegistrationConfig:
     min_correspondences: int = field(default=60, metadata={"ge": 6})
     keyframe_distance: float = field(default=0.08, metadata={"unit": "m", "ge": 0.0})
     keyframe_angle: float = field(default=0.10, metadata={"unit": "rad", "ge": 0.0})
-    map_radius: float = field(default=6.0, metadata={"unit": "m", "gt": 0.0})
+    map_radius: float = field(default=5.0, metadata={"unit": "m", "gt": 0.0})
+    max_map_points: int = field(
+        default=120000, metadata={"ge": 1000, "le": 10000000, "doc": "the nearest are kept (bounds the k-d-tree cost)"}
+    )
     degeneracy: DegeneracyConfig = field(default_factory=DegeneracyConfig)
 
 
@@ -84,9 +89,10 @@ class LocalMap:
     so the registration drifts against old geometry rather than its own recent estimates.
     """
 
-    def __init__(self, voxel: float, radius: float):
+    def __init__(self, voxel: float, radius: float, max_points: int = 120000):
         self.voxel = voxel
         self.radius = radius
+        self.max_points = max_points
         self.points = np.zeros((0, 3))
         self.normals = np.zeros((0, 3))
         self.keys = np.zeros(0, dtype=np.int64)
@@ -107,7 +113,11 @@ class LocalMap:
         pts = np.concatenate([self.points, P[new]])
         nrm = np.concatenate([self.normals, N[new]])
         ks = np.concatenate([self.keys, keys[new]])
-        keep = np.linalg.norm(pts - centre, axis=1) < self.radius
+        dist = np.linalg.norm(pts - centre, axis=1)
+        keep = dist < self.radius
+        if keep.sum() > self.max_points:
+            keep = np.zeros(len(pts), dtype=bool)
+            keep[np.argpartition(dist, self.max_points)[: self.max_points]] = True
         self.points, self.normals, self.keys = pts[keep], nrm[keep], ks[keep]
         self.tree = cKDTree(self.points) if len(self.points) else None
 
@@ -138,12 +148,12 @@ def register(
         )  # fmt: skip
     P = np.asarray(source, dtype=np.float64)
     scale = config.information_scale / config.icp_sigma**2
-    k2 = config.kernel**2
     H_icp = np.zeros((6, 6))
     wsum, n_corr, rmse, it = 0.0, 0, float("nan"), 0
     for it in range(1, config.max_iterations + 1):
         frac = min(1.0, (it - 1) / 3)  # shrink the match distance over the first iterations
         dmax = config.max_correspondence * (1 - frac) + config.final_correspondence * frac
+        k2 = max(config.kernel, dmax / 3) ** 2  # a wide kernel while far off, so the prior cannot drown ICP
         R, t = T[:3, :3], T[:3, 3]
         Q = P @ R.T + t
         dist, idx = local_map.tree.query(Q, k=1, distance_upper_bound=dmax, workers=2)

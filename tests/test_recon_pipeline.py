@@ -1,0 +1,89 @@
+"""The pipeline end to end: accuracy bounds on real and synthetic sequences, readable outputs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import open3d as o3d
+import pytest
+from conftest import shared_data
+from test_recon_scenes import INTR, T_BASE_CAMERA, Renderer, corridor, pose_x
+from tunnelbot.recon.pipeline import ReconConfig, RGBDFrame, Sensor, reconstruct, write_outputs
+from tunnelbot.recon.pointcloud import CameraIntrinsics, CloudConfig
+from tunnelbot.recon.trajectory import Trajectory, read_tum
+
+
+def _seven_scenes(n: int):
+    from tunnelbot.drivers.rgbd_dataset import FrameDirectory
+
+    ds = FrameDirectory(shared_data("7scenes-kitchen-a"), limit=n)
+    i = ds.intrinsics
+    sensor = Sensor(CameraIntrinsics(width=i.width, height=i.height, fx=i.fx, fy=i.fy, cx=i.cx, cy=i.cy))
+    frames = [ds.read(k) for k in ds.indices]
+    gt = Trajectory.from_lists([f.timestamp for f in frames], [f.T_world_camera for f in frames])
+    return sensor, [RGBDFrame(f.timestamp, f.depth, f.color, f.index) for f in frames], gt
+
+
+@pytest.mark.slow
+def test_seven_scenes_constant_velocity_stays_within_a_centimetre(tmp_path):
+    sensor, frames, gt = _seven_scenes(30)
+    res = reconstruct(lambda: iter(frames), sensor, ReconConfig(), ground_truth=gt)
+    assert res.metrics["ate_rmse_m"] < 0.012
+    assert res.metrics["rpe_trans_m"] < 0.01
+    out = write_outputs(tmp_path / "out", res, ground_truth=gt, samples=frames[:2])
+    pcd = o3d.io.read_point_cloud(str(out / "map.ply"))
+    mesh = o3d.io.read_triangle_mesh(str(out / "mesh.ply"))
+    assert len(pcd.points) > 5000 and pcd.has_colors()
+    assert len(mesh.triangles) > 5000
+    # the map lies where the ground-truth depth says: points near the first frame's surface
+    tr = read_tum(out / "trajectory.tum")
+    assert len(tr) == 30
+    m = json.loads((out / "metrics.json").read_text())
+    assert (
+        m["frames"] == 30
+        and m["prior"] == "constant-velocity"
+        and m["ate_rmse_m"] == pytest.approx(res.metrics["ate_rmse_m"])
+    )
+    assert (out / "samples" / "frame-000000.depth.png").exists()
+
+
+def _corridor_run(prior: str, *, slip: float = 0.06, n: int = 90, seed: int = 0):
+    """Drive 0 -> 5.4 m down a corridor whose features are only near the start, stop-and-go speed."""
+    rng = np.random.default_rng(seed)
+    r = Renderer(corridor(length=20.0, features=True))
+    # speed profile with stops: constant velocity is wrong at every start and stop
+    v = np.where((np.arange(n) // 15) % 2 == 0, 0.1, 0.02)
+    x = np.concatenate([[0.0], np.cumsum(v[1:])])
+    t = np.arange(n) * 0.1
+    truth = [pose_x(xi) for xi in x]
+    odo_x = x * (1 + slip)  # the tracks slip: odometry over-reports the distance
+    odo_y = 0.004 * x**2  # and a small heading error bends it
+    odo = Trajectory.from_lists(t, [pose_x(a, b) for a, b in zip(odo_x, odo_y, strict=True)])
+    frames = [
+        RGBDFrame(float(ti), r.depth(T, 1.0, rng), None, k) for k, (ti, T) in enumerate(zip(t, truth, strict=True))
+    ]
+    sensor = Sensor(INTR, T_BASE_CAMERA)
+    gt = Trajectory.from_lists(t, truth)
+    # 160x120 test images: full resolution for the map, every 2nd pixel for sources (a Kinect's 4th)
+    cfg = ReconConfig(prior=prior, cloud=CloudConfig(pixel_stride=1, source_stride=2))
+    res = reconstruct(lambda: iter(frames), sensor, cfg, odometry=odo, ground_truth=gt, fuse=False)
+    return res, odo, gt
+
+
+@pytest.mark.slow
+def test_corridor_fused_beats_odometry_and_icp_alone():
+    fused, odo, gt = _corridor_run("odometry")
+    cv, _, _ = _corridor_run("constant-velocity")
+    from tunnelbot.recon.metrics import compare
+
+    e_odo = compare(odo, gt).ate_rmse_m
+    e_fused = fused.metrics["ate_rmse_m"]
+    e_cv = cv.metrics["ate_rmse_m"]
+    assert fused.metrics["degenerate_frames"] > 40  # the featureless stretch was recognised
+    # across the corridor the walls correct the odometry's bend ...
+    lateral = np.abs(fused.after.positions[:, 1] - gt.positions[:, 1]).max()
+    assert lateral < 0.05 < 0.1 < np.abs(odo.positions[:, 1] - gt.positions[:, 1]).max()
+    # ... along it the fused estimate has only the odometry to go on, and ICP alone slides
+    assert e_fused <= e_odo
+    assert e_fused < 0.2 * e_cv

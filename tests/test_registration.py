@@ -1,0 +1,100 @@
+"""Fused point-to-plane ICP: degeneracy found where it is, prior used where geometry is blind."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_recon_scenes import T_BASE_CAMERA, Renderer, corner, corridor, pose_x
+from tunnelbot.recon.pointcloud import CloudConfig, depth_to_cloud, depth_to_points, ray_table, voxel_downsample
+from tunnelbot.recon.priors import ConstantVelocityPrior, NoPrior, OdometryNoise, OdometryPrior, PriorIncrement
+from tunnelbot.recon.registration import LocalMap, RegistrationConfig, register
+from tunnelbot.recon.trajectory import Trajectory, se3_exp
+
+CFG = RegistrationConfig()
+
+
+def _setup(mesh, T_ref, T_cur, noise_mm=1.0, seed=0):
+    rng = np.random.default_rng(seed)
+    r = Renderer(mesh)
+    rays = ray_table(r.intr)
+    cc = CloudConfig(pixel_stride=1, source_stride=2)
+    ref = depth_to_cloud(r.depth(T_ref, noise_mm, rng), rays, cc, T_BASE_CAMERA)
+    m = LocalMap(CFG.map_voxel, CFG.map_radius)
+    m.add(ref.transformed(T_ref), T_ref[:3, 3])
+    src = voxel_downsample(depth_to_points(r.depth(T_cur, noise_mm, rng), rays, cc, T_BASE_CAMERA), CFG.source_voxel)
+    return m, src
+
+
+def test_corridor_axis_is_the_one_unconstrained_direction():
+    m, src = _setup(corridor(), pose_x(5.0), pose_x(5.05))
+    res = register(src, m, pose_x(5.0), PriorIncrement(se3_exp([0.05, 0, 0, 0, 0, 0]), np.eye(6) * 1e-4), CFG)
+    rep = res.degeneracy
+    assert rep is not None and rep.n_unconstrained == 1
+    d = rep.unconstrained_directions()[0]
+    assert abs(d[0]) > 0.98  # body x translation: along the corridor
+    # no borderline call: the axis is far below the threshold, the next (roll) clearly above
+    assert rep.eigenvalues[0] < CFG.degeneracy.min_eigenvalue / 4
+    assert rep.eigenvalues[1] > 2 * CFG.degeneracy.min_eigenvalue
+
+
+def test_corner_constrains_every_direction_and_icp_recovers_the_motion():
+    T_ref, T_cur = pose_x(0.0), pose_x(0.06, 0.03, 0.04)
+    m, src = _setup(corner(), T_ref, T_cur)
+    res = register(src, m, T_ref, NoPrior().increment(0, 1), CFG)
+    assert res.degeneracy is not None and res.degeneracy.n_unconstrained == 0
+    err = np.linalg.norm(res.T_world_base[:3, 3] - T_cur[:3, 3])
+    assert err < 0.004
+    assert not res.gated
+
+
+def test_fused_estimate_takes_along_axis_motion_from_the_prior_and_the_rest_from_geometry():
+    T_ref, T_cur = pose_x(5.0), pose_x(5.10)
+    m, src = _setup(corridor(), T_ref, T_cur)
+    # odometry says 0.12 m forward (slip: 2 cm too far) and 3 cm to the left, 0.02 rad of yaw: all wrong
+    odo_inc = pose_x(0.12, 0.03, 0.02)
+    prior = PriorIncrement(odo_inc, OdometryNoise(lateral=0.2).covariance(odo_inc))
+    res = register(src, m, T_ref, prior, CFG)
+    T = res.T_world_base
+    assert T[0, 3] == pytest.approx(5.12, abs=0.005)  # along the axis: the prior's word
+    assert abs(T[1, 3]) < 0.005  # across: the walls'
+    yaw = np.arctan2(T[1, 0], T[0, 0])
+    assert abs(yaw) < 0.003
+    # the covariance says the same: along the axis the prior's std is all there is, across it the walls shrink it
+    sd, sd_prior = np.sqrt(np.diag(res.covariance)), np.sqrt(np.diag(prior.covariance))
+    assert sd[0] == pytest.approx(sd_prior[0], rel=0.1)
+    assert sd[1] < sd_prior[1] / 3
+
+
+def test_without_a_prior_icp_cannot_see_along_axis_motion():
+    T_ref, T_cur = pose_x(5.0), pose_x(5.10)
+    m, src = _setup(corridor(), T_ref, T_cur)
+    res = register(src, m, T_ref, NoPrior().increment(0, 1), CFG)
+    assert res.T_world_base[0, 3] < 5.05  # stayed near its start: ICP alone slid
+    assert res.degeneracy.n_unconstrained == 1
+
+
+def test_gate_rejects_an_icp_result_the_prior_finds_implausible():
+    T_ref = pose_x(0.0)
+    m, src = _setup(corner(), T_ref, pose_x(0.06))
+    # the prior insists on standing still with 5 mm / 5 mrad confidence: ICP's 6 cm is 12 sigma away
+    res = register(src, m, T_ref, PriorIncrement(np.eye(4), np.diag([0.005**2] * 3 + [0.005**2] * 3)), CFG)
+    assert res.gated
+    np.testing.assert_allclose(res.T_world_base, T_ref)
+
+
+def test_odometry_prior_interpolates_the_increment_and_grows_with_distance():
+    traj = Trajectory.from_lists([0.0, 1.0, 2.0], [pose_x(0.0), pose_x(1.0), pose_x(2.0, 0.0, 0.5)])
+    prior = OdometryPrior(traj)
+    a = prior.increment(0.25, 0.75)
+    assert a.T[0, 3] == pytest.approx(0.5)
+    b = prior.increment(0.0, 1.0)
+    assert b.covariance[0, 0] > a.covariance[0, 0]
+    turn = prior.increment(1.0, 2.0)
+    assert turn.covariance[5, 5] > b.covariance[5, 5]  # turning makes yaw less certain
+
+
+def test_constant_velocity_prior_repeats_the_last_increment_scaled_to_the_step():
+    last = pose_x(0.1, 0.0, 0.02)
+    inc = ConstantVelocityPrior().increment(1.0, 1.2, last, 0.1)
+    assert inc.T[0, 3] == pytest.approx(0.2, rel=0.01)
+    assert np.arctan2(inc.T[1, 0], inc.T[0, 0]) == pytest.approx(0.04, rel=1e-6)
