@@ -162,7 +162,9 @@ class ProtocolClient:
             items = self.received[since:]
         return [(t, msg) for t, msg, _ in items if kind is None or isinstance(msg, kind)]
 
-    def wait_for(self, match: type | Callable[[Any], bool], timeout: float = 2.0, since: int | None = None) -> tuple[float, Any]:  # fmt: skip
+    def wait_for(
+        self, match: type | Callable[[Any], bool], timeout: float = 2.0, since: int | None = None
+    ) -> tuple[float, Any]:
         """The first message from ``since`` on that is of type ``match`` (or satisfies it)."""
         pred = (lambda x: isinstance(x, match)) if isinstance(match, type) else match
         start = self.mark() if since is None else since

@@ -1,7 +1,10 @@
 """The board twins driven through firmware_protocol + pyserial on the real pty + python-can (no drivers)."""
 
+# ruff: noqa: F811  (the plugin's fixtures are imported by name until conftest registers the plugin)
+
 from __future__ import annotations
 
+import itertools
 import math
 import statistics
 import time
@@ -174,7 +177,7 @@ def test_telemetry_rate_default_and_set(pc):
         while len(pc.messages(m.Telemetry, since=mark)) < n and time.monotonic() < deadline:
             time.sleep(0.02)
         stamps = [msg.board_time for _, msg in pc.messages(m.Telemetry, since=mark)]
-        return [(b - a) * 1e-6 for a, b in zip(stamps, stamps[1:], strict=False)]
+        return [(b - a) * 1e-6 for a, b in itertools.pairwise(stamps)]
 
     assert statistics.median(periods(40)) == pytest.approx(0.01, abs=1e-4)
     mark = pc.mark()
@@ -323,8 +326,14 @@ def test_physics_is_deterministic_for_a_seed(make_sim):
             for _ in range(10):
                 s.tick()
             client.send(m.Heartbeat(sender_time=1, echo_time=0))
-            client.send(m.MotorTargets(track_mode=(m.ControlMode.VELOCITY,) * 2, track_velocity=(0.4, 0.2),
-                                       flipper_mode=(m.ControlMode.POSITION,) * 4, flipper_target=(0.3,) * 4))  # fmt: skip
+            client.send(
+                m.MotorTargets(
+                    track_mode=(m.ControlMode.VELOCITY,) * 2,
+                    track_velocity=(0.4, 0.2),
+                    flipper_mode=(m.ControlMode.POSITION,) * 4,
+                    flipper_target=(0.3,) * 4,
+                )
+            )
             time.sleep(0.2)  # the bytes wait in the pty; the clock only moves when we tick
             for _ in range(150):
                 s.tick()
