@@ -1,0 +1,278 @@
+"""Bench: depth filters (time, error to a reference surface, edges), image enhancement measures,
+and the accuracy of the tunnel measurements. Single thread. Prints tables.
+
+  .venv/bin/python bench/preprocess.py [--frames N] [--skip-measure]
+
+Depth references:
+* simulated walls: hil_mocks.kinect_sim with its default Kinect v2 noise (Fankhauser σz, lateral
+  jitter, flying pixels, grazing dropout); reference = the same view rendered noise-free.
+* real (7-Scenes kitchen, Kinect v1 640x480): no truth, so the 3 largest planes found by RANSAC
+  on each raw frame (pixels within 2 cm, eroded 3 px) are the reference surface.
+Edge measure: RMS error within 3 px of a reference depth discontinuity (a >4 % depth jump
+between neighbours), and the share of pixels off by >5 cm (smeared edges and flying pixels).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+cv2.setNumThreads(1)
+try:
+    import torch
+
+    torch.set_num_threads(1)
+except ImportError:  # pragma: no cover
+    pass
+
+from tunnelbot.recon import depth_filter as df  # noqa: E402
+from tunnelbot.recon import enhance as en  # noqa: E402
+from tunnelbot.recon import measure as me  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+KITCHEN = ROOT.parent / "shared" / "data" / "7scenes-kitchen-a"
+
+
+def med_ms(fn, reps=15):
+    fn()
+    ts = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(ts))
+
+
+def filters(fx, fy, cx, cy):
+    mrf = df.MRFDenoiser()
+    cfg = df.DepthFilterConfig()
+
+    def fly(d):
+        out = d.copy()
+        out[df.flying_pixel_mask(d, fx, fy)] = 0
+        return out
+
+    return {
+        "none": lambda d, c=None: d,
+        "bilateral (cv2 5x5)": lambda d, c=None: df.bilateral_filter(d),
+        "MRF (depth only)": lambda d, c=None: mrf(d),
+        "MRF + color": lambda d, c=None: mrf(d, c) if c is not None else None,
+        "flying-pixel mask": lambda d, c=None: fly(d),
+        "chain: masks + MRF": lambda d, c=None: df.preprocess_depth(d, fx, fy, cx, cy, config=cfg),
+    }
+
+
+def edge_band(ref, px=3):
+    z = np.where(ref > 0, ref, np.nan)
+    jump = np.zeros(ref.shape, bool)
+    for a, b in ((z[:, 1:], z[:, :-1]), (z[1:, :], z[:-1, :])):
+        j = np.abs(a - b) > 0.04 * np.fmin(a, b)
+        if a.shape[1] != ref.shape[1]:
+            jump[:, 1:] |= j
+            jump[:, :-1] |= j
+        else:
+            jump[1:, :] |= j
+            jump[:-1, :] |= j
+    return cv2.dilate(jump.astype(np.uint8), np.ones((2 * px + 1, 2 * px + 1), np.uint8)) > 0
+
+
+def errors(out, ref, region=None):
+    ok = (out > 0) & (ref > 0)
+    if region is not None:
+        ok &= region
+    e = (out - ref)[ok]
+    band = edge_band(ref)
+    eb = (out - ref)[ok & band] if region is None else np.array([])
+    ef = (out - ref)[ok & ~band] if region is None else e
+    rms = lambda x: float(np.sqrt(np.mean(x**2))) * 1e3 if x.size else float("nan")  # noqa: E731
+    return rms(ef), rms(eb), 100 * float(np.mean(np.abs(e) > 0.05)) if e.size else float("nan")
+
+
+def sim_frames(n):
+    from tunnelbot.hil_mocks.kinect_sim import KinectNoise, KinectSim
+    from tunnelbot.hil_mocks.world import DebrisPile, TunnelWorld, WorldConfig
+
+    w = TunnelWorld(
+        WorldConfig(seed=5, length=30.0, debris=(DebrisPile(s=5.0, offset=0.5, height=0.4),), curvature=0.02)
+    )
+    noisy = KinectSim(w, seed=1, color=True)
+    clean = KinectSim(
+        w,
+        seed=1,
+        color=False,
+        noise=KinectNoise(axial_scale=0, lateral_px=0, flying_pixel_prob=0, ir_noise=0, grazing_start=np.deg2rad(85)),
+    )
+    out = []
+    for k in range(n):
+        T = w.centerline(1.0 + 1.5 * k)
+        T[2, 3] += 0.0
+        fa = noisy.render(T, 0.1 * k)
+        fb = clean.render(T, 0.1 * k)
+        out.append((fa.depth / 1000.0, fb.depth / 1000.0, fa.color))
+    di = noisy.depth_intrinsics
+    return out, (di.fx, di.fy, di.cx, di.cy), w
+
+
+def kitchen_frames(n):
+    out = []
+    for k in range(n):
+        d = cv2.imread(str(KITCHEN / f"frame-{10 * k:06d}.depth.png"), cv2.IMREAD_UNCHANGED).astype(np.float32)
+        d[d >= 65535] = 0
+        c = cv2.imread(str(KITCHEN / f"frame-{10 * k:06d}.color.jpg"))
+        out.append((d / 1000.0, c))
+    return out
+
+
+def plane_reference(d, fx, fy, cx, cy, planes=3):
+    import open3d as o3d
+
+    v, u = np.nonzero(d > 0)
+    z = d[v, u]
+    P = np.column_stack([(u - cx) / fx * z, (v - cy) / fy * z, z])
+    ref = np.zeros_like(d)
+    region = np.zeros(d.shape, bool)
+    idx_all = np.arange(len(P))
+    for _ in range(planes):
+        if len(idx_all) < 1000:
+            break
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P[idx_all]))
+        (a, b, c, e), inl = pc.segment_plane(0.02, 3, 300)
+        inl = idx_all[np.asarray(inl)]
+        mask = np.zeros(d.shape, np.uint8)
+        mask[v[inl], u[inl]] = 1
+        mask = cv2.erode(cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)), np.ones((7, 7), np.uint8))
+        rr, cc = np.nonzero(mask)
+        ray = np.column_stack([(cc - cx) / fx, (rr - cy) / fy, np.ones(len(rr))])
+        den = ray @ np.array([a, b, c])
+        ok = np.abs(den) > 1e-6
+        ref[rr[ok], cc[ok]] = -e / den[ok]
+        region[rr[ok], cc[ok]] = True
+        keep = np.ones(len(idx_all), bool)
+        keep[np.searchsorted(idx_all, inl)] = False
+        idx_all = idx_all[keep]
+    return ref, region
+
+
+def depth_table(nframes):
+    rows = []
+    sims, (fx, fy, cx, cy), world = sim_frames(nframes)
+    fs = filters(fx, fy, cx, cy)
+    kitchen = kitchen_frames(nframes) if KITCHEN.exists() else []
+    kf = filters(585.0, 585.0, 320.0, 240.0)
+    refs = [plane_reference(d, 585.0, 585.0, 320.0, 240.0) for d, _ in kitchen]
+    for name, f in fs.items():
+        if name == "MRF + color":  # the simulated color is a 1080p image not registered to depth
+            t512 = float("nan")
+            sim_err = (float("nan"),) * 3
+        else:
+            t512 = med_ms(lambda f=f: f(sims[0][0]))
+            errs = np.array([errors(f(d), ref) for d, ref, _ in sims])
+            sim_err = tuple(np.nanmedian(errs, axis=0))
+        if kitchen:
+            g = kf[name]
+            t640 = med_ms(lambda g=g: g(kitchen[0][0], kitchen[0][1]))
+            rerr = np.array(
+                [errors(g(d, c), ref, region)[0] for (d, c), (ref, region) in zip(kitchen, refs, strict=True)]
+            )
+            real = float(np.nanmedian(rerr))
+        else:
+            t640, real = float("nan"), float("nan")
+        rows.append((name, t512, t640, *sim_err, real))
+    print("\n## Depth filters (single thread; medians over frames; error in mm)")
+    print(f"sim: {nframes} KinectSim views of a curved roadway (512x424), reference = noise-free render")
+    print(f"real: {len(kitchen)} 7-Scenes kitchen frames (640x480), reference = 3 RANSAC planes per frame")
+    hdr = ("filter", "ms 512x424", "ms 640x480", "sim RMS flat", "sim RMS edge±3px", "sim >5cm %", "real RMS planes")
+    print("| " + " | ".join(hdr) + " |")
+    print("|" + "---|" * len(hdr))
+    for r in rows:
+        print(f"| {r[0]} | " + " | ".join(f"{x:.2f}" for x in r[1:]) + " |")
+    return sims, kitchen, world
+
+
+def enhance_table(sims, kitchen):
+    print("\n## Image enhancement (luminance; mean 0..255, entropy bits, noise σ grey levels; means over frames)")
+    hdr = ("images", "method", "mean", "entropy", "noise", "ms/frame")
+    print("| " + " | ".join(hdr) + " |")
+    print("|" + "---|" * len(hdr))
+    sets = [("sim mine-lit (960x540)", [s[2] for s in sims if s[2] is not None])]
+    if kitchen:
+        sets.append(("real kitchen (640x480)", [c for _, c in kitchen]))
+    for label, imgs in sets:
+        for name, fn in [("original", lambda x: x), *en.METHODS.items()]:
+            ms = np.array([list(en.measure(fn(i)).to_dict().values()) for i in imgs])
+            t = med_ms(lambda fn=fn, im=imgs[0]: fn(im), reps=5)
+            mean, ent, noise = ms.mean(axis=0)
+            print(f"| {label} | {name} | {mean:.1f} | {ent:.3f} | {noise:.2f} | {t:.1f} |")
+
+
+def measure_table():
+    import open3d as o3d
+    from tunnelbot.hil_mocks.world import DebrisPile, TunnelWorld, WorldConfig
+
+    print("\n## Measurements on a dense sample of the simulated world surface (stand-in for the fused map)")
+    hdr = ("world", "quantity", "n", "median error", "worst error")
+    print("| " + " | ".join(hdr) + " |")
+    print("|" + "---|" * len(hdr))
+    worlds = {
+        "straight, arch, slope 0.02, cross 0.03, props": WorldConfig(
+            seed=3, length=20.0, slope=0.02, cross_slope=0.03,
+            debris=(DebrisPile(s=6.0, offset=0.6, length=1.2, width=1.0, height=0.35),
+                    DebrisPile(s=12.0, offset=-0.7, length=1.6, width=1.1, height=0.5)),
+        ),
+        "curved 0.03/m, rectangular": WorldConfig(
+            seed=4, length=25.0, curvature=0.03, curve_start=5.0, section="rectangular",
+            debris=(DebrisPile(s=8.0, offset=-0.5, height=0.3), DebrisPile(s=15.0, offset=0.8, height=0.6,
+                                                                           length=1.5, width=1.2)),
+        ),
+    }  # fmt: skip
+    for label, cfg in worlds.items():
+        w = TunnelWorld(cfg)
+        mesh = w.mesh_legacy(colored=False)
+        o3d.utility.random.seed(1)
+        P = np.asarray(mesh.sample_points_uniformly(number_of_points=int(mesh.get_surface_area() * 3000)).points)
+        path = np.array([w.centerline(float(s))[:3, 3] for s in np.arange(0.5, cfg.length - 0.5, 0.25)])
+        m = me.measure_tunnel(P, path=path)
+        tr = w.truth()
+        verr = []
+        for d in tr["debris"]:
+            near = min(m.objects, key=lambda o: np.hypot(o.centre[0] - d["centre"][0], o.centre[1] - d["centre"][1]))
+            verr.append(100 * (near.volume_m3 / d["volume_m3"] - 1))
+        aerr, werr, herr = [], [], []
+        for sec in m.sections:
+            sw, _ = w.project(np.array([sec.centre[0]]), np.array([sec.centre[1]]))
+            if not 0.5 < sw[0] < cfg.length - 0.5:
+                continue
+            t = w.cross_section(float(sw[0]))
+            aerr.append(100 * (sec.area_m2 / t["area_m2"] - 1))
+            werr.append(100 * (sec.width_m - t["width_m"]))
+            herr.append(100 * (sec.height_m - t["height_m"]))
+        for q, e, unit in (("debris volume", verr, "%"), ("section area", aerr, "%"), ("section width", werr, "cm"),
+                           ("section height", herr, "cm")):  # fmt: skip
+            e = np.asarray(e)
+            print(f"| {label} | {q} | {len(e)} | {np.median(e):+.2f} {unit} | {e[np.argmax(np.abs(e))]:+.2f} {unit} |")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=6)
+    ap.add_argument("--skip-measure", action="store_true")
+    args = ap.parse_args(argv)
+    sims, kitchen, _ = depth_table(args.frames)
+    enhance_table(sims, kitchen)
+    if not args.skip_measure:
+        measure_table()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
