@@ -346,16 +346,26 @@ _MOTORS = (
 )
 
 
-def add_robot_options(p) -> None:
-    """The options every robot command shares: ``--robot ADDR``, ``--config FILE``."""
+def add_robot_options(p, *, nested: bool = False) -> None:
+    """The options every robot command shares: ``--robot ADDR``, ``--config FILE``.
+
+    ``nested=True`` for a sub-action's parser (``params get``): the options are accepted
+    there too without overwriting what was given before the action.
+    """
+    import argparse
+
+    kw: dict[str, Any] = {"default": argparse.SUPPRESS} if nested else {}
     p.add_argument(
         "--robot",
         metavar="ADDR",
         help="host board serial port or pyserial URL (default: devices.host_serial of the config)",
+        **kw,
     )
-    p.add_argument("--config", metavar="FILE", help="robot configuration YAML (default: the shipped one)")
-    p.add_argument("--baudrate", type=int, help="override devices.baudrate")
-    p.add_argument("--timeout", type=float, default=1.0, metavar="S", help="handshake timeout (default 1 s)")
+    p.add_argument("--config", metavar="FILE", help="robot configuration YAML (default: the shipped one)", **kw)
+    p.add_argument("--baudrate", type=int, help="override devices.baudrate", **kw)
+    p.add_argument(
+        "--timeout", type=float, metavar="S", help="handshake timeout (default 1 s)", **(kw or {"default": 1.0})
+    )
 
 
 def config_from_args(args):

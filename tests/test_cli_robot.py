@@ -1,0 +1,153 @@
+"""``tunnelbot status|drive|params`` as a user runs them: a separate process on the twins' pty."""
+
+from __future__ import annotations
+
+import json
+import os
+import pty
+import subprocess
+import sys
+import time
+
+import pytest
+from conftest import ROOT, run_cli
+from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
+from tunnelbot.hil_mocks.world import default_world_config
+
+
+@pytest.fixture(scope="module")
+def twin():
+    sim = Simulation(
+        SimConfig(start_s=5.0), world=default_world_config(support_kind="none", width=8.0), seed=11, realtime=True
+    )
+    with sim:
+        yield sim
+
+
+def one_line_error(proc, *needles):
+    assert proc.returncode == 2, (proc.stdout, proc.stderr)
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+    assert "Traceback" not in proc.stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize("cmd", [["status"], ["drive"], ["params", "list"]])
+def test_no_such_port(cmd):
+    p = run_cli(*cmd, "--robot", "/dev/ttyNOPE7", timeout=30)
+    one_line_error(p, "/dev/ttyNOPE7", "no such serial port")
+
+
+def test_port_that_is_not_the_robot():
+    master, slave = pty.openpty()
+    try:
+        path = os.ttyname(slave)
+        p = run_cli("status", "--robot", path, "--timeout", "0.5", timeout=30)
+        one_line_error(p, path, "no HELLO from the host board within 0.5 s")
+    finally:
+        os.close(slave)
+        os.close(master)
+
+
+DROP_AND_RUN = """
+import os, sys
+from tunnelbot.robot.cli import build_parser, main   # imported as root: the interpreter lives under /root
+build_parser().parse_args(sys.argv[1:])   # every lazy import (commands, metadata) happens now, as root
+import importlib.metadata, email.parser, logging.handlers   # noqa
+os.setgroups([]); os.setgid(65534); os.setuid(65534)   # then become 'nobody'
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0, reason="needs root to drop to 'nobody'")
+def test_permission_denied_names_port():
+    """As root a permission error cannot happen, so the command drops to 'nobody' on a root-only tty."""
+    master, slave = pty.openpty()
+    try:
+        path = os.ttyname(slave)
+        os.chmod(path, 0o600)
+        p = subprocess.run(
+            [sys.executable, "-c", DROP_AND_RUN, "params", "--robot", path],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
+        one_line_error(p, path, "permission denied")
+    finally:
+        os.close(slave)
+        os.close(master)
+
+
+def test_status_once_text_and_json(twin):
+    p = run_cli("status", "--robot", twin.serial_port, "--once", timeout=60)
+    assert p.returncode == 0, p.stderr
+    out = p.stdout
+    assert "link    up" in out and "safety  OK" in out and "odom    x" in out
+    assert "1.0.0-sim" in out
+    p = run_cli("status", "--robot", twin.serial_port, "--once", "--json", timeout=60)
+    assert p.returncode == 0, p.stderr
+    d = json.loads(p.stdout.strip().splitlines()[-1])
+    assert d["link"]["connected"] and d["safety"]["ok"] and d["telemetry"]["board_time_us"] > 0
+    assert len(d["pose"]["T_world_base"]) == 4
+
+
+def test_status_refreshes(twin):
+    p = run_cli("status", "--robot", twin.serial_port, "--duration", "0.8", "--rate", "5", timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.count("safety  ") >= 3  # one block per refresh when not a terminal
+
+
+def test_params_get_set_list(twin):
+    p = run_cli("params", "--robot", twin.serial_port, "get", "watchdog_timeout", timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split()[:2] == ["watchdog_timeout", "0.1"]
+    p = run_cli("params", "--robot", twin.serial_port, "set", "range_stop_distance", "0.4", timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split()[:2] == ["range_stop_distance", "0.4"]
+    p = run_cli("params", "--robot", twin.serial_port, timeout=60)
+    assert p.returncode == 0, p.stderr
+    names = [ln.split()[0] for ln in p.stdout.splitlines()]
+    assert len(names) == 12 and "telemetry_rate" in names
+    assert "range_stop_distance  0.4 m" in p.stdout
+    p = run_cli("params", "--robot", twin.serial_port, "set", "watchdog_timeout", "99", timeout=60)
+    one_line_error(p, "refused SET_PARAM: bad_value")
+    p = run_cli("params", "--robot", twin.serial_port, "get", "warp_factor", timeout=60)
+    one_line_error(p, "unknown host parameter 'warp_factor'")
+
+
+def test_drive_keyboard_through_a_pty(twin):
+    pexpect = pytest.importorskip("pexpect")
+    child = pexpect.spawn(
+        sys.executable,
+        ["-m", "tunnelbot.robot.cli", "drive", "--robot", twin.serial_port, "--duration", "30"],
+        cwd=str(ROOT),
+        encoding="utf-8",
+        timeout=20,
+    )
+    try:
+        child.expect("driving")
+        for _ in range(3):
+            child.send("w")
+        child.expect(r"req v \+0\.30")
+        end = time.monotonic() + 10
+        while twin.truth()["v"] < 0.2 and time.monotonic() < end:
+            time.sleep(0.05)
+        assert twin.truth()["v"] > 0.2
+        child.send(" ")
+        child.expect(r"req v \+0\.00 w \+0\.00")
+        end = time.monotonic() + 10
+        while abs(twin.truth()["v"]) > 0.02 and time.monotonic() < end:
+            time.sleep(0.05)
+        assert abs(twin.truth()["v"]) <= 0.02
+        child.send("e")
+        child.expect("STOP estop")
+        child.send("c")
+        child.expect("cleared; still active: none")
+        child.send("q")
+        child.expect("stopped")
+        child.expect(pexpect.EOF)
+    finally:
+        child.close()
+    assert child.exitstatus == 0
