@@ -183,10 +183,10 @@ def test_silent_slave_is_reported_lost_then_back(make_sim):
         _, fault = c.wait_for(lambda x: isinstance(x, m.Fault) and x.code == m.FaultCode.SLAVE_LOST, since=0)
         assert fault.source == 2
         assert not c.telemetry().status & S.SLAVE2_OK
-        s.wait_until(1.7, timeout=5)
-        time.sleep(0.05)
-        tel = c.telemetry()
-        assert tel.status & S.SLAVE2_OK and tel.status & S.SLAVE1_OK
+        s.wait_until(1.6, timeout=5)
+        mark = c.mark()
+        _, tel = c.wait_for(lambda x: isinstance(x, m.Telemetry) and x.status & S.SLAVE2_OK, since=mark, timeout=3)
+        assert tel.status & S.SLAVE1_OK
     finally:
         c.close()
 

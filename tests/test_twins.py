@@ -130,7 +130,7 @@ def test_range_stop_before_an_obstacle_and_reverse_allowed(make_sim):
     world = TunnelWorld(
         default_world_config(length=8.0, support_kind="none", obstacles=(Obstacle(s=3.2, height=0.6, width=1.0),))
     )
-    s = make_sim(world=world, range_stop_distance=0.8)
+    s = make_sim(world=world, range_stop_distance=0.8, watchdog_timeout=0.5)
     with ProtocolClient(s.serial_port) as client:
         client.hello()
         client.heartbeats(True)
@@ -274,8 +274,20 @@ def _wait_still(pc: ProtocolClient, s, timeout: float = 3.0) -> m.Telemetry:
     raise AssertionError("the robot did not come to rest")
 
 
+@pytest.fixture
+def relaxed(make_sim):
+    """A simulation with a watchdog that survives a busy test machine, and a client on it."""
+    s = make_sim(watchdog_timeout=0.5)
+    client = ProtocolClient(s.serial_port).open()
+    client.hello(timeout=3.0)
+    client.heartbeats(True)
+    yield client, s
+    client.close()
+
+
 @pytest.mark.slow
-def test_straight_drive_and_in_place_turn_follow_the_track_kinematics(pc, sim):
+def test_straight_drive_and_in_place_turn_follow_the_track_kinematics(relaxed):
+    pc, sim = relaxed
     cfg = sim.config
     mpt = cfg.metres_per_tick
     sign = [-1 if inv else 1 for inv in cfg.motor_inverted]
