@@ -1,0 +1,772 @@
+"""Scan capture: drive a route and record every Kinect frame with its odometry pose.
+
+Two ways to scan:
+
+* ``continuous``: the robot drives the route without stopping and every ``stride``-th
+  frame the Kinect delivers is recorded, stamped with its capture time on the host clock:
+  the receive time minus a fixed ``latency`` (``frame_clock="receive"``), or the device
+  timestamp mapped by :class:`FrameClock` (``frame_clock="device"``, which also takes out
+  the delivery jitter). This is the mode for the real sensor at 30 Hz.
+* ``stop-and-scan``: the robot stops every ``scan_spacing`` metres of route, waits until
+  the odometry says it is still for ``settle_time``, drops ``skip_frames`` frames (they
+  may have been exposed while it was moving) and records ``frames_per_scan`` frames.
+  The pose is exact in time (the robot is not moving), there is no motion blur, and it
+  works with any frame rate — the simulated Kinect renders about one colour frame a
+  second on a 2-core machine, so the demo uses this mode.
+
+Clocks. The recording is stamped on one clock, the host's ``time.monotonic_ns()``:
+frames at their (receive) time, telemetry and the odometry stream at the time each
+telemetry frame was received, and each frame's pose is interpolated (slerp) between the
+odometry poses received around it. The odometry's own board-clock mapping
+(:class:`~robot.odometry.BoardClock`, used by ``Odometry.pose_at``) is not used here: it
+assumes crystal-grade drift, while the twins' board clock runs slow whenever the
+simulation falls behind real time on a loaded machine, which put frames outside the
+odometry's time span. Receive-time stamps cost a few milliseconds of serial/USB jitter.
+
+Everything goes into one :class:`~drivers.recording.RecordingWriter` from one thread (the
+capture thread): frames with their odometry pose and covariance (``/kinect/odom``), the
+raw telemetry (``/robot/telemetry``) and the odometry stream (``/odom``, ``/tf``) at the
+telemetry rate, safety, link and mission events (``/robot/events``), link and camera
+health once a second (``/diagnostics``) and — from the twins — ground truth
+(``/ground_truth/odom`` from ``truth_source``; true frame poses come with ``sim://``
+frames). The robot configuration and calibration are latched topics of the writer. The
+writer checks free space before every frame and stops cleanly (``RecordingFullError``)
+before the disk fills; the capture then stops the robot and re-raises.
+
+The route is driven by the capture's own loop around the robot's pieces
+(:class:`~robot.drive.RouteFollower` → ``robot.controller`` with the safety supervisor
+in the loop) so it can stop at stations. When the supervisor holds the robot for
+``stop_timeout`` seconds, the route ends there: an obstacle ahead ends it with a final
+scan of the obstacle (``ended_by="obstacle"``); any other stop (link lost, tilt, e-stop)
+ends it without (``ended_by="safety"``). Both are events in the recording and in the
+:class:`CaptureResult`.
+"""
+
+from __future__ import annotations
+
+import bisect
+import collections
+import contextlib
+import dataclasses
+import logging
+import queue
+import shutil
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import yaml
+
+from ..drivers.camera import Camera, EndOfStream, KinectFrame
+from ..drivers.errors import DeviceTimeoutError, DriverError
+from ..drivers.recording import MIB, RecordingError, RecordingFullError, RecordingWriter
+from ..firmware_protocol.schema import to_mapping
+from .drive import RouteFollower
+from .errors import RobotError
+from .odometry import BoardClock, PoseUnavailableError, matrix_to_quat, quat_to_matrix, slerp
+from .route import Route
+from .safety import SafetyEvent, StopReason
+
+__all__ = [
+    "Capture",
+    "CaptureError",
+    "CaptureOptions",
+    "CaptureProgress",
+    "CaptureResult",
+    "FrameClock",
+    "TruthSample",
+    "check_recording_path",
+    "format_progress",
+    "open_writer",
+]
+
+log = logging.getLogger(__name__)
+
+TruthSample = tuple[int, np.ndarray]  # (host monotonic ns, T_world_base)
+
+
+class CaptureError(RobotError):
+    """Capture could not go on (no frames, robot lost); the recording so far is closed cleanly."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class CaptureOptions:
+    """How to scan; :meth:`from_route` takes the route file's choices."""
+
+    mode: Literal["continuous", "stop-and-scan"] = "stop-and-scan"
+    scan_spacing: float = 1.0  # m of route between stations (stop-and-scan)
+    frames_per_scan: int = 1
+    skip_frames: int = 1  # frames after the stop that are dropped: they may have been exposed while moving
+    settle_time: float = 0.3  # s the odometry must report standstill before a scan
+    settle_timeout: float = 5.0  # s
+    stride: int = 1  # continuous: record every n-th frame
+    latency: float = 0.0  # s, continuous: exposure-to-receive latency subtracted from the frame stamp
+    frame_clock: Literal["receive", "device"] = "receive"  # continuous: how a frame's capture time is found
+    speed: float | None = None  # m/s cruise; None: limits.max_linear_speed
+    lookahead: float = 0.5  # m, pure pursuit
+    tolerance: float = 0.15  # m, goal reached
+    stop_timeout: float = 2.0  # s held by the supervisor before the route ends there
+    frame_timeout: float = 10.0  # s without a frame before the camera is declared gone
+    route_timeout: float | None = None  # s; None: from the route length and speed
+    diagnostics_period: float = 1.0  # s
+    progress_period: float = 0.5  # s
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("continuous", "stop-and-scan"):
+            raise RobotError(f"capture mode: expected 'continuous' or 'stop-and-scan', found {self.mode!r}")
+        for name in ("scan_spacing", "settle_timeout", "frame_timeout", "stop_timeout"):
+            if not getattr(self, name) > 0:
+                raise RobotError(f"capture option {name}: expected a positive number, found {getattr(self, name)}")
+        if self.frames_per_scan < 1 or self.skip_frames < 0 or self.stride < 1:
+            raise RobotError(
+                "capture options: expected frames_per_scan >= 1, skip_frames >= 0, stride >= 1; found"
+                f" {self.frames_per_scan}, {self.skip_frames}, {self.stride}"
+            )
+        if self.frame_clock not in ("receive", "device"):
+            raise RobotError(f"capture frame_clock: expected 'receive' or 'device', found {self.frame_clock!r}")
+        if self.speed is not None and not self.speed > 0:
+            raise RobotError(f"capture speed: expected a positive speed in m/s, found {self.speed}")
+
+    @classmethod
+    def from_route(cls, route: Route, **overrides: Any) -> CaptureOptions:
+        base = {"mode": route.capture, "scan_spacing": route.scan_spacing, "stride": route.stride, "speed": route.speed}
+        base.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(**base)
+
+
+@dataclass(frozen=True, kw_only=True)
+class CaptureProgress:
+    """A snapshot for progress displays (called about every ``progress_period`` s)."""
+
+    elapsed_s: float
+    phase: str  # starting, driving, settling, scanning, blocked, done
+    route_length_m: float
+    progress_m: float  # along the route
+    distance_m: float  # odometry path length since the start
+    frames: int
+    stations_done: int
+    stations_total: int
+    bytes: int
+    disk_free_bytes: int
+    link_connected: bool
+    link_rx: int
+    link_lost: int
+    link_errors: int
+    link_rtt_ms: float | None
+    camera_received: int | None
+    camera_dropped: int | None
+    safety: str
+
+
+@dataclass(frozen=True, kw_only=True)
+class CaptureResult:
+    """What a capture did."""
+
+    path: Path
+    mode: str
+    frames: int
+    stations: int
+    route_length_m: float
+    progress_m: float
+    distance_m: float
+    completed: bool
+    ended_by: str | None  # None (completed), "obstacle", "safety", "timeout"
+    end_message: str
+    duration_s: float
+    bytes: int
+    safety_events: list[str] = field(default_factory=list)
+    frames_without_pose: int = 0
+    camera_dropped: int | None = None
+    truth_samples: int = 0
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["path"] = str(self.path)
+        return d
+
+
+def format_progress(p: CaptureProgress) -> str:
+    """One status line: distance, frames, disk, link health, safety."""
+    rtt = "-" if p.link_rtt_ms is None else f"{p.link_rtt_ms:.1f} ms"
+    link = "up" if p.link_connected else "DOWN"
+    stations = f" ({p.stations_done}/{p.stations_total} stops)" if p.stations_total else ""
+    cam = "" if p.camera_dropped is None else f" cam-drop {p.camera_dropped}"
+    return (
+        f"{p.elapsed_s:6.1f} s {p.phase:<9} {p.progress_m:5.1f}/{p.route_length_m:.1f} m"
+        f" (odo {p.distance_m:.1f} m)  frames {p.frames}{stations}  disk {p.bytes / 1e6:.1f} MB"
+        f" (free {p.disk_free_bytes / 1e9:.1f} GB)  link {link} rx {p.link_rx} lost {p.link_lost}"
+        f" err {p.link_errors} rtt {rtt}{cam}  safety {p.safety}"
+    )
+
+
+class FrameClock:
+    """Device timestamp → host monotonic ns: minimum observed offset over a window, minus a fixed latency.
+
+    The same estimator the odometry uses for the board clock (:class:`BoardClock`): every
+    frame is received after it was exposed, so the smallest ``receive - device`` offset
+    is the best bound on the clock offset; the window follows crystal drift. What it
+    cannot see is the constant part of the delivery latency: give it as ``latency``.
+    """
+
+    def __init__(self, *, latency_s: float = 0.0, window_s: float = 10.0) -> None:
+        self.latency_ns = round(latency_s * 1e9)
+        self._clock = BoardClock(window_s)
+        self._last_dev: float | None = None
+
+    def capture_ns(self, frame: KinectFrame) -> int:
+        dev = frame.device_time
+        if self._last_dev is not None and dev < self._last_dev:
+            self._clock.reset()  # the device restarted its clock
+        self._last_dev = dev
+        return self._clock.observe(round(dev * 1e6), int(frame.host_time_ns)) - self.latency_ns
+
+
+def check_recording_path(path: str | Path, *, reserve_bytes: int = 256 * MIB) -> Path:
+    """Refuse, before any device is touched, an output that the writer would refuse later."""
+    p = Path(path)
+    if p.exists():
+        raise RecordingError(f"{p}: already exists; expected a new recording path (not overwriting)")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise RecordingError(f"{p}: cannot create recording: parent directory {parent} does not exist")
+    try:
+        with tempfile.TemporaryFile(dir=parent):
+            pass
+    except OSError as err:
+        raise RecordingError(
+            f"{p}: cannot create recording: directory {parent} is not writable ({err.strerror or err})"
+        ) from None
+    free = shutil.disk_usage(parent).free
+    if free < reserve_bytes + 16 * MIB:
+        raise RecordingFullError(
+            f"{p}: only {free / MIB:.0f} MiB free on {parent}; need more than the reserve of"
+            f" {reserve_bytes / MIB:.0f} MiB to start recording"
+        )
+    return p
+
+
+def _calibration_of(camera: Camera, config) -> Any:
+    """What the device reports about its optics, else the robot configuration's calibration."""
+    try:
+        return camera.calibration
+    except DriverError:
+        return config.kinect_calibration
+
+
+def open_writer(
+    path: str | Path,
+    *,
+    config,
+    camera: Camera,
+    route: Route,
+    options: CaptureOptions,
+    color: Literal["raw", "jpeg", "none"] = "jpeg",
+    ir: bool = True,
+    world_truth: dict | None = None,
+    max_bytes: int | None = None,
+    reserve_bytes: int = 256 * MIB,
+    info: dict | None = None,
+) -> RecordingWriter:
+    """A started :class:`RecordingWriter` with the robot config, calibration and mount latched."""
+    text = yaml.safe_dump(config.to_dict(), sort_keys=False)
+    extra = {
+        "robot": config.name,
+        "camera": getattr(camera, "address", ""),
+        "capture": dataclasses.asdict(options),
+        "route": to_mapping(route),
+        **(info or {}),
+    }
+    writer = RecordingWriter(
+        path,
+        config_yaml=text,
+        calibration=_calibration_of(camera, config),
+        T_base_kinect=config.sensors.kinect.matrix(),
+        world_truth=world_truth,
+        color=color,
+        ir=ir,
+        max_bytes=max_bytes,
+        reserve_bytes=reserve_bytes,
+        info=extra,
+    )
+    writer.open()
+    return writer
+
+
+@dataclass
+class _ScanRequest:
+    station: int
+    s: float
+    after_ns: int
+    skip: int
+    n: int
+    seen: int = 0
+    recorded: int = 0
+    done: threading.Event = field(default_factory=threading.Event)
+
+
+class Capture:
+    """Drives ``route`` with ``robot`` and records ``camera`` into ``writer`` (see the module docstring).
+
+    ``truth_source()`` (twins only) returns new ground-truth samples ``(host ns, T_world_base)``
+    each time it is called; ``on_progress(CaptureProgress)`` is called from the capture
+    thread about every ``options.progress_period`` seconds.
+    """
+
+    def __init__(
+        self,
+        robot,
+        camera: Camera,
+        writer: RecordingWriter,
+        route: Route,
+        options: CaptureOptions | None = None,
+        *,
+        truth_source: Callable[[], Iterable[TruthSample]] | None = None,
+        on_progress: Callable[[CaptureProgress], None] | None = None,
+    ) -> None:
+        self.robot = robot
+        self.camera = camera
+        self.writer = writer
+        self.route = route
+        self.options = options or CaptureOptions.from_route(route)
+        self.truth_source = truth_source
+        self.on_progress = on_progress
+        self.frames = 0
+        self.frames_without_pose = 0
+        self.truth_samples = 0
+        self.phase = "starting"
+        self.stations_done = 0
+        self.stations_total = 0
+        self.progress_m = 0.0
+        self.safety_events: list[str] = []
+        self._telemetry: queue.SimpleQueue = queue.SimpleQueue()
+        self._events: queue.SimpleQueue = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self._listening = False
+        self._failed: BaseException | None = None
+        self._scan: _ScanRequest | None = None
+        self._scan_lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        self._clock = FrameClock(latency_s=self.options.latency)
+        self._t0 = time.monotonic()
+        self._last_frame_mono = time.monotonic()
+        self._last_ns = {"odom": -1, "truth": -1, "frame": -1}
+        self._track: collections.deque[tuple[int, np.ndarray, np.ndarray]] = collections.deque(maxlen=6000)
+        self._frame_index = 0
+        self._distance0: float | None = None
+        self._wired = False
+
+    # -- wiring (callbacks run on driver threads: only enqueue) ------------------------------
+    def _wire(self) -> None:
+        if self._wired:
+            return
+        self._wired = True
+        self.robot.board.add_telemetry_callback(self._on_telemetry)
+        self.robot.board.add_state_callback(self._on_link)
+        self.robot.board.add_fault_callback(self._on_fault)
+        self.robot.on_safety(self._on_safety)
+
+    def _on_telemetry(self, s) -> None:
+        if self._listening:
+            self._telemetry.put((s, self.robot.odometry.latest()))
+
+    def _on_link(self, ev) -> None:
+        if self._listening:
+            self._events.put((ev.host_time_ns, f"link_{ev.kind}", ev.detail, {}))
+
+    def _on_fault(self, f) -> None:
+        if self._listening:
+            self._events.put((f.host_time_ns, "board_fault", str(f), {"code": getattr(f.code, "name", str(f.code))}))
+
+    def _on_safety(self, ev: SafetyEvent) -> None:
+        if self._listening:
+            self.safety_events.append(str(ev))
+            kind = "safety_stop" if ev.active else "safety_clear"
+            self._events.put((ev.host_time_ns, kind, ev.message, {"reason": ev.reason.value}))
+
+    def event(self, kind: str, message: str = "", **fields: Any) -> None:
+        """A mission event into the recording (any thread)."""
+        self._events.put((time.monotonic_ns(), kind, message, fields))
+
+    # -- the capture thread ---------------------------------------------------------------
+    def _capture_loop(self) -> None:
+        next_diag = next_prog = time.monotonic()
+        try:
+            while not self._stop.is_set():
+                self._drain()
+                now = time.monotonic()
+                if now >= next_diag:
+                    next_diag = now + self.options.diagnostics_period
+                    self._diagnostics()
+                if now >= next_prog:
+                    next_prog = now + self.options.progress_period
+                    self._progress()
+                try:
+                    frame = self.camera.read(timeout=0.1)
+                except DeviceTimeoutError:
+                    if time.monotonic() - self._last_frame_mono > self.options.frame_timeout:
+                        raise CaptureError(
+                            f"{getattr(self.camera, 'address', 'camera')}: no frame for"
+                            f" {self.options.frame_timeout:g} s; the Kinect stopped delivering"
+                        ) from None
+                    continue
+                except EndOfStream as err:
+                    raise CaptureError(f"camera ended the stream: {err}") from None
+                self._last_frame_mono = time.monotonic()
+                self._on_frame(frame)
+            self._drain()
+        except BaseException as err:  # handed to the driving thread, which stops the robot
+            self._failed = err
+            with self._scan_lock:
+                if self._scan is not None:
+                    self._scan.done.set()
+
+    def _on_frame(self, frame: KinectFrame) -> None:
+        if self.options.mode == "continuous":
+            k = self._frame_index
+            self._frame_index += 1
+            if self.phase not in ("driving", "blocked") or k % self.options.stride:
+                return
+            if self.options.frame_clock == "device":
+                t = self._clock.capture_ns(frame)
+            else:
+                t = int(frame.host_time_ns) - self._clock.latency_ns
+            t = min(t, int(frame.host_time_ns))
+            if t <= self._last_ns["frame"]:
+                return
+            self._record(dataclasses.replace(frame, host_time_ns=t))
+            return
+        with self._scan_lock:
+            req = self._scan
+        if req is None or frame.host_time_ns <= req.after_ns:
+            return
+        if req.seen < req.skip:
+            req.seen += 1
+            return
+        if frame.host_time_ns <= self._last_ns["frame"]:
+            return
+        self._record(frame, station=req.station, s=req.s)
+        req.recorded += 1
+        if req.recorded >= req.n:
+            with self._scan_lock:
+                self._scan = None
+            req.done.set()
+
+    def _record(self, frame: KinectFrame, **meta: Any) -> None:
+        t = int(frame.host_time_ns)
+        deadline = time.monotonic() + 0.1
+        while True:  # odometry up to (and just past) the frame goes in first
+            self._drain()
+            if (self._track and self._track[-1][0] >= t) or time.monotonic() > deadline:
+                break
+            time.sleep(0.002)
+        pose = cov = None
+        try:
+            pose, cov = self.pose_at(t)
+        except PoseUnavailableError as err:
+            self.frames_without_pose += 1
+            log.warning("frame %d recorded without an odometry pose: %s", frame.sequence, err)
+        self.writer.write_frame(frame, pose, cov)
+        self._last_ns["frame"] = t
+        self.frames += 1
+
+    def _drain(self) -> None:
+        w = self.writer
+        while True:
+            try:
+                s, pose = self._telemetry.get_nowait()
+            except queue.Empty:
+                break
+            w.write_telemetry(s.host_time_ns, dataclasses.asdict(s))
+            t = int(s.host_time_ns)
+            if pose is not None and t > self._last_ns["odom"]:
+                twist = (pose.v, 0.0, 0.0, 0.0, 0.0, pose.omega)
+                w.write_odometry(t, pose.T_world_base, pose.covariance, twist)
+                self._track.append((t, pose.T_world_base, pose.covariance))
+                self._last_ns["odom"] = t
+        while True:
+            try:
+                t, kind, message, fields = self._events.get_nowait()
+            except queue.Empty:
+                break
+            w.write_event(t, kind, message, **fields)
+        if self.truth_source is not None:
+            for t, T in self.truth_source():
+                if t > self._last_ns["truth"]:
+                    w.write_truth(t, T)
+                    self._last_ns["truth"] = t
+                    self.truth_samples += 1
+
+    def pose_at(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        """(T_odom_base, 6x6 covariance) at host time ``t_ns`` between the odometry poses received around it.
+
+        Past the newest pose by at most 0.1 s the newest pose is used (the capture waits
+        for the next telemetry first, so this happens only when telemetry is late).
+        """
+        track = self._track
+        if not track:
+            raise PoseUnavailableError("no odometry yet: no telemetry received from the host board")
+        t_ns = int(t_ns)
+        if t_ns >= track[-1][0]:
+            ahead = (t_ns - track[-1][0]) * 1e-9
+            if ahead > 0.1:
+                raise PoseUnavailableError(f"frame is {ahead * 1e3:.0f} ms after the newest telemetry (stalled?)")
+            return track[-1][1], track[-1][2]
+        if t_ns < track[0][0]:
+            raise PoseUnavailableError(f"frame is {(track[0][0] - t_ns) / 1e6:.0f} ms before the oldest odometry kept")
+        times = [e[0] for e in track]
+        i = bisect.bisect_right(times, t_ns)
+        (ta, Ta, Ca), (tb, Tb, Cb) = track[i - 1], track[i]
+        u = (t_ns - ta) / (tb - ta)
+        T = np.eye(4)
+        T[:3, :3] = quat_to_matrix(slerp(matrix_to_quat(Ta[:3, :3]), matrix_to_quat(Tb[:3, :3]), u))
+        T[:3, 3] = (1 - u) * Ta[:3, 3] + u * Tb[:3, 3]
+        return T, (1 - u) * Ca + u * Cb
+
+    def _diagnostics(self) -> None:
+        t = time.monotonic_ns()
+        st = self.robot.link.stats()
+        level = 0 if st.connected else 2
+        if st.connected and (st.crc_errors or st.lost_frames):
+            level = 1
+        values = {k: v for k, v in dataclasses.asdict(st).items() if v is not None}
+        self.writer.write_diagnostics(t, "host board serial link", level, st.summary(), values)
+        cam = self.camera
+        rx, dropped = getattr(cam, "received", None), getattr(cam, "dropped", None)
+        if rx is not None or dropped is not None:
+            self.writer.write_diagnostics(
+                t,
+                "kinect",
+                0,
+                f"{rx} frames received, {dropped} dropped by the driver",
+                {"received": rx, "dropped": dropped, "recorded": self.frames},
+            )
+
+    def snapshot(self) -> CaptureProgress:
+        st = self.robot.link.stats()
+        pose = self.robot.odometry.latest()
+        dist = 0.0
+        if pose is not None:
+            if self._distance0 is None:
+                self._distance0 = pose.distance
+            dist = pose.distance - self._distance0
+        try:
+            free = shutil.disk_usage(self.writer.path).free
+        except OSError:
+            free = 0
+        rtt = None if st.rtt_median is None else st.rtt_median * 1e3
+        return CaptureProgress(
+            elapsed_s=time.monotonic() - self._t0,
+            phase=self.phase,
+            route_length_m=self.route.length,
+            progress_m=self.progress_m,
+            distance_m=dist,
+            frames=self.frames,
+            stations_done=self.stations_done,
+            stations_total=self.stations_total,
+            bytes=self.writer.stats.bytes,
+            disk_free_bytes=free,
+            link_connected=st.connected,
+            link_rx=st.frames_rx,
+            link_lost=st.lost_frames,
+            link_errors=st.dropped,
+            link_rtt_ms=rtt,
+            camera_received=getattr(self.camera, "received", None),
+            camera_dropped=getattr(self.camera, "dropped", None),
+            safety=self.robot.supervisor.describe(),
+        )
+
+    def _progress(self) -> None:
+        if self.on_progress is not None:
+            try:
+                self.on_progress(self.snapshot())
+            except Exception:  # a display must never stop a capture
+                log.exception("progress callback failed")
+
+    # -- driving ----------------------------------------------------------------------------
+    def _check(self) -> None:
+        if self._failed is not None:
+            raise self._failed
+
+    def _settle(self) -> None:
+        """Wait until the odometry reports standstill for ``settle_time``."""
+        self.phase = "settling"
+        opt = self.options
+        still_since = None
+        deadline = time.monotonic() + opt.settle_timeout
+        while time.monotonic() < deadline:
+            self._check()
+            p = self.robot.odometry.latest()
+            now = time.monotonic()
+            if p is not None and abs(p.v) < 0.01 and abs(p.omega) < 0.02:
+                still_since = still_since or now
+                if now - still_since >= opt.settle_time:
+                    return
+            else:
+                still_since = None
+            time.sleep(0.01)
+        self.event("settle_timeout", f"the robot did not come to rest within {opt.settle_timeout:g} s; scanning anyway")
+
+    def _scan_here(self, station: int, s: float) -> int:
+        """Record ``frames_per_scan`` frames at a standstill; returns the frames recorded."""
+        opt = self.options
+        self.phase = "scanning"
+        req = _ScanRequest(station=station, s=s, after_ns=time.monotonic_ns(), skip=opt.skip_frames,
+                           n=opt.frames_per_scan)  # fmt: skip
+        with self._scan_lock:
+            self._scan = req
+        wait = opt.frame_timeout * (opt.skip_frames + opt.frames_per_scan)
+        if not req.done.wait(wait):
+            with self._scan_lock:
+                self._scan = None
+            self._check()
+            raise CaptureError(
+                f"{getattr(self.camera, 'address', 'camera')}: no frame within {wait:g} s at scan station"
+                f" {station} ({s:.1f} m); the Kinect stopped delivering"
+            )
+        self._check()
+        p = self.robot.odometry.latest()
+        xy = (float("nan"), float("nan")) if p is None else (float(p.position[0]), float(p.position[1]))
+        self.event("scan", f"station {station} at {s:.2f} m of the route", station=station, s=s,
+                   frames=req.recorded, x=xy[0], y=xy[1])  # fmt: skip
+        self.stations_done += 1
+        return req.recorded
+
+    def _drive(self) -> tuple[bool, str | None, str]:
+        robot, opt, route = self.robot, self.options, self.route
+        lim = robot.config.limits
+        max_v = min(opt.speed or lim.max_linear_speed, lim.max_linear_speed)
+        follower = RouteFollower(route.points, max_v=max_v, max_omega=lim.max_angular_speed,
+                                 lookahead=opt.lookahead, tolerance=opt.tolerance)  # fmt: skip
+        stations = route.stations(opt.scan_spacing) if opt.mode == "stop-and-scan" else np.zeros(0)
+        self.stations_total = len(stations)
+        timeout = opt.route_timeout
+        if timeout is None:
+            timeout = 60.0 + 3.0 * (route.length + 2.0) / max_v + len(stations) * (opt.settle_timeout + 10.0)
+        period = 1.0 / robot.control_rate
+        k = 0
+        if len(stations):
+            self._settle()
+            self._scan_here(0, 0.0)
+            k = 1
+        start = time.monotonic()
+        blocked_since: float | None = None
+        self.phase = "driving"
+        while True:
+            self._check()
+            pose = robot.wait_for_telemetry()
+            x, y, _ = pose.position
+            v, w, done = follower.command(x, y, pose.yaw)
+            self.progress_m = follower.progress if not done else route.length
+            if k < len(stations) and (done or follower.progress >= stations[k] - 1e-6):
+                robot.stop()
+                self._settle()
+                self._scan_here(k, float(stations[k]))
+                k += 1
+                self.phase = "driving"
+                continue
+            if done:
+                robot.stop()
+                return True, None, f"route completed: {route.length:.1f} m"
+            robot.controller.request(v, w)
+            now = time.monotonic()
+            if not robot.supervisor.ok:
+                self.phase = "blocked"
+                blocked_since = blocked_since or now
+                if now - blocked_since > opt.stop_timeout:
+                    robot.stop()
+                    return self._blocked(follower)
+            else:
+                if blocked_since is not None:
+                    self.phase = "driving"
+                blocked_since = None
+            if now - start > timeout:
+                robot.stop()
+                msg = f"route not finished within {timeout:.0f} s ({follower.progress:.1f} of {route.length:.1f} m)"
+                self.event("route_timeout", msg)
+                return False, "timeout", msg
+            time.sleep(period)
+
+    def _blocked(self, follower: RouteFollower) -> tuple[bool, str, str]:
+        robot = self.robot
+        active = robot.supervisor.active
+        where = f"at {follower.progress:.1f} m of {self.route.length:.1f} m"
+        if StopReason.OBSTACLE in active or StopReason.BOARD_RANGE_STOP in active:
+            tel = robot.board.latest
+            rng = "" if tel is None or tel.range is None else f" {tel.range:.2f} m ahead"
+            msg = f"route ended {where}: obstacle{rng} (safety stop: {robot.supervisor.describe()})"
+            self.event("route_blocked", msg, reason="obstacle", s=follower.progress)
+            if self.options.mode == "stop-and-scan":
+                self._settle()
+                self._scan_here(self.stations_done, follower.progress)
+            return False, "obstacle", msg
+        msg = f"route ended {where}: {robot.supervisor.describe()}"
+        self.event("route_blocked", msg, reason="safety", s=follower.progress)
+        return False, "safety", msg
+
+    # -- public -----------------------------------------------------------------------------
+    def run(self) -> CaptureResult:
+        """Drive the route and record; the writer stays open (the caller closes it)."""
+        self._wire()
+        self._t0 = time.monotonic()
+        self._last_frame_mono = time.monotonic()
+        self.robot.wait_for_telemetry()
+        T_start = self.route.start_matrix()
+        if T_start is not None:  # the route's frame: the map, trajectory and route share it
+            self.robot.odometry.set_pose(T_start)
+            time.sleep(0.05)  # let a few samples integrate from the new anchor
+        self._listening = True
+        lat = self.robot.odometry.latest()
+        self._distance0 = None if lat is None else lat.distance
+        self.event("route_start", f"{self.route.name or 'route'}: {self.route.length:.2f} m, {self.options.mode}",
+                   length=self.route.length, mode=self.options.mode)  # fmt: skip
+        self._thread = threading.Thread(target=self._capture_loop, name="capture", daemon=True)
+        self._thread.start()
+        try:
+            completed, ended_by, msg = self._drive()
+            self.phase = "done"
+        except BaseException as err:
+            self.robot.stop()
+            self.phase = "aborted"
+            self._finish(error=err)
+            raise
+        self.event("route_end", msg, completed=completed, ended_by=ended_by, frames=self.frames)
+        self._finish()
+        return CaptureResult(
+            path=self.writer.path,
+            mode=self.options.mode,
+            frames=self.frames,
+            stations=self.stations_done,
+            route_length_m=self.route.length,
+            progress_m=self.progress_m,
+            distance_m=self.snapshot().distance_m,
+            completed=completed,
+            ended_by=ended_by,
+            end_message=msg,
+            duration_s=time.monotonic() - self._t0,
+            bytes=self.writer.stats.bytes,
+            safety_events=list(self.safety_events),
+            frames_without_pose=self.frames_without_pose,
+            camera_dropped=getattr(self.camera, "dropped", None),
+            truth_samples=self.truth_samples,
+        )
+
+    def _finish(self, error: BaseException | None = None) -> None:
+        """Stop the capture thread and flush what is queued (an abort is an event in the recording)."""
+        time.sleep(0.05)
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10.0)
+        self._listening = False
+        if self.writer.closed:
+            return
+        with contextlib.suppress(RecordingError):
+            if error is not None:
+                self.event("capture_aborted", f"{type(error).__name__}: {error}")
+            self._drain()
+            self._progress()
+            self.writer.flush()
