@@ -177,6 +177,7 @@ class SerialLink:
         self._state_lock = threading.RLock()
         self._seq = 0
         self._listeners: list[Listener] = []
+        self._frame_listeners: list[Listener] = []
         self._state_listeners: list[Callable[[LinkEvent], None]] = []
         self._pending: dict[int, _Pending] = {}
         self._running = False
@@ -256,6 +257,10 @@ class SerialLink:
     def add_listener(self, fn: Listener) -> None:
         """``fn(msg, seq, host_rx_ns)`` for every received message except ACK/NACK/HEARTBEAT (reader thread)."""
         self._listeners.append(fn)
+
+    def add_frame_listener(self, fn: Listener) -> None:
+        """``fn(msg, seq, host_rx_ns)`` for *every* decoded frame, ACKs and heartbeats too (sniffing, benches)."""
+        self._frame_listeners.append(fn)
 
     def add_state_listener(self, fn: Callable[[LinkEvent], None]) -> None:
         """``fn(LinkEvent)`` when the link comes up, goes down, the board resets or is refused."""
@@ -485,6 +490,11 @@ class SerialLink:
         return True
 
     def _dispatch(self, msg: Any, seq: int, rx_ns: int) -> None:
+        for fn in self._frame_listeners:
+            try:
+                fn(msg, seq, rx_ns)
+            except Exception:
+                log.exception("frame listener failed")
         name = msg.NAME
         if name == "ACK" or name == "NACK":
             with self._state_lock:
