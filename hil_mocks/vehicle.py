@@ -36,10 +36,15 @@ Slip model
    to ``steering_efficiency`` — the number the robot config calls measured.
 3. Reported slip per track: ``1 − (ground speed of the track line)/(track surface speed)``.
 
+   The turning resistance is Coulomb friction regularised by the lateral sliding speed at the
+   track ends (``slide_speed``), and slip may slow a turn but never reverse it.
+
 Bounds the tests hold the model to (flat floor, default parameters): straight drive
 0.5–1 m/s: ``v/(r·ω)`` in [0.98, 1.0], yaw rate < 1e-3 rad/s; in-place turn at an ideal
 1 rad/s: yaw rate / ideal in [0.75, 0.85] (0.80 nominal); turn efficiency falls as the turn
-rate rises; on a 0.2 rad grade the climbing slip exceeds the flat one and stays below 0.1.
+rate rises; any arc (0.1–1 m/s, |ideal turn| 0.05–0.8 rad/s): yaw rate / ideal in [0.5, 1]
+and speed in [0.9 v, v]; on a 0.2 rad grade the climbing slip exceeds the flat one and
+stays below 0.1.
 
 Not simulated: tipping over (the pose is the static rest pose on the floor), sideways sliding
 on cross slopes, dynamics of the body on its suspension (the pose is low-pass filtered with
@@ -92,9 +97,10 @@ class VehicleParams:
     cg_height: float = param(default=0.20, unit="m", ge=0.0, le=2.0, doc="centre of mass above the track bottom")
     mass: float = param(default=65.0, unit="kg", gt=0.1, le=5000.0)
     traction: float = param(default=0.7, gt=0.05, le=2.0, doc="μ: peak tractive force / normal load")
-    shear_modulus: float = param(default=0.015, unit="m", gt=1e-4, le=1.0, doc="Janosi–Hanamoto K")
+    shear_modulus: float = param(default=0.008, unit="m", gt=1e-4, le=1.0, doc="Janosi–Hanamoto K (rubber on rock)")
     rolling_resistance: float = param(default=0.04, ge=0.0, le=0.5, doc="rolling force / normal load")
-    turning_friction: float = param(default=0.5, ge=0.0, le=2.0, doc="μ_t of the skid-steer resistance moment")
+    turning_friction: float = param(default=0.3, ge=0.0, le=2.0, doc="μ_t of the skid-steer resistance moment")
+    slide_speed: float = param(default=0.02, unit="m/s", gt=1e-4, le=1.0, doc="regularises Coulomb friction")
     contact_period: float = param(default=0.005, unit="s", gt=0.0, le=0.1)
     pose_time_constant: float = param(default=0.02, unit="s", ge=0.0, le=1.0)
     tilt_noise_std: float = param(default=0.002, unit="rad", ge=0.0, le=0.5)
@@ -278,11 +284,18 @@ class TrackedVehicle:
             A = -ct * x - st * sp * y - st * cp * zz
             Bc = ct * cp * y - ct * sp * zz
             c = terr - h0
-            M = np.stack([np.ones_like(A), A, Bc], axis=1)[self._triples]  # (T, 3, 3)
-            det = np.linalg.det(M)
+            # every triple (i, j, k) of contacts: solve [1 A B][z dθ dφ]^T = c by Cramer's rule
+            i, j, k = self._triples.T
+            a1, a2, a3 = A[i], A[j], A[k]
+            b1, b2, b3 = Bc[i], Bc[j], Bc[k]
+            c1, c2, c3 = c[i], c[j], c[k]
+            det = (a2 * b3 - a3 * b2) - (a1 * b3 - a3 * b1) + (a1 * b2 - a2 * b1)
             ok = np.abs(det) > 1e-9
-            sol = np.full((len(M), 3), np.nan)
-            sol[ok] = np.linalg.solve(M[ok], c[self._triples[ok]][..., None])[..., 0]
+            dsafe = np.where(ok, det, 1.0)
+            z_ = (c1 * (a2 * b3 - a3 * b2) - a1 * (c2 * b3 - c3 * b2) + b1 * (c2 * a3 - c3 * a2)) / dsafe
+            th_ = ((c2 * b3 - c3 * b2) - (c1 * b3 - c3 * b1) + (c1 * b2 - c2 * b1)) / dsafe
+            ph_ = ((a2 * c3 - a3 * c2) - (a1 * c3 - a3 * c1) + (a1 * c2 - a2 * c1)) / dsafe
+            sol = np.column_stack([z_, th_, ph_])
             lhs = sol[:, :1] + sol[:, 1:2] * A[None, :] + sol[:, 2:3] * Bc[None, :]
             feas = ok & np.all(lhs >= c[None, :] - 1e-7, axis=1)
             if not np.any(feas):
@@ -361,7 +374,8 @@ class TrackedVehicle:
         v_sign = math.tanh((vl_t + vr_t) / 0.02)
         F = p.mass * self.accel - p.mass * G * sth + p.rolling_resistance * W * v_sign
         w_ideal = (vr_t - vl_t) / B
-        Mr = p.turning_friction * W * p.track_length / 4 * math.tanh(w_ideal / 0.05)
+        # Coulomb turning resistance, regularised by the lateral sliding speed at the track ends (L/4·ω)
+        Mr = p.turning_friction * W * p.track_length / 4 * math.tanh(w_ideal * p.track_length / 4 / p.slide_speed)
         f_l = F / 2 - Mr / B
         f_r = F / 2 + Mr / B
         cap_l, cap_r = p.traction * n_l, p.traction * n_r
@@ -375,6 +389,12 @@ class TrackedVehicle:
         # the load torque leaves out the vehicle's inertia: the motor model adds sprocket_inertia() to its own
         f_in = p.mass * self.accel / 2
         self._load = ((f_l - f_in) * r, (f_r - f_in) * r)
+        # resistance is reactive: slip can slow a turn but never reverse or speed it up
+        d_t, d_g = vr_t - vl_t, u_r - u_l
+        if d_t * d_g < 0 or abs(d_g) > abs(d_t):
+            mean = 0.5 * (u_l + u_r)
+            d_g = 0.0 if d_t * d_g < 0 else d_t
+            u_l, u_r = mean - d_g / 2, mean + d_g / 2
         v = 0.5 * (u_l + u_r)
         w_g = (u_r - u_l) / B
         omega = self.steering_eta(w_g) * w_g
@@ -437,7 +457,7 @@ class TrackedVehicle:
                 py = self._y + v_cmd * 0.05 * math.sin(self._yaw)
                 self.blocked = bool(self.world.collides(*self._footprint_xy(px, py, self._yaw + w_cmd * 0.05)).any())
             self._last_free = (self._x, self._y, self._yaw)
-        z, th, ph, active = self._solve_pose(iterations=2)
+        z, th, ph, active = self._solve_pose(iterations=1)  # warm-started: converges over successive updates
         tc = self.params.pose_time_constant
         a = 1.0 if tc <= 0 else 1.0 - math.exp(-dt_c / tc)
         self._z += a * (z - self._z)

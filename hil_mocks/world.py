@@ -718,7 +718,8 @@ class TunnelWorld:
             raise SimError("raycast: a direction vector has zero length")
         dirs = dirs / norm
         rays = o3d.core.Tensor(np.ascontiguousarray(np.hstack([np.broadcast_to(o, dirs.shape), dirs])))
-        ans = self.scene.cast_rays(rays)
+        # open3d's thread pool costs ~1 ms per call: small batches (range sensor) run on one thread
+        ans = self.scene.cast_rays(rays, nthreads=1 if len(dirs) < 4096 else 0)
         t = ans["t_hit"].numpy().astype(np.float64)
         n = ans["primitive_normals"].numpy().astype(np.float64)
         gid = ans["geometry_ids"].numpy().astype(np.int64)
@@ -746,11 +747,12 @@ class TunnelWorld:
         y = np.atleast_1d(np.asarray(y, dtype=float))
         s, d = self.project(x, y)
         hit = (np.abs(d) > self.config.width / 2 - 1.5 * self.config.wall_roughness) | (s < 0) | (s > self.length)
-        for sup in getattr(self, "_supports_truth", []):
-            if sup["kind"] != "props":
-                continue
-            for fx, fy, _ in sup["feet"]:
-                hit |= np.hypot(x - fx, y - fy) < sup["radius"]
+        feet = self._prop_feet()
+        if len(feet):
+            near = np.abs(feet[:, 0][None, :] - x[:, None]) < 1.0
+            if near.any():
+                dist = np.hypot(feet[:, 0][None, :] - x[:, None], feet[:, 1][None, :] - y[:, None])
+                hit |= np.any(near & (dist < self.config.prop_radius), axis=1)
         for ob, (ox, oy, _, yaw) in zip(self.config.obstacles, getattr(self, "_obstacle_frames", []), strict=False):
             dx, dy = x - ox, y - oy
             a = math.cos(yaw) * dx + math.sin(yaw) * dy
@@ -760,6 +762,14 @@ class TunnelWorld:
             else:
                 hit |= np.hypot(a, b) < ob.length / 2
         return hit
+
+    def _prop_feet(self) -> np.ndarray:
+        feet = getattr(self, "_feet_cache", None)
+        if feet is None:
+            pts = [f[:2] for sup in getattr(self, "_supports_truth", []) if sup["kind"] == "props" for f in sup["feet"]]
+            feet = np.array(pts, dtype=float).reshape(-1, 2)
+            self._feet_cache = feet
+        return feet
 
     @property
     def debris(self) -> list[dict]:

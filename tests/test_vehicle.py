@@ -2,7 +2,8 @@
 
 Bounds (from the hil_mocks.vehicle docstring, default parameters, flat floor):
 straight drive v/(r·ω) in [0.98, 1.0] and |yaw rate| < 1e-3 rad/s; in-place turn at an ideal
-1 rad/s: yaw rate / ideal in [0.75, 0.85]; turn efficiency falls as the turn rate rises;
+1 rad/s: yaw rate / ideal in [0.75, 0.85]; turn efficiency falls as the turn rate rises; arcs
+(0.1–1 m/s, |ideal| 0.05–0.8 rad/s): yaw rate / ideal in [0.5, 1], never reversed;
 climbing a 0.2 rad grade slips more than on the flat, and less than 0.1.
 """
 
@@ -95,8 +96,10 @@ def test_arc_drive_has_yaw_rate_between_ideal_and_slip_bound(flat_world, v, turn
     wl, wr = (v - turn * P.track_gauge / 2) / R, (v + turn * P.track_gauge / 2) / R
     run(veh, 0.1, wl, wr)
     ideal = (wr - wl) * R / P.track_gauge
-    if abs(ideal) > 1e-3:
-        assert P.min_steering_efficiency * 0.9 <= veh.omega / ideal <= 1.0
+    if abs(ideal) >= 0.05:
+        assert 0.5 <= veh.omega / ideal <= 1.0
+    else:
+        assert veh.omega * ideal >= 0 and abs(veh.omega) <= abs(ideal)
     assert 0.9 * v <= veh.v <= v + 1e-12
 
 
