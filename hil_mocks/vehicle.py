@@ -386,9 +386,7 @@ class TrackedVehicle:
         u_r = self._ground_speed(vr_t, f_r, cap_r)
         f_l = max(-cap_l, min(cap_l, f_l))
         f_r = max(-cap_r, min(cap_r, f_r))
-        # the load torque leaves out the vehicle's inertia: the motor model adds sprocket_inertia() to its own
-        f_in = p.mass * self.accel / 2
-        self._load = ((f_l - f_in) * r, (f_r - f_in) * r)
+        self._load = (f_l * r, f_r * r)
         # resistance is reactive: slip can slow a turn but never reverse or speed it up
         d_t, d_g = vr_t - vl_t, u_r - u_l
         if d_t * d_g < 0 or abs(d_g) > abs(d_t):
@@ -484,16 +482,18 @@ class TrackedVehicle:
     def load_torque(self) -> tuple[float, float]:
         """Torque (N·m) the ground applies at each sprocket, positive opposing forward rotation.
 
-        Grade, rolling and turning resistance, and the traction limit when blocked; not inertia.
-        For a DC motor model: ``(J + sprocket_inertia())·dω/dt = G·τ_motor − τ_load`` at the sprocket.
+        Grade, rolling and turning resistance, the traction limit when blocked, and the body's
+        inertia ``m·accel/2·r`` (``accel``: the filtered acceleration of the tracks). A motor
+        model stepping at 1 ms is stabler with the inertia in its own J: subtract
+        ``0.5·mass·sprocket_radius·accel`` from this and add :meth:`sprocket_inertia` to J.
         """
         return self._load
 
     def sprocket_inertia(self) -> float:
         """Vehicle inertia reflected to one sprocket (kg·m²): half the mass at the sprocket radius.
 
-        Add it to the drivetrain inertia in the motor model; :meth:`load_torque` leaves it out,
-        which keeps the motor/vehicle loop stable at a 1 ms step.
+        Add it to the drivetrain inertia in the motor model (and take the inertial part out of
+        :meth:`load_torque`), which keeps the motor/vehicle loop stable at a 1 ms step.
         """
         return 0.5 * self.params.mass * self.params.sprocket_radius**2
 
