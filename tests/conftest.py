@@ -9,6 +9,9 @@ from pathlib import Path
 
 import pytest
 
+# The twins start in-process from these fixtures (`sim`, `make_sim`, `pc`, ...).
+pytest_plugins = ["tunnelbot.hil_mocks.pytest_plugin"]
+
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
 DATA = SHARED / "data"

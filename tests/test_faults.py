@@ -1,6 +1,5 @@
 """Each kind of injected fault has its configured effect, seen from the PC side (pty, CAN)."""
 
-# ruff: noqa: F811  (the plugin's fixtures are imported by name until conftest registers the plugin)
 from __future__ import annotations
 
 import itertools
@@ -15,7 +14,7 @@ from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.firmware_protocol.schema import SchemaError
 from tunnelbot.hil_mocks import can_bus
 from tunnelbot.hil_mocks.faults import Fault, FaultPlan, FaultSchedule, load_faults
-from tunnelbot.hil_mocks.pytest_plugin import ProtocolClient, make_sim, sim_world  # noqa: F401
+from tunnelbot.hil_mocks.pytest_plugin import ProtocolClient
 
 pytestmark = pytest.mark.hil
 S = m.Status

@@ -1,6 +1,5 @@
 """The board twins driven through firmware_protocol + pyserial on the real pty + python-can (no drivers)."""
 
-# ruff: noqa: F811  (the plugin's fixtures are imported by name until conftest registers the plugin)
 
 from __future__ import annotations
 
@@ -15,7 +14,7 @@ from tunnelbot.firmware_protocol import codec
 from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.hil_mocks import can_bus
 from tunnelbot.hil_mocks.faults import Fault
-from tunnelbot.hil_mocks.pytest_plugin import ProtocolClient, make_sim, pc, sim, sim_world  # noqa: F401
+from tunnelbot.hil_mocks.pytest_plugin import ProtocolClient
 
 pytestmark = pytest.mark.hil
 
