@@ -1,0 +1,62 @@
+"""The rooms' arrows point one way (DESIGN.md): a test, so a stray import fails CI."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+ROOMS = ("firmware_protocol", "drivers", "robot", "recon", "hil_mocks")
+ALLOWED = {
+    "firmware_protocol": set(),
+    "drivers": {"firmware_protocol"},
+    "recon": set(),
+    "hil_mocks": {"firmware_protocol"},
+    "robot": {"drivers", "firmware_protocol", "recon", "hil_mocks"},
+}
+# robot may use the twins only to start them (`sim`, `demo`); the command line also names
+# their exception family so a simulator error prints as one line like any other
+HIL_USERS_IN_ROBOT = {"commands_sim.py", "commands_demo.py", "demo.py", "cli.py"}
+
+
+def _imported_rooms(path: Path, room: str) -> set[tuple[str, int]]:
+    tree = ast.parse(path.read_text(), filename=str(path))
+    found: set[tuple[str, int]] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            if node.level == 0 and node.module:
+                parts = node.module.split(".")
+                if parts[0] == "tunnelbot" and len(parts) > 1:
+                    found.add((parts[1], node.lineno))
+            elif node.level >= 2 and node.module:
+                found.add((node.module.split(".")[0], node.lineno))
+            elif node.level >= 2:
+                for alias in node.names:
+                    found.add((alias.name, node.lineno))
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                parts = alias.name.split(".")
+                if parts[0] == "tunnelbot" and len(parts) > 1:
+                    found.add((parts[1], node.lineno))
+    return {(r, n) for r, n in found if r in ROOMS and r != room}
+
+
+@pytest.mark.parametrize("room", ROOMS)
+def test_rooms_import_only_what_design_allows(room: str):
+    bad = []
+    for path in sorted((ROOT / room).glob("*.py")):
+        for other, line in _imported_rooms(path, room):
+            allowed = ALLOWED[room]
+            if room == "robot" and other == "hil_mocks" and path.name not in HIL_USERS_IN_ROBOT:
+                allowed = allowed - {"hil_mocks"}
+            if other not in allowed:
+                bad.append(f"{path.relative_to(ROOT)}:{line} imports {other}")
+    assert not bad, "imports against DESIGN.md's arrows:\n" + "\n".join(bad)
+
+
+def test_the_checker_sees_relative_and_absolute_imports(tmp_path: Path):
+    f = tmp_path / "m.py"
+    f.write_text("from ..drivers import camera\nfrom tunnelbot.robot.config import Config\nfrom . import x\n")
+    assert {r for r, _ in _imported_rooms(f, "recon")} == {"drivers", "robot"}
