@@ -11,6 +11,8 @@ import time
 
 import pytest
 from conftest import ROOT, run_cli
+from tunnelbot.drivers.errors import DriverError
+from tunnelbot.drivers.host_board import param_id
 from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
 from tunnelbot.hil_mocks.world import default_world_config
 
@@ -80,12 +82,12 @@ def test_permission_denied_names_port():
         os.close(master)
 
 
-def test_status_once_text_and_json(twin):
-    p = run_cli("status", "--robot", twin.serial_port, "--once", timeout=60)
+def test_status_text_refreshes_and_json(twin):
+    p = run_cli("status", "--robot", twin.serial_port, "--duration", "0.8", "--rate", "5", timeout=60)
     assert p.returncode == 0, p.stderr
     out = p.stdout
-    assert "link    up" in out and "safety  OK" in out and "odom    x" in out
-    assert "1.0.0-sim" in out
+    assert "link    up" in out and "safety  OK" in out and "odom    x" in out and "1.0.0-sim" in out
+    assert out.count("safety  ") >= 3  # one block per refresh when not a terminal
     p = run_cli("status", "--robot", twin.serial_port, "--once", "--json", timeout=60)
     assert p.returncode == 0, p.stderr
     d = json.loads(p.stdout.strip().splitlines()[-1])
@@ -93,16 +95,7 @@ def test_status_once_text_and_json(twin):
     assert len(d["pose"]["T_world_base"]) == 4
 
 
-def test_status_refreshes(twin):
-    p = run_cli("status", "--robot", twin.serial_port, "--duration", "0.8", "--rate", "5", timeout=60)
-    assert p.returncode == 0, p.stderr
-    assert p.stdout.count("safety  ") >= 3  # one block per refresh when not a terminal
-
-
-def test_params_get_set_list(twin):
-    p = run_cli("params", "--robot", twin.serial_port, "get", "watchdog_timeout", timeout=60)
-    assert p.returncode == 0, p.stderr
-    assert p.stdout.split()[:2] == ["watchdog_timeout", "0.1"]
+def test_params_set_list_and_refusals(twin):
     p = run_cli("params", "--robot", twin.serial_port, "set", "range_stop_distance", "0.4", timeout=60)
     assert p.returncode == 0, p.stderr
     assert p.stdout.split()[:2] == ["range_stop_distance", "0.4"]
@@ -110,11 +103,11 @@ def test_params_get_set_list(twin):
     assert p.returncode == 0, p.stderr
     names = [ln.split()[0] for ln in p.stdout.splitlines()]
     assert len(names) == 12 and "telemetry_rate" in names
-    assert "range_stop_distance  0.4 m" in p.stdout
+    assert "range_stop_distance  0.4 m" in p.stdout and "watchdog_timeout     0.1 s" in p.stdout
     p = run_cli("params", "--robot", twin.serial_port, "set", "watchdog_timeout", "99", timeout=60)
     one_line_error(p, "refused SET_PARAM: bad_value")
-    p = run_cli("params", "--robot", twin.serial_port, "get", "warp_factor", timeout=60)
-    one_line_error(p, "unknown host parameter 'warp_factor'")
+    with pytest.raises(DriverError, match="unknown host parameter 'warp_factor'; the board has: track_kp"):
+        param_id("warp_factor")
 
 
 def test_drive_keyboard_through_a_pty(twin):

@@ -1,0 +1,90 @@
+"""HostBoard's typed API against the host-board twin (real pty, real CAN slaves behind it)."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+from tunnelbot.drivers.errors import DriverError
+from tunnelbot.drivers.host_board import HostBoard
+from tunnelbot.drivers.serial_link import CommandRejectedError
+from tunnelbot.firmware_protocol import messages as m
+from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
+from tunnelbot.hil_mocks.world import default_world_config
+from tunnelbot.robot.config import load_config
+
+pytestmark = pytest.mark.hil
+CFG = load_config()
+
+
+@pytest.fixture(scope="module")
+def twin():
+    with Simulation(
+        SimConfig(start_s=5.0), world=default_world_config(support_kind="none", width=8.0), seed=3, realtime=True
+    ) as sim:
+        yield sim
+
+
+def board_for(sim, **kw):
+    g = CFG.geometry
+    return HostBoard(
+        sim.serial_port,
+        metres_per_tick=g.metres_per_tick,
+        radians_per_flipper_tick=g.radians_per_flipper_tick,
+        inverted=tuple(mo.inverted for mo in CFG.motors),
+        **kw,
+    )
+
+
+def wait_for(pred, timeout=5.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def test_tracks_flippers_in_si_with_both_clocks(twin):
+    with board_for(twin) as b:
+        s = b.read_telemetry(2.0)
+        assert s.board_time_us > 0 and s.host_time_ns > 0
+        b.set_tracks(0.3, 0.3, wait=True)
+        # the right motor is wired inverted: the driver still reports both tracks positive forward
+        assert wait_for(lambda: min(b.latest.track_velocity) > 0.25)
+        assert b.latest.encoder[1] < 0 < b.latest.encoder[0]
+        assert abs(b.latest.track_velocity[0] - twin.truth()["track_speed"][0]) < 0.05
+        b.set_flipper_positions([0.5, 0.5, -0.3, -0.3], wait=True)
+        assert wait_for(
+            lambda: abs(b.latest.flipper_angle[0] - 0.5) < 0.05 and abs(b.latest.flipper_angle[3] + 0.3) < 0.05
+        )
+        assert math.isclose(twin.truth()["flipper_fl"], b.latest.flipper_angle[0], abs_tol=0.05)
+        b.stop_motors(wait=True)
+        assert wait_for(lambda: max(abs(v) for v in b.latest.track_velocity) < 0.02)
+        with pytest.raises(DriverError, match="4 flipper angles expected"):
+            b.set_flipper_positions([0.1])
+
+
+def test_estop_nack_and_clear(twin):
+    with board_for(twin) as b:
+        b.estop()
+        assert wait_for(lambda: b.latest is not None and b.latest.estop)
+        with pytest.raises(CommandRejectedError, match="refused MOTOR_TARGETS: estopped") as e:
+            b.set_tracks(0.2, 0.2, wait=True)
+        assert e.value.code == m.NackCode.ESTOPPED
+        b.clear_estop()
+        assert wait_for(lambda: not b.latest.estop)
+        b.set_tracks(0.0, 0.0, wait=True)
+
+
+def test_params_and_bounded_queue(twin):
+    with board_for(twin, queue_size=5) as b:
+        assert b.get_param("telemetry_rate") == pytest.approx(100.0)
+        assert b.set_param("max_track_speed", 0.9) == pytest.approx(0.9)
+        assert b.params[m.ParamId.MAX_TRACK_SPEED] == pytest.approx(0.9)
+        time.sleep(0.3)
+        q = b.drain_telemetry()
+        assert len(q) == 5 and b.stats["queue_dropped"] > 0
+        times = [s.board_time_us for s in q]
+        assert times == sorted(times) and q[-1].board_time_us <= b.latest.board_time_us
