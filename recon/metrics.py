@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from .errors import InputDataError
 from .trajectory import Trajectory, invert
@@ -92,7 +93,8 @@ def compare(est: Trajectory, ref: Trajectory, *, max_dt: float = 0.02, align: bo
         d_ref = invert(Q[k]) @ Q[k + 1]
         E = invert(d_ref) @ d_est
         dt_err.append(np.linalg.norm(E[:3, 3]))
-        dr_err.append(np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1.0, 1.0)))
+        # via scipy's projection onto SO(3): arccos of the trace is blind to ~1e-4 non-orthonormality
+        dr_err.append(Rotation.from_matrix(E[:3, :3]).magnitude())
     dist = float(np.linalg.norm(np.diff(Q[:, :3, 3], axis=0), axis=1).sum())
     return TrajectoryErrors(
         matched=len(ie),
