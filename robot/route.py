@@ -122,6 +122,8 @@ class Route:
         if not step > 0:
             raise RobotError(f"route {self.name or ''}: scan spacing must be > 0 m, found {step}")
         L = self.length
+        if L <= 0.0:
+            return np.zeros(1)
         s = np.arange(0.0, L, step)
         if L - s[-1] < 0.25 * step and len(s) > 1:  # do not add a station a few cm before the end
             s = s[:-1]

@@ -1,0 +1,218 @@
+"""Scan capture against the twins: stop-and-scan and continuous, poses, topics, clocks, output checks."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from tunnelbot.drivers.camera import KinectFrame, open_camera
+from tunnelbot.drivers.recording import RecordingError, RecordingFullError, RecordingReader
+from tunnelbot.firmware_protocol.schema import from_mapping
+from tunnelbot.robot.capture import Capture, CaptureOptions, FrameClock, check_recording_path, open_writer
+from tunnelbot.robot.config import load_config
+from tunnelbot.robot.demo import GroundTruthTail, Twins, demo_world
+from tunnelbot.robot.errors import RobotError
+from tunnelbot.robot.robot import Robot
+from tunnelbot.robot.route import Route
+
+# ------------------------------------------------------------------------------------------- fast
+
+
+def _frame(dev_s: float, host_ns: int) -> KinectFrame:
+    return KinectFrame(
+        depth=np.zeros((4, 4), np.float32),
+        ir=None,
+        color=None,
+        device_timestamp=round(dev_s / 1.25e-4),
+        sequence=0,
+        host_time_ns=host_ns,
+    )
+
+
+def test_frame_clock_takes_out_delivery_jitter():
+    rng = np.random.default_rng(3)
+    offset_ns = 5_000_000_000
+    clock = FrameClock(latency_s=0.004)
+    errs = []
+    for k in range(300):
+        dev = 10.0 + k / 30.0
+        exposure_ns = round(dev * 1e9) + offset_ns
+        rx = exposure_ns + 4_000_000 + int(rng.exponential(3e6))  # 4 ms fixed + jitter
+        t = clock.capture_ns(_frame(dev, rx))
+        if k > 30:
+            errs.append(abs(t - exposure_ns))
+    assert max(errs) < 1.0e6  # within 1 ms once the minimum offset is seen; raw jitter is ~3 ms
+
+
+def test_frame_clock_survives_a_device_restart():
+    clock = FrameClock()
+    clock.capture_ns(_frame(100.0, 1_000_000_000))
+    t = clock.capture_ns(_frame(0.5, 2_000_000_000))  # device clock restarted
+    assert t == 2_000_000_000
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"mode": "sometimes"},
+        {"scan_spacing": 0.0},
+        {"frames_per_scan": 0},
+        {"stride": 0},
+        {"speed": -1.0},
+        {"frame_clock": "wall"},
+    ],
+)
+def test_capture_options_refuse_nonsense(kw):
+    with pytest.raises(RobotError):
+        CaptureOptions(**kw)
+
+
+def test_options_follow_the_route_and_overrides():
+    r = from_mapping(Route, {"waypoints": [[0, 0], [1, 0]], "capture": "continuous", "stride": 3, "speed": 0.3})
+    o = CaptureOptions.from_route(r, speed=None, latency=0.02)
+    assert (o.mode, o.stride, o.speed, o.latency) == ("continuous", 3, 0.3, 0.02)
+
+
+def test_output_is_checked_before_any_device(tmp_path):
+    (tmp_path / "taken").mkdir()
+    with pytest.raises(RecordingError, match="already exists"):
+        check_recording_path(tmp_path / "taken")
+    with pytest.raises(RecordingError, match="does not exist"):
+        check_recording_path(tmp_path / "no" / "rec")
+    with pytest.raises(RecordingError, match="not writable"):
+        check_recording_path("/sys/tunnelbot-rec")  # read-only even for root
+    with pytest.raises(RecordingFullError, match="MiB free"):
+        check_recording_path(tmp_path / "rec", reserve_bytes=1 << 60)
+    assert not (tmp_path / "rec").exists()
+    assert check_recording_path(tmp_path / "rec") == tmp_path / "rec"
+
+
+def test_pose_at_interpolates_between_received_poses():
+    r = from_mapping(Route, {"waypoints": [[0, 0], [1, 0]]})
+    cap = Capture(None, None, None, r)
+    A, B = np.eye(4), np.eye(4)
+    B[:3, 3] = (1.0, 0.0, 0.0)
+    c, s = math.cos(0.2), math.sin(0.2)
+    B[:2, :2] = [[c, -s], [s, c]]
+    cap._track.extend([(1_000, A, np.eye(6)), (3_000, B, 3 * np.eye(6))])
+    T, cov = cap.pose_at(2_000)
+    assert T[0, 3] == pytest.approx(0.5) and math.atan2(T[1, 0], T[0, 0]) == pytest.approx(0.1)
+    assert cov[0, 0] == pytest.approx(2.0)
+    assert np.allclose(cap.pose_at(3_000 + 50_000_000)[0], B)  # just past the newest: the newest
+    with pytest.raises(RobotError, match="stalled"):
+        cap.pose_at(3_000 + 500_000_000)
+    with pytest.raises(RobotError, match="before the oldest"):
+        cap.pose_at(10)
+
+
+# ------------------------------------------------------------------------------------ with twins
+
+
+@pytest.fixture(scope="module")
+def twins(tmp_path_factory):
+    work = tmp_path_factory.mktemp("twins")
+    with Twins(demo_world(12.0, seed=3), seed=3, workdir=work, color=False) as tw:
+        yield tw
+
+
+def _capture(twins, route: Route, out, **opts):
+    config = load_config()
+    camera = open_camera(twins.kinect_address)
+    robot = Robot(config, twins.serial_port)
+    try:
+        camera.open()
+        camera.start()
+        robot.start()
+        options = CaptureOptions.from_route(route, **opts)
+        truth = GroundTruthTail(twins.ground_truth_path, every=5)
+        with open_writer(out, config=config, camera=camera, route=route, options=options,
+                         world_truth=twins.truth) as writer:  # fmt: skip
+            return Capture(robot, camera, writer, route, options, truth_source=truth.poll).run()
+    finally:
+        robot.close()
+        camera.close()
+
+
+@pytest.mark.slow
+def test_stop_and_scan_records_each_station_at_a_standstill(twins, tmp_path):
+    """Anchored at the true start pose: each frame's odometry pose matches where the renderer really was."""
+    T0 = twins.T_world_base0
+    yaw = math.atan2(T0[1, 0], T0[0, 0])
+    ahead = T0[:2, 3] + 1.6 * np.array([math.cos(yaw), math.sin(yaw)])
+    route = from_mapping(
+        Route,
+        {
+            "waypoints": [T0[:2, 3].tolist(), ahead.tolist()],
+            "start": {"x": float(T0[0, 3]), "y": float(T0[1, 3]), "z": float(T0[2, 3]), "yaw": yaw},
+            "capture": "stop-and-scan",
+            "scan_spacing": 0.8,
+            "speed": 0.5,
+        },
+    )
+    rec = tmp_path / "rec"
+    res = _capture(twins, route, rec)
+    assert res.completed and res.ended_by is None
+    assert res.stations == 3 and res.frames == 3 and res.frames_without_pose == 0
+    assert res.distance_m == pytest.approx(1.6, abs=0.2)
+    with RecordingReader(rec) as r:
+        s = r.summary()
+        assert s["closed_cleanly"] and s["frames"] == 3
+        errs = []
+        for frame, pose, cov in r.frames(ir=False):
+            assert pose is not None and cov is not None and frame.T_world_base is not None
+            errs.append(np.linalg.norm(pose[:3, 3] - frame.T_world_base[:3, 3]))
+        # exposed at a standstill: only odometry drift over ~1.6 m separates them (a frame exposed while
+        # moving at 0.5 m/s would be off by the render time x speed, 10-50 cm)
+        assert max(errs) < 0.05, errs
+        ev = [e["kind"] for e in r.events()]
+        assert ev.count("scan") == 3 and "route_start" in ev and "route_end" in ev
+        assert r.truth()["world"]["debris"] and len(r.truth()["t"]) > 10
+    _check_standard_readers(rec, frames=3)
+
+
+def _check_standard_readers(rec, frames: int) -> None:
+    """ROS 2 users open it with rosbags, Foxglove users with mcap: expected topics, counts, types."""
+    from mcap.reader import make_reader
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    with AnyReader([rec], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
+        counts = {c.topic: c.msgcount for c in r.connections}
+        types = {c.topic: c.msgtype for c in r.connections}
+        for conn, _t, raw in r.messages(connections=[c for c in r.connections if c.topic == "/kinect/odom"]):
+            msg = r.deserialize(raw, conn.msgtype)
+            assert msg.header.frame_id == "odom" and msg.child_frame_id == "base_link"
+    assert counts["/kinect/depth/image_raw/compressed"] == frames
+    assert counts["/kinect/odom"] == frames and counts["/kinect/frame_info"] == frames
+    assert counts["/kinect/depth/camera_info"] == frames
+    assert counts["/odom"] > 50 and counts["/tf"] == counts["/odom"] and counts["/robot/telemetry"] >= counts["/odom"]
+    assert counts["/robot/config"] == 1 and counts["/kinect/calibration"] == 1 and counts["/tf_static"] == 1
+    assert counts["/diagnostics"] >= 1 and counts["/robot/events"] >= 2 and counts["/ground_truth/odom"] > 10
+    assert types["/kinect/depth/image_raw/compressed"] == "sensor_msgs/msg/CompressedImage"
+    assert types["/odom"] == "nav_msgs/msg/Odometry" and types["/tf"] == "tf2_msgs/msg/TFMessage"
+    with open(rec / f"{rec.name}.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        by_id = {c.id: c.topic for c in summary.channels.values()}
+        mcounts = {by_id[cid]: n for cid, n in summary.statistics.channel_message_counts.items()}
+        assert summary.schemas and all(s.encoding == "ros2msg" for s in summary.schemas.values())
+    assert mcounts == {t: n for t, n in counts.items()}
+
+
+@pytest.mark.slow
+def test_continuous_capture_stamps_frames_on_the_odometry_clock(twins, tmp_path):
+    route = from_mapping(Route, {"waypoints": [[0, 0], [1.2, 0]], "capture": "continuous", "speed": 0.25})
+    rec = tmp_path / "cont"
+    res = _capture(twins, route, rec, latency=0.0)
+    assert res.completed and res.frames >= 2 and res.frames_without_pose == 0
+    with RecordingReader(rec) as r:
+        odo = r.odometry()
+        fr = r.frame_poses()
+        assert np.all(np.diff(fr.t) > 0) and fr.t[0] >= odo.t[0] and fr.t[-1] <= odo.t[-1] + 0.1
+        x = fr.T[:, 0, 3]
+        assert np.all(np.diff(x) >= -1e-3) and x[-1] > x[0]  # moving forward through the frames
+        # a frame's pose is the odometry stream interpolated at the frame's stamp
+        k = len(fr) // 2
+        xi = np.interp(fr.t[k], odo.t, odo.T[:, 0, 3])
+        assert fr.T[k, 0, 3] == pytest.approx(xi, abs=0.01)
