@@ -159,6 +159,7 @@ def _generate(cls: type, msg: MessageSpec, ms: m.MessageSet, st: struct.Struct) 
         if ft.is_array:
             enc.append(f"    {', '.join(items)}, = {var}")
         raw_items = [f"r_{f.name}_{i}" for i in range(n)]
+        flat = len(dec_names)
         dec_names.extend(raw_items)
         value_items: list[str] = []
         if ft.is_str:
@@ -209,7 +210,10 @@ def _generate(cls: type, msg: MessageSpec, ms: m.MessageSet, st: struct.Struct) 
                 if (lo, hi) != (tlo, thi):
                     dec_checks.append(f"{lo} <= {r} <= {hi}")
                 value_items.append(value)
-        if ft.is_array:
+        plain = ft.is_int and f.scale is None and not (f.enum or f.flags) and ft.base not in ("u24", "i24")
+        if ft.is_array and plain and (f.raw_bounds == ft.int_bounds):
+            dec_sets.append(f"    o.{f.name} = v[{flat}:{flat + n}]")
+        elif ft.is_array:
             dec_sets.append(f"    o.{f.name} = ({', '.join(value_items)},)")
         else:
             dec_sets.append(f"    o.{f.name} = {value_items[0]}")
@@ -533,6 +537,18 @@ class FrameDecoder:
         self._spec_hash = value
         self._ctx = (self._table, value, self._hello, self._version)
 
+    def _runaway(self, parts: list[bytes], tail: bytes) -> bytes:
+        """Drop a frame longer than max_frame (counted once), however many feeds it spans."""
+        if self._skipping and parts:
+            parts[0] = b""  # the rest of the oversize frame, already counted
+            self._skipping = False
+        if len(tail) > self.max_frame:
+            if not self._skipping:
+                self.stats.oversize += 1
+                self._skipping = True
+            return b""
+        return tail
+
     def _reject(self, part: bytes) -> None:
         """Count why a frame was dropped (the slow path; never raises)."""
         stats = self.stats
@@ -578,15 +594,8 @@ class FrameDecoder:
             data = self._buf + data
         parts = data.split(b"\x00")
         tail = parts.pop()
-        if self._skipping and parts:
-            parts[0] = b""  # the rest of an oversize frame, already counted
-            self._skipping = False
-        maxlen = self.max_frame
-        if len(tail) > maxlen:
-            if not self._skipping:
-                stats.oversize += 1
-                self._skipping = True
-            tail = b""
+        if self._skipping or len(tail) > self.max_frame:
+            tail = self._runaway(parts, tail)
         self._buf = tail
         out: list[Decoded] = []
         if not parts:
@@ -602,9 +611,7 @@ class FrameDecoder:
             # Fast path: one try around the checks a good frame passes; anything else is
             # classified (and counted) by _reject, off the hot path.
             try:
-                if len(part) > maxlen:
-                    raise _RejectError
-                body = decode(part)
+                body = decode(part)  # an oversize part fails the length check below
                 mid = body[3]
                 if crc(body, seed if mid != hello else 0) != CRC_RESIDUE:
                     raise _RejectError
