@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=100_000, help="frames per throughput run")
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--fault-frames", type=int, default=2_000_000, help="frames in the fault run (half corrupted)")
+    parser.add_argument("--fault-frames", type=int, default=2_010_000, help="frames in the fault run (half corrupted)")
     args = parser.parse_args(argv)
 
     print(f"# tunnelbot protocol bench (spec {m.SPEC_HASH:08x}, Python {sys.version.split()[0]}, one core)")
