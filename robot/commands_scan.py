@@ -17,8 +17,10 @@ recording so far closed cleanly (a full disk stops the capture before it fills).
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
+from pathlib import Path
 
 from ..drivers.camera import open_camera
 from ..drivers.recording import MIB
@@ -58,6 +60,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--reserve-mb", metavar="MB", type=float, default=256.0,
                    help="stop cleanly before free disk space drops below MB (default 256)")  # fmt: skip
     p.add_argument("--frame-timeout", metavar="S", type=float, default=10.0, help="camera silence that ends (10 s)")
+    p.add_argument(
+        "--world-truth", metavar="FILE", help="twins only: the world's truth JSON (debris volumes, sections) to record"
+    )
     p.set_defaults(func=_scan)
 
 
@@ -85,6 +90,18 @@ def _progress_printer(quiet: bool):
     return show, end
 
 
+def _world_truth(path: str) -> dict:
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as err:
+        raise ScanError(f"--world-truth {path}: cannot read it ({err.strerror or err})") from None
+    except ValueError as err:
+        raise ScanError(f"--world-truth {path}: expected JSON, found {err}") from None
+    if not isinstance(data, dict) or not str(data.get("format", "")).startswith("tunnelbot-world-truth/"):
+        raise ScanError(f"--world-truth {path}: expected a world truth object (format tunnelbot-world-truth/1)")
+    return data
+
+
 def _scan(args: argparse.Namespace) -> int:
     route = load_route(args.route)
     route = route.with_options(capture=args.capture, scan_spacing=args.spacing, speed=args.speed, stride=args.stride)
@@ -102,6 +119,7 @@ def _scan(args: argparse.Namespace) -> int:
         raise ScanError(f"--reserve-mb: expected a size in MB >= 0, found {args.reserve_mb:g}")
     reserve = int(args.reserve_mb * MIB)
     max_bytes = None if args.max_mb is None else int(args.max_mb * MIB)
+    world_truth = _world_truth(args.world_truth) if args.world_truth else None
     out = check_recording_path(args.out, reserve_bytes=reserve)  # before any device is touched
     camera = open_camera(args.kinect or config.devices.kinect)
     robot = Robot(config, config.devices.host_serial, handshake_timeout=args.timeout)
@@ -121,6 +139,7 @@ def _scan(args: argparse.Namespace) -> int:
             ir=not args.no_ir,
             max_bytes=max_bytes,
             reserve_bytes=reserve,
+            world_truth=world_truth,
         )
         with writer:
             result = Capture(robot, camera, writer, route, options, on_progress=show).run()
