@@ -1,6 +1,5 @@
 """The board twins driven through firmware_protocol + pyserial on the real pty + python-can (no drivers)."""
 
-
 from __future__ import annotations
 
 import itertools
@@ -261,73 +260,78 @@ def test_a_user_can_query_a_slave_directly_on_can(sim, pc):
         bus.shutdown()
 
 
-def _wait_still(pc: ProtocolClient, s, timeout: float = 3.0) -> m.Telemetry:
-    deadline = time.monotonic() + timeout
+def _run_for(s, client: ProtocolClient, seconds: float) -> None:
+    """Step the simulation clock by hand (10 ms ticks), keeping the PC's heartbeat alive."""
+    for i in range(round(seconds / 0.01)):
+        if i % 5 == 0:
+            client.send(m.Heartbeat(sender_time=1, echo_time=0))
+            time.sleep(0.001)  # let the bytes cross the pty before the tick reads them
+        s.tick()
+
+
+def _latest_telemetry(s, client: ProtocolClient) -> m.Telemetry:
+    mark = client.mark()
+    for _ in range(3):
+        s.tick()
+    deadline = time.monotonic() + 2.0
     while time.monotonic() < deadline:
-        a = pc.telemetry()
-        time.sleep(0.1)
-        b = pc.telemetry()
-        # holding 0 m/s, a PI loop may dither by a few counts (50 counts are 0.5 mm of track)
-        if all(abs(x - y) <= 50 for x, y in zip(a.encoder[:2], b.encoder[:2], strict=True)):
-            return b
-    raise AssertionError("the robot did not come to rest")
-
-
-@pytest.fixture
-def relaxed(make_sim):
-    """A simulation with a watchdog that survives a busy test machine, and a client on it."""
-    s = make_sim(watchdog_timeout=0.5)
-    client = ProtocolClient(s.serial_port).open()
-    client.hello(timeout=3.0)
-    client.heartbeats(True)
-    yield client, s
-    client.close()
+        got = client.messages(m.Telemetry, since=mark)
+        if got:
+            return got[-1][1]
+        time.sleep(0.005)
+    raise AssertionError("no telemetry after stepping the simulation")
 
 
 @pytest.mark.slow
-def test_straight_drive_and_in_place_turn_follow_the_track_kinematics(relaxed):
-    pc, sim = relaxed
+def test_straight_drive_and_in_place_turn_follow_the_track_kinematics(make_sim):
+    # stepped by the simulation clock, so the motion does not depend on how busy the machine is
+    sim = make_sim(start=False, watchdog_timeout=10.0)
     cfg = sim.config
     mpt = cfg.metres_per_tick
     sign = [-1 if inv else 1 for inv in cfg.motor_inverted]
-    start = sim.truth()
-    enc0 = pc.telemetry().encoder
-    # straight: 0.5 m/s for 2 s
-    assert isinstance(pc.drive(0.5, 0.5), m.Ack)
-    time.sleep(1.0)
-    mid = sim.truth()
-    assert mid["v"] == pytest.approx(0.5, abs=0.03)
-    assert abs(mid["omega"]) < 0.01
-    assert 0.0 <= mid["slip_left"] <= 0.02 and 0.0 <= mid["slip_right"] <= 0.02
-    time.sleep(1.0)
-    assert isinstance(pc.drive(0.0, 0.0), m.Ack)
-    tel = _wait_still(pc, sim)
-    end = sim.truth()
-    track = [(tel.encoder[i] - enc0[i]) * sign[i] * mpt for i in (0, 1)]  # m of track surface, by the encoders
-    moved = math.hypot(end["x"] - start["x"], end["y"] - start["y"])
-    assert track[0] == pytest.approx(track[1], rel=0.01)
-    assert 0.7 < track[0] < 1.2  # ~2 s at 0.5 m/s, ramps included (wall-clock sleeps on a busy machine)
-    # encoder counts agree with the true motion: track travel >= ground travel, slip only a few percent
-    assert 0.97 * track[0] <= moved <= track[0] * 1.001
-    # and with the sprocket truth (the same motion, seen by the model)
-    sprocket = (end["sprocket_left"] - start["sprocket_left"]) * cfg.sprocket_radius
-    assert track[0] == pytest.approx(sprocket, abs=2 * mpt * 100)
-    # in-place turn: ideal yaw rate (vr - vl) / B = 1.2 rad/s, the slip model delivers ~80 % of it
-    yaw0 = sim.truth()["yaw"]
-    assert isinstance(pc.drive(-0.3, 0.3), m.Ack)
-    time.sleep(1.0)
-    turning = sim.truth()
-    ideal = 0.6 / cfg.track_gauge
-    assert 0.65 * ideal <= turning["omega"] <= 0.9 * ideal
-    assert abs(turning["v"]) < 0.02
-    assert isinstance(pc.drive(0.0, 0.0), m.Ack)
-    tel2 = _wait_still(pc, sim)
-    d_left = (tel2.encoder[0] - tel.encoder[0]) * sign[0] * mpt
-    d_right = (tel2.encoder[1] - tel.encoder[1]) * sign[1] * mpt
-    assert d_left < -0.2 and d_right > 0.2 and d_left == pytest.approx(-d_right, rel=0.02)
-    turned = math.remainder(sim.truth()["yaw"] - yaw0, 2 * math.pi)
-    ideal_turn = (d_right - d_left) / cfg.track_gauge
-    assert 0.65 * ideal_turn <= turned <= 0.9 * ideal_turn
+    modes = {"track_mode": (m.ControlMode.VELOCITY,) * 2, "flipper_mode": (m.ControlMode.POSITION,) * 4}
+    with ProtocolClient(sim.serial_port) as pc:
+        _run_for(sim, pc, 0.2)
+        start = sim.truth()
+        enc0 = _latest_telemetry(sim, pc).encoder
+        # straight: 0.5 m/s for 2 s
+        pc.send(m.MotorTargets(track_velocity=(0.5, 0.5), flipper_target=(0.0,) * 4, **modes))
+        _run_for(sim, pc, 1.0)
+        mid = sim.truth()
+        assert mid["v"] == pytest.approx(0.5, abs=0.03)
+        assert abs(mid["omega"]) < 0.01
+        assert 0.0 <= mid["slip_left"] <= 0.02 and 0.0 <= mid["slip_right"] <= 0.02
+        _run_for(sim, pc, 1.0)
+        pc.send(m.MotorTargets(track_velocity=(0.0, 0.0), flipper_target=(0.0,) * 4, **modes))
+        _run_for(sim, pc, 1.0)
+        tel = _latest_telemetry(sim, pc)
+        end = sim.truth()
+        track = [(tel.encoder[i] - enc0[i]) * sign[i] * mpt for i in (0, 1)]  # m of track surface, by the encoders
+        moved = math.hypot(end["x"] - start["x"], end["y"] - start["y"])
+        assert track[0] == pytest.approx(track[1], rel=0.01)
+        assert 0.9 < track[0] < 1.05  # 2 s at 0.5 m/s, less the acceleration ramp
+        # encoder counts agree with the true motion: track travel >= ground travel, slip only a few percent
+        assert 0.97 * track[0] <= moved <= track[0] * 1.001
+        # and with the sprocket truth (the same motion, seen by the model)
+        sprocket = (end["sprocket_left"] - start["sprocket_left"]) * cfg.sprocket_radius
+        assert track[0] == pytest.approx(sprocket, abs=2 * mpt * 100)
+        # in-place turn: ideal yaw rate (vr - vl) / B = 1.2 rad/s, the slip model delivers ~80 % of it
+        yaw0 = sim.truth()["yaw"]
+        pc.send(m.MotorTargets(track_velocity=(-0.3, 0.3), flipper_target=(0.0,) * 4, **modes))
+        _run_for(sim, pc, 1.0)
+        turning = sim.truth()
+        ideal = 0.6 / cfg.track_gauge
+        assert 0.65 * ideal <= turning["omega"] <= 0.9 * ideal
+        assert abs(turning["v"]) < 0.02
+        pc.send(m.MotorTargets(track_velocity=(0.0, 0.0), flipper_target=(0.0,) * 4, **modes))
+        _run_for(sim, pc, 1.0)
+        tel2 = _latest_telemetry(sim, pc)
+        d_left = (tel2.encoder[0] - tel.encoder[0]) * sign[0] * mpt
+        d_right = (tel2.encoder[1] - tel.encoder[1]) * sign[1] * mpt
+        assert d_left < -0.2 and d_right > 0.2 and d_left == pytest.approx(-d_right, rel=0.02)
+        turned = math.remainder(sim.truth()["yaw"] - yaw0, 2 * math.pi)
+        ideal_turn = (d_right - d_left) / cfg.track_gauge
+        assert 0.65 * ideal_turn <= turned <= 0.9 * ideal_turn
 
 
 def test_physics_is_deterministic_for_a_seed(make_sim):
