@@ -72,6 +72,9 @@ class CloudConfig:
     )
     min_depth: float = field(default=0.3, metadata={"unit": "m", "ge": 0.0})
     max_depth: float = field(default=4.5, metadata={"unit": "m", "gt": 0.0})
+    normal_window: int = field(
+        default=2, metadata={"ge": 1, "le": 8, "doc": "grid cells either side for the normal's differences"}
+    )
     max_edge_ratio: float = field(
         default=0.05, metadata={"gt": 0.0, "le": 1.0, "doc": "neighbour depth jump / depth that marks an edge"}
     )
@@ -116,12 +119,13 @@ def depth_to_cloud(
     valid = (z > config.min_depth) & (z < config.max_depth) & np.isfinite(z)
     z = np.where(valid, z, np.float32(0.0))
     V = rays[::s, ::s] * z[..., None]
-    c = (slice(1, -1), slice(1, -1))
-    dx = V[1:-1, 2:] - V[1:-1, :-2]
-    dy = V[2:, 1:-1] - V[:-2, 1:-1]
+    w = config.normal_window  # a wider baseline: normal noise falls as 1/w (Kinect depth noise is mm-level)
+    c = (slice(w, -w), slice(w, -w))
+    dx = V[w:-w, 2 * w :] - V[w:-w, : -2 * w]
+    dy = V[2 * w :, w:-w] - V[: -2 * w, w:-w]
     zc = z[c]
-    ok = valid[c] & valid[1:-1, 2:] & valid[1:-1, :-2] & valid[2:, 1:-1] & valid[:-2, 1:-1]
-    lim = config.max_edge_ratio * zc * 2.0
+    ok = valid[c] & valid[w:-w, 2 * w :] & valid[w:-w, : -2 * w] & valid[2 * w :, w:-w] & valid[: -2 * w, w:-w]
+    lim = config.max_edge_ratio * zc * 2.0 * w
     ok &= (np.abs(dx[..., 2]) < lim) & (np.abs(dy[..., 2]) < lim)
     P = V[c][ok].astype(np.float64)
     N = np.cross(dx[ok], dy[ok]).astype(np.float64)

@@ -32,9 +32,10 @@ def test_corridor_axis_is_the_one_unconstrained_direction():
     assert rep is not None and rep.n_unconstrained == 1
     d = rep.unconstrained_directions()[0]
     assert abs(d[0]) > 0.98  # body x translation: along the corridor
-    # no borderline call: the axis is far below the threshold, the next (roll) clearly above
-    assert rep.eigenvalues[0] < CFG.degeneracy.min_eigenvalue / 4
-    assert rep.eigenvalues[1] > 2 * CFG.degeneracy.min_eigenvalue
+    # no borderline call: the axis is far below the threshold, every other direction far above
+    ev = np.sort(rep.eigenvalues)
+    assert ev[0] < CFG.degeneracy.min_eigenvalue / 4
+    assert ev[1] > 5 * CFG.degeneracy.min_eigenvalue
 
 
 def test_corner_constrains_every_direction_and_icp_recovers_the_motion():
