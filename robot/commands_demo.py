@@ -26,7 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--length", metavar="M", type=float, default=24.0, help="roadway length in m (default 24)")
     p.add_argument("--seed", metavar="N", type=int, default=1, help="world and twin seed (default 1)")
     p.add_argument("--speed", metavar="M/S", type=float, default=0.5, help="cruise speed (default 0.5 m/s)")
-    p.add_argument("--spacing", metavar="M", type=float, default=1.0, help="stop-and-scan spacing (default 1 m)")
+    p.add_argument("--spacing", metavar="M", type=float, default=0.5, help="stop-and-scan spacing (default 0.5 m)")
+    p.add_argument("--frames-per-scan", metavar="N", type=int, default=2, help="frames recorded per stop (default 2)")
     p.add_argument(
         "--color-scale",
         metavar="F",
@@ -44,6 +45,8 @@ def _demo(args: argparse.Namespace) -> int:
         raise DemoError(f"--speed: expected 0.05 to 0.8 m/s (the robot's limit), found {args.speed:g}")
     if not 0.3 <= args.spacing <= 10:
         raise DemoError(f"--spacing: expected 0.3 to 10 m between scans, found {args.spacing:g}")
+    if not 1 <= args.frames_per_scan <= 10:
+        raise DemoError(f"--frames-per-scan: expected 1 to 10, found {args.frames_per_scan}")
     if not 0.05 <= args.color_scale <= 1.0:
         raise DemoError(f"--color-scale: expected 0.05 to 1, found {args.color_scale:g}")
     res = run_demo(
@@ -52,6 +55,7 @@ def _demo(args: argparse.Namespace) -> int:
         seed=args.seed,
         speed=args.speed,
         scan_spacing=args.spacing,
+        frames_per_scan=args.frames_per_scan,
         color_scale=args.color_scale,
         quiet=args.quiet,
     )

@@ -174,6 +174,10 @@ def _kinect_main(world_map, seed, T_base_kinect, color, color_scale, pose, conn,
     from ..hil_mocks.kinect_sim import KinectSim
 
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s kinect twin: %(message)s")
+    with contextlib.suppress(OSError):
+        # rendering is the only twin without a deadline (a real Kinect has its own hardware): on a
+        # 2-core machine it must not starve the 1 kHz physics or the PC's 50 Hz heartbeat
+        os.nice(10)
     server = None
     try:
         world = _world(world_map)
@@ -360,6 +364,16 @@ class Twins:
 
 # ---------------------------------------------------------------------------------- the mission
 
+#: The reconstruction settings of the demo (``tunnelbot reconstruct --config``): fuse depth out to the
+#: Kinect's 4.5 m, because the level, forward-looking camera sees the walls and roof of a 4 m wide
+#: roadway only from about 3.5 m ahead.
+RECON_CONFIG = """\
+# tunnelbot reconstruct --config: keys of recon.pipeline.ReconConfig
+prior: odometry
+fusion:
+  depth_max: 4.5   # m: walls and roof of the roadway come into the forward view at 3.5-4.5 m
+"""
+
 
 @dataclass
 class DemoResult:
@@ -417,7 +431,8 @@ def run_demo(
     length: float = 24.0,
     seed: int = 1,
     speed: float = 0.5,
-    scan_spacing: float = 1.0,
+    scan_spacing: float = 0.5,
+    frames_per_scan: int = 2,
     color_scale: float = 0.25,
     quiet: bool = False,
     progress: Callable[[str], None] | None = None,
@@ -458,7 +473,7 @@ def run_demo(
             f"demo: twins up (serial {twins.serial_port}, CAN {twins.can_channel}, Kinect {twins.kinect_address});"
             f" route {route.length:.1f} m, stop-and-scan every {scan_spacing:g} m at {speed:g} m/s"
         )
-        options = CaptureOptions.from_route(route)
+        options = CaptureOptions.from_route(route, frames_per_scan=frames_per_scan)
         last = [0.0]
 
         def on_progress(p) -> None:
@@ -493,9 +508,12 @@ def run_demo(
     t0 = time.monotonic()
     say("demo: reconstructing with the wheel-odometry prior")
     q = ["-q"] if quiet else []
-    if _cli([*q, "reconstruct", str(rec), "--out", str(out), "--prior", "odometry"]) != 0:
+    recon_cfg = out / "reconstruct.yaml"
+    recon_cfg.write_text(RECON_CONFIG, encoding="utf-8")
+    if _cli([*q, "reconstruct", str(rec), "--out", str(out), "--prior", "odometry", "--config", str(recon_cfg)]) != 0:
         raise DemoError(f"reconstruction of {rec} failed (see the message above)")
     timings["reconstruct_s"] = time.monotonic() - t0
+    _color_samples(rec, out / "samples")
     t0 = time.monotonic()
     say("demo: measuring and writing the report")
     if _cli([*q, "report", str(out)]) != 0:
@@ -505,6 +523,24 @@ def run_demo(
     summary = _summarise(out, result, twins.truth, timings)
     (out / "demo.json").write_text(json.dumps(summary, indent=1, default=float), encoding="utf-8")
     return DemoResult(out=out, summary=summary, timings=timings)
+
+
+def _color_samples(rec: Path, samples: Path) -> None:
+    """The colour images of the frames the reconstruction sampled (it keeps depth-sized colour only)."""
+    import cv2
+
+    from ..drivers.recording import RecordingReader
+
+    want = set()
+    for p in samples.glob("frame-*.depth.png"):
+        with contextlib.suppress(ValueError):
+            want.add(int(p.name.split(".")[0].split("-")[1]))
+    if not want:
+        return
+    with RecordingReader(rec) as r:
+        for frame, _pose, _cov in r.frames(ir=False):
+            if frame.sequence in want and frame.color is not None:
+                cv2.imwrite(str(samples / f"frame-{frame.sequence:06d}.color.jpg"), frame.color)
 
 
 def _summarise(out: Path, result, truth: dict, timings: dict) -> dict:

@@ -1,0 +1,68 @@
+"""``tunnelbot demo``: the whole mission on the twins, end to end on a short roadway; its bad input."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from conftest import run_cli
+from tunnelbot.robot.demo import DemoError, demo_world
+
+
+def test_demo_world_has_every_feature_and_validates():
+    from tunnelbot.firmware_protocol.schema import from_mapping
+    from tunnelbot.hil_mocks.world import WorldConfig
+
+    for length in (8.0, 24.0, 120.0):
+        w = from_mapping(WorldConfig, demo_world(length, seed=2), source="demo world")
+        assert w.support_kind == "props" and len(w.debris) == 2 and len(w.obstacles) == 1
+        a, b = w.featureless_span
+        assert 0 < a < b < length
+        ob = w.obstacles[0]
+        assert abs(ob.offset) < ob.width / 2  # on the centreline: the route cannot pass it
+    with pytest.raises(DemoError, match="--length"):
+        demo_world(3.0)
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (("--length", "2"), "--length"),
+        (("--speed", "3"), "--speed"),
+        (("--out", "/sys/tunnelbot-demo"), "/sys/tunnelbot-demo"),
+    ],
+)
+def test_demo_bad_input_is_one_line(args, fragment):
+    res = run_cli("demo", *args, timeout=60)
+    assert res.returncode == 2, res.stderr
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("tunnelbot demo: error: ") and fragment in lines[0], res.stderr
+
+
+@pytest.mark.slow
+def test_demo_end_to_end_on_a_short_roadway(tmp_path):
+    """Twins → route with an obstacle → stop-and-scan recording → odometry-seeded reconstruction → report."""
+    out = tmp_path / "demo"
+    res = run_cli("demo", "--out", str(out), "--length", "8", "--spacing", "1.0", "--frames-per-scan", "1", "--seed", "4", timeout=240)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "demo finished" in res.stdout and "ATE" in res.stdout
+    for name in ("map.ply", "mesh.ply", "trajectory.tum", "odometry.tum", "groundtruth.tum", "metrics.json",
+                 "truth.json", "report.html", "route.yaml", "world.yaml", "demo.json"):  # fmt: skip
+        assert (out / name).is_file(), name
+    assert (out / "recording" / "recording.mcap").is_file()
+    assert list((out / "figures").glob("*.png"))
+    s = json.loads((out / "demo.json").read_text())
+    m = s["mission"]
+    # the timber chock on the centreline stops the robot before the end of the route: reported
+    assert not m["completed"] and m["ended_by"] == "obstacle" and "obstacle" in m["end_message"]
+    assert any("obstacle" in e for e in m["safety_events"])
+    assert m["frames"] >= 4 and m["frames"] == m["stops"]
+    assert 3.0 < m["distance_driven_m"] < m["route_length_m"]
+    a = s["accuracy"]
+    assert a["ate_rmse_m"] is not None and a["ate_rmse_m"] < 0.10  # cm-level on a few metres
+    assert a["odometry_ate_rmse_m"] is not None
+    truth = json.loads((out / "truth.json").read_text())
+    assert [d["true_volume_m3"] for d in s["debris"]] == [d["volume_m3"] for d in truth["debris"]]
+    rec = run_cli("replay", str(out / "recording"), "--json", timeout=60)
+    summary = json.loads(rec.stdout)
+    assert summary["closed_cleanly"] and summary["frames"] == m["frames"] and summary["truth"]
