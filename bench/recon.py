@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
@@ -37,7 +38,7 @@ from tunnelbot.recon.registration import RegistrationConfig  # noqa: E402
 from tunnelbot.recon.trajectory import Trajectory, invert  # noqa: E402
 
 IR: dict[int, np.ndarray] = {}
-SIM_VERSION = 1
+SIM_VERSION = 2
 
 
 # ---------------------------------------------------------------------------------------------
@@ -225,11 +226,13 @@ def simulate(args):
 
     L = args.sim_length
     wcfg = WorldConfig(
-        seed=7, length=L + 8.0, curvature=0.03, curve_start=L * 0.72, curve_length=L * 0.2,
+        seed=7, length=L + 8.0, curvature=0.03, curve_start=L * 0.72, curve_length=L * 0.2, slope=0.06,
         featureless_start=L * 0.3, featureless_length=max(15.0, L * 0.27), section="arch",
     )  # fmt: skip
     world = TunnelWorld(wcfg)
-    params = VehicleParams()
+    # a wet, soft coal floor on a 3.4 degree climb: the tracks slip a few percent (Janosi-Hanamoto)
+    params = VehicleParams(traction=0.45, shear_modulus=0.05)
+    tilt_rng = np.random.default_rng(11)
     veh = TrackedVehicle(params, world, seed=3, start_s=1.0)
     sim = KinectSim(world, seed=5, color=False)
     di = sim.depth_intrinsics
@@ -250,6 +253,7 @@ def simulate(args):
     T0 = veh.T_world_base.copy()
     ox, oy, oyaw = T0[0, 3], T0[1, 3], math.atan2(T0[1, 0], T0[0, 0])
     oz = T0[2, 3]
+    opitch = oroll = 0.0
     frames, truth, odo_t, odo_T = [], [], [], []
     t, next_frame, s_end = 0.0, 0.0, 1.0 + L
     v_cmd = 0.0
@@ -271,12 +275,16 @@ def simulate(args):
         wr = (v_cmd + w_cmd * B_eff / 2) / r
         veh.step(dt, wl, wr)
         t += dt
-        # ideal kinematic odometry from the commanded sprocket speeds
+        # ideal kinematic odometry from the commanded sprocket speeds, tilted by the (biased, noisy) tilt sensor
         vo = r * (wl + wr) / 2
         wo = r * (wr - wl) / B_eff
-        ox += vo * math.cos(oyaw) * dt
-        oy += vo * math.sin(oyaw) * dt
+        pitch, roll = veh.tilt_reading(tilt_rng)
+        cp = math.cos(pitch)
+        ox += vo * cp * math.cos(oyaw) * dt
+        oy += vo * cp * math.sin(oyaw) * dt
+        oz -= vo * math.sin(pitch) * dt  # pitch > 0 is nose down (vehicle convention)
         oyaw += wo * dt
+        opitch, oroll = pitch, roll
         if t + 1e-9 >= next_frame:
             next_frame += frame_dt
             Tw = veh.T_world_base.copy()
@@ -285,7 +293,7 @@ def simulate(args):
             frames.append(RGBDFrame(t, fr.depth, None, len(frames)))
             truth.append(Tw)
             To = np.eye(4)
-            To[:2, :2] = [[math.cos(oyaw), -math.sin(oyaw)], [math.sin(oyaw), math.cos(oyaw)]]
+            To[:3, :3] = Rotation.from_euler("ZYX", [oyaw, opitch, oroll]).as_matrix()
             To[:3, 3] = (ox, oy, oz)
             odo_t.append(t)
             odo_T.append(To)
@@ -382,7 +390,7 @@ def main() -> None:
     ap.add_argument("--peers", default="o3d-icp,kiss,o3d-rgbd", help="comma list of o3d-icp, kiss, o3d-rgbd (or '')")
     ap.add_argument("--sim-length", type=float, default=62.0, help="m of roadway to drive")
     ap.add_argument("--sim-speed", type=float, default=0.4, help="m/s cruise")
-    ap.add_argument("--sim-rate", type=float, default=6.0, help="Kinect frames per second used")
+    ap.add_argument("--sim-rate", type=float, default=5.0, help="Kinect frames per second used")
     ap.add_argument("--cache", default="/tmp/tunnelbot-bench-cache", help="where the simulated sequence is kept")
     ap.add_argument("--no-cache", action="store_true", help="re-simulate even when cached")
     args = ap.parse_args()

@@ -75,6 +75,10 @@ class CloudConfig:
     normal_window: int = field(
         default=2, metadata={"ge": 1, "le": 8, "doc": "grid cells either side for the normal's differences"}
     )
+    max_incidence: float = field(
+        default=1.3,
+        metadata={"unit": "rad", "gt": 0.0, "le": 1.5708, "doc": "map points seen more obliquely are dropped"},
+    )
     max_edge_ratio: float = field(
         default=0.05, metadata={"gt": 0.0, "le": 1.0, "doc": "neighbour depth jump / depth that marks an edge"}
     )
@@ -132,8 +136,11 @@ def depth_to_cloud(
     norm = np.linalg.norm(N, axis=1)
     good = norm > 1e-12
     P, N = P[good], N[good] / norm[good, None]
-    flip = np.einsum("ij,ij->i", N, P) > 0
-    N[flip] *= -1
+    cos_i = np.einsum("ij,ij->i", N, P) / np.maximum(np.linalg.norm(P, axis=1), 1e-9)
+    N[cos_i > 0] *= -1
+    # grazing views (a far floor) carry time-of-flight noise of centimetres along the ray: keep them out of the map
+    keep = np.abs(cos_i) > np.cos(config.max_incidence)
+    P, N = P[keep], N[keep]
     cloud = Cloud(P, N)
     return cloud.transformed(T_base_camera) if T_base_camera is not None else cloud
 

@@ -100,9 +100,9 @@ def find_loop_closures(
         loop_cfg = RegistrationConfig(
             **{
                 **{f: getattr(registration, f) for f in registration.__dataclass_fields__},
-                "max_correspondence": max(config.max_correspondence_distance * 2, registration.final_correspondence),
+                "max_correspondence": max(config.max_correspondence_distance * 3, registration.final_correspondence),
                 "final_correspondence": registration.final_correspondence,
-                "max_iterations": max(registration.max_iterations, 20),
+                "max_iterations": max(registration.max_iterations, 30),
                 "gate_chi2": 0.0,
             }
         )

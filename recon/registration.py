@@ -47,7 +47,10 @@ class RegistrationConfig:
         default=0.01, metadata={"unit": "m", "gt": 0.0, "doc": "Geman-McClure scale at the final match distance"}
     )
     max_iterations: int = field(default=10, metadata={"ge": 1, "le": 200})
-    convergence: float = field(default=3e-4, metadata={"gt": 0.0, "doc": "stop when |xi| (m, rad) is below"})
+    convergence: float = field(
+        default=5e-4,
+        metadata={"unit": "m", "gt": 0.0, "doc": "stop when the step (translation + range x rotation) is below"},
+    )
     icp_sigma: float = field(default=0.01, metadata={"unit": "m", "gt": 0.0, "doc": "point-to-plane residual std"})
     information_scale: float = field(
         default=0.02,
@@ -147,12 +150,12 @@ def register(
             iterations=0, rmse=float("nan"), gated=False, mahalanobis2=0.0, seconds=time.perf_counter() - t0,
         )  # fmt: skip
     P = np.asarray(source, dtype=np.float64)
+    length0 = float(np.sqrt(np.mean(np.sum(P**2, axis=1)))) if len(P) else 1.0  # m, turns rad into m
     scale = config.information_scale / config.icp_sigma**2
     H_icp = np.zeros((6, 6))
     wsum, n_corr, rmse, it = 0.0, 0, float("nan"), 0
-    for it in range(1, config.max_iterations + 1):
-        frac = min(1.0, (it - 1) / 3)  # shrink the match distance over the first iterations
-        dmax = config.max_correspondence * (1 - frac) + config.final_correspondence * frac
+    dmax = config.max_correspondence
+    for it in range(1, config.max_iterations + 1):  # noqa: B007 - the count is reported
         k2 = max(config.kernel, dmax / 3) ** 2  # a wide kernel while far off, so the prior cannot drown ICP
         R, t = T[:3, :3], T[:3, 3]
         Q = P @ R.T + t
@@ -175,8 +178,13 @@ def register(
         e0 = se3_log(invert(T_pred) @ T) if has_prior else np.zeros(6)
         xi = _solve(scale * H_icp + L_prior, scale * g_icp + L_prior @ e0)
         T = T @ se3_exp(xi)
-        if np.linalg.norm(xi) < config.convergence and dmax <= config.final_correspondence:
+        step = float(np.linalg.norm(xi[:3]) + length0 * np.linalg.norm(xi[3:]))
+        if step < config.convergence and dmax <= config.final_correspondence:
             break
+        # shrink the match distance only once the estimate has settled at this one: shrinking on a
+        # schedule strands a pose whose error is still larger than the final distance (walls become outliers)
+        if step < 0.25 * dmax:
+            dmax = max(config.final_correspondence, 0.5 * dmax)
     info_icp = scale * H_icp
     L = info_icp + L_prior
     cov = np.linalg.inv(L + 1e-9 * max(np.trace(L), 1e-9) * np.eye(6))

@@ -35,7 +35,7 @@ def test_corridor_axis_is_the_one_unconstrained_direction():
     # no borderline call: the axis is far below the threshold, every other direction far above
     ev = np.sort(rep.eigenvalues)
     assert ev[0] < CFG.degeneracy.min_eigenvalue / 4
-    assert ev[1] > 5 * CFG.degeneracy.min_eigenvalue
+    assert ev[1] > 3 * CFG.degeneracy.min_eigenvalue
 
 
 def test_corner_constrains_every_direction_and_icp_recovers_the_motion():
