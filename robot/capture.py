@@ -111,6 +111,7 @@ class CaptureOptions:
     lookahead: float = 0.5  # m, pure pursuit
     tolerance: float = 0.15  # m, goal reached
     stop_timeout: float = 2.0  # s held by the supervisor before the route ends there
+    fault_retries: int = 0  # board faults (only) the capture may clear and drive on after (each an event)
     frame_timeout: float = 10.0  # s without a frame before the camera is declared gone
     route_timeout: float | None = None  # s; None: from the route length and speed
     diagnostics_period: float = 1.0  # s
@@ -122,7 +123,7 @@ class CaptureOptions:
         for name in ("scan_spacing", "settle_timeout", "frame_timeout", "stop_timeout"):
             if not getattr(self, name) > 0:
                 raise RobotError(f"capture option {name}: expected a positive number, found {getattr(self, name)}")
-        if self.frames_per_scan < 1 or self.skip_frames < 0 or self.stride < 1:
+        if self.frames_per_scan < 1 or self.skip_frames < 0 or self.stride < 1 or self.fault_retries < 0:
             raise RobotError(
                 "capture options: expected frames_per_scan >= 1, skip_frames >= 0, stride >= 1; found"
                 f" {self.frames_per_scan}, {self.skip_frames}, {self.stride}"
@@ -183,6 +184,7 @@ class CaptureResult:
     frames_without_pose: int = 0
     camera_dropped: int | None = None
     truth_samples: int = 0
+    faults_cleared: int = 0
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -343,6 +345,7 @@ class Capture:
         self.stations_total = 0
         self.progress_m = 0.0
         self.safety_events: list[str] = []
+        self.faults_cleared = 0
         self._telemetry: queue.SimpleQueue = queue.SimpleQueue()
         self._events: queue.SimpleQueue = queue.SimpleQueue()
         self._stop = threading.Event()
@@ -679,6 +682,9 @@ class Capture:
                 blocked_since = blocked_since or now
                 if now - blocked_since > opt.stop_timeout:
                     robot.stop()
+                    if self._clear_fault():
+                        blocked_since = None
+                        continue
                     return self._blocked(follower)
             else:
                 if blocked_since is not None:
@@ -690,6 +696,23 @@ class Capture:
                 self.event("route_timeout", msg)
                 return False, "timeout", msg
             time.sleep(period)
+
+    def _clear_fault(self) -> bool:
+        """Clear a stop that is only a board fault, when ``fault_retries`` allows; True when driving may go on."""
+        robot = self.robot
+        active = robot.supervisor.active
+        if not active or set(active) != {StopReason.BOARD_FAULT} or self.faults_cleared >= self.options.fault_retries:
+            return False
+        what = robot.supervisor.describe()
+        robot.clear()
+        if not robot.supervisor.ok:
+            return False
+        self.faults_cleared += 1
+        self.event("fault_cleared", f"cleared after {self.options.stop_timeout:g} s stopped: {what}",
+                   retries_left=self.options.fault_retries - self.faults_cleared)  # fmt: skip
+        if self.route.flippers is not None:
+            robot.set_flippers(self.route.flippers)
+        return True
 
     def _blocked(self, follower: RouteFollower) -> tuple[bool, str, str]:
         robot = self.robot
@@ -719,6 +742,9 @@ class Capture:
         if T_start is not None:  # the route's frame: the map, trajectory and route share it
             self.robot.odometry.set_pose(T_start)
             time.sleep(0.05)  # let a few samples integrate from the new anchor
+        if self.route.flippers is not None:  # e.g. raised clear of floor bumps: a stalled arm is a board fault
+            self.robot.set_flippers(self.route.flippers)
+            time.sleep(max(0.3, max(abs(a) for a in self.route.flippers) / self.robot.config.limits.max_flipper_speed))
         self._listening = True
         lat = self.robot.odometry.latest()
         self._distance0 = None if lat is None else lat.distance
@@ -753,6 +779,7 @@ class Capture:
             frames_without_pose=self.frames_without_pose,
             camera_dropped=getattr(self.camera, "dropped", None),
             truth_samples=self.truth_samples,
+            faults_cleared=self.faults_cleared,
         )
 
     def _finish(self, error: BaseException | None = None) -> None:

@@ -103,6 +103,10 @@ def demo_world(length: float = 24.0, seed: int = 1) -> dict:
 
 # ---------------------------------------------------------------------------------- the twins
 
+#: Flipper arms raised 20 degrees while driving the roadway: level (0 rad) arms drag over floor bumps and debris,
+#: and an arm held against the floor stalls its motor, which the slave board reports as an encoder fault.
+FLIPPERS_RAISED = (0.35, 0.35, 0.35, 0.35)
+
 _POSE_SLOTS = 19  # 16 (T_world_base row-major) + sim time + host ns + valid flag
 
 
@@ -262,6 +266,8 @@ class Twins:
     ``serial_port`` / ``can_channel`` / ``kinect_address`` are what a user would pass to
     ``tunnelbot scan``; ``T_world_base0`` is the vehicle's true start pose, ``centreline``
     the world's centre (N, 3) and ``truth`` the world truth (debris volumes, sections...).
+    The children are started with ``multiprocessing``'s ``spawn`` (a clean interpreter, no
+    forked threads), so a script using this needs the ``if __name__ == "__main__":`` guard.
     """
 
     world_map: dict
@@ -359,6 +365,7 @@ class Twins:
             speed=speed,
             capture="stop-and-scan",
             scan_spacing=scan_spacing,
+            flippers=FLIPPERS_RAISED,
         )
 
 
@@ -473,7 +480,9 @@ def run_demo(
             f"demo: twins up (serial {twins.serial_port}, CAN {twins.can_channel}, Kinect {twins.kinect_address});"
             f" route {route.length:.1f} m, stop-and-scan every {scan_spacing:g} m at {speed:g} m/s"
         )
-        options = CaptureOptions.from_route(route, frames_per_scan=frames_per_scan)
+        # the twins' slave boards flag a flipper arm pressed by a floor bump as an encoder fault: the demo
+        # clears up to three such faults (each an event in the recording and in demo.json) and drives on
+        options = CaptureOptions.from_route(route, frames_per_scan=frames_per_scan, fault_retries=3)
         last = [0.0]
 
         def on_progress(p) -> None:
@@ -561,6 +570,7 @@ def _summarise(out: Path, result, truth: dict, timings: dict) -> dict:
             "frames": result.frames,
             "stops": result.stations,
             "safety_events": result.safety_events,
+            "board_faults_cleared": result.faults_cleared,
             "recording_bytes": result.bytes,
         },
         "accuracy": {
@@ -577,6 +587,16 @@ def _summarise(out: Path, result, truth: dict, timings: dict) -> dict:
     }
 
 
+def _stop_counts(events: list[str]) -> str:
+    counts: dict[str, int] = {}
+    for e in events:
+        parts = e.split()
+        if len(parts) > 1 and parts[0] == "STOP":
+            key = parts[1].rstrip(":")
+            counts[key] = counts.get(key, 0) + 1
+    return ", ".join(f"{k} x{n}" for k, n in sorted(counts.items(), key=lambda kv: -kv[1])) or "none"
+
+
 def format_summary(summary: dict, out: Path) -> str:
     """The demo's final summary as text."""
     m, a, t = summary["mission"], summary["accuracy"], summary["timings_s"]
@@ -589,8 +609,7 @@ def format_summary(summary: dict, out: Path) -> str:
         f" reconstruction {t['reconstruct_s']:.0f} s, report {t['report_s']:.0f} s)",
         f"  mission     {m['distance_driven_m']:.1f} m driven of a {m['route_length_m']:.1f} m route,"
         f" {m['frames']} frames at {m['stops']} stops; {m['end_message']}",
-        f"  safety      {len(m['safety_events'])} event(s)"
-        + (": " + "; ".join(m["safety_events"][:3]) if m["safety_events"] else ""),
+        f"  safety      stops: {_stop_counts(m['safety_events'])}; {m['board_faults_cleared']} board fault(s) cleared",
         f"  trajectory  ATE {cm(a['ate_rmse_m'])} RMSE (max {cm(a['ate_max_m'])}) over {a['distance_m'] or 0:.1f} m;"
         f" wheel odometry alone {cm(a['odometry_ate_rmse_m'])}; {a['degenerate_frames']} degenerate frame(s)",
     ]

@@ -13,6 +13,7 @@ map in the world frame its ground truth uses)::
     start: {x: 0.0, y: 0.0, yaw: 0.0}      # optional: the robot's pose at the start
     speed: 0.4                              # optional: cruise speed (default: limits.max_linear_speed)
     capture: stop-and-scan                  # or continuous
+    flippers: [0.35, 0.35, 0.35, 0.35]      # optional: arm angles held while driving (rad, + raised)
     scan_spacing: 1.0                       # m of route between stop-and-scan stations
     waypoints:
       - [0.0, 0.0]
@@ -91,6 +92,9 @@ class Route:
     capture: CaptureMode = "stop-and-scan"
     scan_spacing: float = param(default=1.0, unit="m", gt=0.05, le=1000.0, doc="stop-and-scan station spacing")
     stride: int = param(default=1, ge=1, le=1000, doc="continuous capture: keep every n-th frame")
+    flippers: tuple[float, float, float, float] | None = param(
+        default=None, unit="rad", ge=-math.pi, le=math.pi, doc="flipper arm angles held while driving (FL FR RL RR)"
+    )
 
     def validate(self, fail) -> None:
         pts = self.points
@@ -149,8 +153,9 @@ def dump_route(route: Route, path: str | os.PathLike[str] | None = None) -> str:
     data["waypoints"] = [[round(float(x), 4), round(float(y), 4)] for x, y in route.points]
     if data.get("start") is None:
         data.pop("start", None)
-    if data.get("speed") is None:
-        data.pop("speed", None)
+    for key in ("speed", "flippers"):
+        if data.get(key) is None:
+            data.pop(key, None)
     text = "# tunnelbot route file: waypoints in metres in the odometry frame (see robot/route.py)\n"
     text += yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=120)
     if path is not None:
@@ -169,6 +174,7 @@ def route_from_centreline(
     speed: float | None = None,
     capture: CaptureMode = "stop-and-scan",
     scan_spacing: float = 1.0,
+    flippers: tuple[float, float, float, float] | None = None,
 ) -> Route:
     """A route along sampled centreline points (N, 2+) from the point nearest the start onwards.
 
@@ -218,4 +224,6 @@ def route_from_centreline(
         data["start"] = to_mapping(start)
     if speed is not None:
         data["speed"] = speed
+    if flippers is not None:
+        data["flippers"] = list(flippers)
     return from_mapping(Route, data, source=f"route {name}")

@@ -19,6 +19,7 @@ start: {x: 1.0, y: -0.5, yaw: 0.1}
 speed: 0.4
 capture: stop-and-scan
 scan_spacing: 0.75
+flippers: [0.3, 0.3, 0.2, 0.2]
 waypoints:
   - [0.0, 0.0]
   - [3.0, 0.0]
@@ -35,6 +36,7 @@ def write(tmp_path, text: str):
 def test_route_file_loads_both_waypoint_forms(tmp_path):
     r = load_route(write(tmp_path, GOOD))
     assert r.name == "east drive" and r.speed == 0.4 and r.capture == "stop-and-scan"
+    assert r.flippers == (0.3, 0.3, 0.2, 0.2)
     np.testing.assert_allclose(r.points, [[0, 0], [3, 0], [3, 4]])
     assert r.length == pytest.approx(7.0)
     T = r.start_matrix()
@@ -61,6 +63,8 @@ def test_stations_cover_the_route_at_the_spacing(tmp_path):
         ("waypoints: []\n", "waypoints", "item"),
         ("speed: 1\n", "waypoints", "required"),
         ("waypoints: [[0, 0], [1, 0]]\nscan_spacing: 0\n", "scan_spacing", "> 0.05"),
+        ("waypoints: [[0, 0], [1, 0]]\nflippers: [0.3, 0.3]\n", "flippers", "4 item"),
+        ("waypoints: [[0, 0], [1, 0]]\nflippers: [9, 0, 0, 0]\n", "flippers[0]", "rad"),
         ("waypoints: [[0, 0], [1.0e+9, 0]]\n", "waypoints[1]", "within"),
         ("waypoints: [[0, 0]\n", "line", "valid YAML"),
     ],
