@@ -26,8 +26,9 @@ IR (512x424, float32, 0..65535)
 
 Color (1920x1080x3 uint8, **BGR**)
     Rendered by ray casting from the color camera (``T_world_color = T_world_depth @
-    T_depth_color``) at ``color_scale`` of full resolution (default 0.5, i.e. 960x540) and
-    upsampled bilinearly to 1920x1080 (``color_scale=1`` renders every pixel). Surfaces carry
+    T_depth_color``) at ``color_scale`` of full resolution (default 1/3, i.e. 640x360, cast
+    in the same batch as the depth rays) and upsampled bilinearly to 1920x1080
+    (``color_scale=1`` renders every pixel). Surfaces carry
     procedural albedo: coal seam with rock strata and stone-dust patches on the walls, dusty
     floor, rock debris, yellow props, wooden obstacles (3D value noise in world coordinates,
     so it stays put as the camera moves). The only light is the robot's lamp: a spot with
@@ -44,7 +45,10 @@ right, y down); ``T_depth_color`` maps color-optical points into the depth frame
 
 from __future__ import annotations
 
+import functools
 import math
+import threading
+import weakref
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -137,13 +141,18 @@ class Intrinsics:
         xd = ((u - self.cx) / self.fx).ravel()
         yd = ((v - self.cy) / self.fy).ravel()
         x, y = xd.copy(), yd.copy()
-        for _ in range(50):
-            r2 = x * x + y * y
-            rad = 1 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
-            dx = 2 * self.p1 * x * y + self.p2 * (r2 + 2 * x * x)
-            dy = self.p1 * (r2 + 2 * y * y) + 2 * self.p2 * x * y
-            x = (xd - dx) / rad
-            y = (yd - dy) / rad
+        with np.errstate(all="ignore"):
+            for _ in range(50):
+                r2 = x * x + y * y
+                rad = 1 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
+                dx = 2 * self.p1 * x * y + self.p2 * (r2 + 2 * x * x)
+                dy = self.p1 * (r2 + 2 * y * y) + 2 * self.p2 * x * y
+                xn = (xd - dx) / rad
+                yn = (yd - dy) / rad
+                step = np.nanmax(np.abs(xn - x) + np.abs(yn - y), initial=0.0)
+                x, y = xn, yn
+                if step < 1e-13:  # converged everywhere (non-converging pixels are rejected below)
+                    break
         xr, yr = self.distort(x, y)
         err = np.hypot((xr - xd) * self.fx, (yr - yd) * self.fy)
         ok = np.isfinite(err) & (err < 1e-3)
@@ -226,31 +235,91 @@ class SimKinectFrame:
 
 
 class _ValueNoise:
-    """Smooth 3D value noise in [0, 1] (trilinear on a periodic random lattice) for procedural texture."""
+    """Smooth 3D value noise in [0, 1] (trilinear on a periodic random lattice) for procedural texture.
+
+    Evaluated in float32 by eight gathers from a wrap-padded flat copy of the lattice — the
+    values of scipy's ``map_coordinates(order=1, mode="grid-wrap")`` at a fraction of its cost.
+    """
 
     def __init__(self, rng: np.random.Generator, n: int = 48) -> None:
         self.n = n
         self.grid = rng.random((n, n, n)).astype(np.float32)
+        self._m = n + 1
+        self._flat = np.pad(self.grid, ((0, 1), (0, 1), (0, 1)), mode="wrap").ravel()
 
     def __call__(self, p: np.ndarray, freq: float) -> np.ndarray:
-        from scipy.ndimage import map_coordinates
+        q = np.asarray(p, dtype=np.float32) * np.float32(freq)
+        fl = np.floor(q)
+        f = q - fl
+        i = np.mod(fl, np.float32(self.n)).astype(np.intp)
+        m, g = self._m, self._flat
+        base = (i[:, 0] * m + i[:, 1]) * m + i[:, 2]
+        fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
 
-        q = (p * freq).T % self.n
-        return map_coordinates(self.grid, q, order=1, mode="grid-wrap")
+        def edge(off: int) -> np.ndarray:  # lerp along the lattice's third axis
+            a = g.take(base + off)
+            return a + fz * (g.take(base + (off + 1)) - a)
+
+        c00, c01, c10, c11 = edge(0), edge(m), edge(m * m), edge(m * m + m)
+        c0 = c00 + fy * (c01 - c00)
+        c1 = c10 + fy * (c11 - c10)
+        return c0 + fx * (c1 - c0)
 
     def fbm(self, p: np.ndarray, base_freq: float, octaves: int = 3) -> np.ndarray:
+        p = np.asarray(p, dtype=np.float32)
         total = np.zeros(len(p), dtype=np.float32)
         amp, norm, f = 1.0, 0.0, base_freq
         for k in range(octaves):
-            total += amp * self(p + 17.3 * k, f)
+            total += np.float32(amp) * self(p + np.float32(17.3 * k), f)
             norm += amp
             amp *= 0.5
             f *= 2.7
-        return total / norm
+        return total / np.float32(norm)
+
+
+# Albedo palette (linear RGB) and per-class texture contrast: albedo = colour * (a0 + a1 * fine noise).
+_COAL, _STONE, _DUST, _DUSTY_FLOOR, _BROKEN_ROCK, _PROP_YELLOW, _WOOD = range(1, 8)
+_PALETTE = np.array([[0.0, 0.0, 0.0], [0.045, 0.045, 0.05], [0.30, 0.28, 0.25], [0.55, 0.55, 0.52],
+                     [0.24, 0.21, 0.17], [0.20, 0.19, 0.18], [0.65, 0.48, 0.06], [0.36, 0.22, 0.10]],
+                    dtype=np.float32)  # fmt: skip
+_CLASS_COLOUR = np.zeros(256, dtype=np.intp)
+_CLASS_A0 = np.zeros(256, dtype=np.float32)
+_CLASS_A1 = np.zeros(256, dtype=np.float32)
+for _c, _col, _a0, _a1 in ((_WALL, _COAL, 0.55, 0.9), (_FACE, _COAL, 0.55, 0.9), (_FLOOR, _DUSTY_FLOOR, 0.7, 0.6),
+                           (_SUPPORT, _PROP_YELLOW, 0.75, 0.5), (_OBSTACLE, _WOOD, 0.7, 0.0)):  # fmt: skip
+    _CLASS_COLOUR[_c], _CLASS_A0[_c], _CLASS_A1[_c] = _col, _a0, _a1
+
+#: Per (world, texture seed): the smooth texture attributes at every triangle corner (see KinectSim._tri_tables).
+_TRI_TABLE_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+@functools.lru_cache(maxsize=8)
+def _ray_table(intr: Intrinsics) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per pixel of ``intr`` (row-major): undistorted normalised x, y, the unit ray (N, 3) and validity; float32.
+
+    The distortion inversion is the expensive part and is constant per intrinsics, so it is
+    done once per process and shared by every renderer (arrays are read-only).
+    """
+    x, y, ok = intr.pixel_rays()
+    x = np.where(ok, x, 0.0)
+    y = np.where(ok, y, 0.0)
+    inv = 1.0 / np.sqrt(x * x + y * y + 1.0)
+    d = np.column_stack([x * inv, y * inv, inv]).astype(np.float32)
+    out = (x.astype(np.float32), y.astype(np.float32), d, ok)
+    for a in out:
+        a.setflags(write=False)
+    return out
 
 
 class KinectSim:
-    """Renders :class:`SimKinectFrame` s of a world from the robot's pose (see the module docstring)."""
+    """Renders :class:`SimKinectFrame` s of a world from the robot's pose (see the module docstring).
+
+    Speed: one batched ``cast_rays`` per frame for the depth and the color rays together
+    (open3d's thread pool, all cores); per-pixel ray tables computed once per intrinsics;
+    float32 throughout; the texture's smooth terms (height above the floor line, debris
+    height, coarse noise) are evaluated once per mesh vertex and interpolated at the hits
+    with the ray caster's barycentric coordinates, only the fine noise is evaluated per pixel.
+    """
 
     def __init__(
         self,
@@ -264,7 +333,7 @@ class KinectSim:
         noise: KinectNoise | None = None,
         lamp: Lamp | None = None,
         color: bool = True,
-        color_scale: float = 0.5,
+        color_scale: float = 1 / 3,
     ) -> None:
         if not hasattr(world, "raycast_full"):
             raise SimError(f"kinect sim: world {type(world).__name__} cannot be ray-cast (no raycast_full)")
@@ -283,17 +352,15 @@ class KinectSim:
         if not 0.05 <= color_scale <= 1.0:
             raise SimError(f"kinect sim: color_scale must be in 0.05..1, got {color_scale}")
         self.color_scale = color_scale
+        self._seed = seed
         self._rng = np.random.default_rng([seed, 0x4B1])
         self._tex = _ValueNoise(np.random.default_rng([seed, 0x7E7]))
         self._sequence = 0
-        x, y, ok = self.depth_intrinsics.pixel_rays()
-        self._dx, self._dy, self._dok = x, y, ok
+        self._lock = threading.Lock()
+        self._dx, self._dy, self._dcam, self._dok = _ray_table(self.depth_intrinsics)
         ci = self.color_intrinsics.scaled(color_scale)
         self._color_render_intr = ci
-        cx_, cy_, cok = ci.pixel_rays()
-        d = np.column_stack([cx_, cy_, np.ones_like(cx_)])
-        self._color_dirs = d / np.linalg.norm(d, axis=1, keepdims=True)
-        self._color_ok = cok
+        _, _, self._color_dirs, self._color_ok = _ray_table(ci)
         v, u = np.mgrid[0 : ci.height, 0 : ci.width]
         rr = ((u - ci.cx) / ci.width) ** 2 + ((v - ci.cy) / ci.height) ** 2
         self._vignette = (1.0 - self.lamp.vignetting * np.clip(rr / 0.5, 0, 1)).ravel().astype(np.float32)
@@ -302,61 +369,123 @@ class KinectSim:
         c, s = math.cos(L.pitch_down), math.sin(L.pitch_down)
         self._lamp_pos_b = np.array(L.xyz, dtype=float)
         self._lamp_dir_b = np.array([c, 0.0, -s])
+        # direct access to the world's RaycastingScene when it has one (TunnelWorld, MeshWorld)
+        self._scene = getattr(world, "scene", None)
+        gclass = getattr(world, "geometry_class", None)
+        if self._scene is None or not hasattr(self._scene, "cast_rays") or not gclass:
+            self._scene = None
+        else:
+            lut = np.zeros(max(gclass) + 2, dtype=np.uint8)
+            for gid, cls in gclass.items():
+                lut[gid] = cls
+            self._class_lut = lut  # the invalid id (2**32-1) is clipped to the last slot (0)
+        self._tri = self._tri_tables() if self._scene is not None else None
+        self._rays = np.empty((len(self._dcam) + len(self._color_dirs), 6), dtype=np.float32)
 
     # ---- public -------------------------------------------------------------------------------
     def render(self, T_world_base: np.ndarray, t: float, *, color: bool | None = None) -> SimKinectFrame:
         """One frame seen from body pose ``T_world_base`` at simulation time ``t`` (s)."""
         T_wb = _check_T(T_world_base, "T_world_base")
         T_wd = T_wb @ self.T_base_kinect
-        depth, ir, labels = self._render_depth(T_wd)
         want_color = self.render_color if color is None else color
-        img = self._render_color(T_wb, T_wd @ self.T_depth_color) if want_color else None
-        self._sequence += 1
-        return SimKinectFrame(depth=depth, ir=ir, color=img, time=float(t), sequence=self._sequence, labels=labels,
+        T_wc = T_wd @ self.T_depth_color if want_color else None
+        with self._lock:  # the ray buffer and the RNG are shared state
+            d_cam = self._depth_dirs()
+            nd = len(d_cam)
+            n_rays = nd + (len(self._color_dirs) if want_color else 0)
+            rays = self._rays[:n_rays]
+            rays[:nd, :3] = T_wd[:3, 3]
+            rays[:nd, 3:] = _rotate(d_cam, T_wd)
+            if T_wc is not None:
+                rays[nd:, :3] = T_wc[:3, 3]
+                rays[nd:, 3:] = _rotate(self._color_dirs, T_wc)
+            hits = self._cast(rays)
+            depth, ir, labels = self._render_depth(T_wd, d_cam, rays[:nd, 3:], hits.part(0, nd))
+            img = self._render_color(T_wb, T_wc, rays[nd:, 3:], hits.part(nd, n_rays)) if T_wc is not None else None
+            self._sequence += 1
+            seq = self._sequence
+        return SimKinectFrame(depth=depth, ir=ir, color=img, time=float(t), sequence=seq, labels=labels,
                               T_world_base=T_wb.copy(), T_world_depth=T_wd)  # fmt: skip
 
+    # ---- ray casting --------------------------------------------------------------------------
+    def _depth_dirs(self) -> np.ndarray:
+        """Unit depth rays in the camera frame (N, 3) float32, jittered by the lateral noise."""
+        nz, intr = self.noise, self.depth_intrinsics
+        if nz.lateral_px <= 0:
+            return self._dcam
+        n = len(self._dx)
+        rng = self._rng
+        x = self._dx + np.float32(nz.lateral_px / intr.fx) * rng.standard_normal(n, dtype=np.float32)
+        y = self._dy + np.float32(nz.lateral_px / intr.fy) * rng.standard_normal(n, dtype=np.float32)
+        inv = 1.0 / np.sqrt(x * x + y * y + np.float32(1.0))
+        d = np.empty((n, 3), dtype=np.float32)
+        np.multiply(x, inv, out=d[:, 0])
+        np.multiply(y, inv, out=d[:, 1])
+        d[:, 2] = inv
+        return d
+
+    def _cast(self, rays: np.ndarray) -> _Hits:
+        """First hits of unit rays (N, 6) float32: one ``cast_rays`` on the world's scene, or its raycast_full."""
+        if self._scene is None:
+            t, n, cls = self.world.raycast_full(rays[:, :3], rays[:, 3:])
+            return _Hits(t.astype(np.float32), n.astype(np.float32), np.asarray(cls, dtype=np.uint8), None, None)
+        import open3d as o3d
+
+        ans = self._scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=1 if len(rays) < 4096 else 0)
+        gid = ans["geometry_ids"].numpy()
+        cls = self._class_lut[np.minimum(gid, len(self._class_lut) - 1)]
+        row = None
+        if self._tri is not None:
+            offs = self._tri[0]
+            hit = cls > 0
+            row = np.where(hit, offs[np.minimum(gid, len(offs) - 1)] + ans["primitive_ids"].numpy(), 0)
+        return _Hits(ans["t_hit"].numpy(), ans["primitive_normals"].numpy(), cls, row, ans["primitive_uvs"].numpy())
+
     # ---- depth and IR -------------------------------------------------------------------------
-    def _render_depth(self, T_wd: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _render_depth(
+        self, T_wd: np.ndarray, d_cam: np.ndarray, d_w: np.ndarray, hits: _Hits
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         intr, nz = self.depth_intrinsics, self.noise
         h, w = intr.height, intr.width
         rng = self._rng
-        x, y = self._dx, self._dy
-        if nz.lateral_px > 0:
-            x = x + (nz.lateral_px / intr.fx) * rng.standard_normal(x.shape, dtype=np.float32)
-            y = y + (nz.lateral_px / intr.fy) * rng.standard_normal(y.shape, dtype=np.float32)
-        d_cam = np.column_stack([x, y, np.ones_like(x)])
-        d_cam /= np.linalg.norm(d_cam, axis=1, keepdims=True)
-        d_w = d_cam @ T_wd[:3, :3].T
-        t, n, cls = self.world.raycast_full(np.broadcast_to(T_wd[:3, 3], d_w.shape), d_w)
-        hit = np.isfinite(t) & self._dok
-        z = np.where(hit, t * d_cam[:, 2], 0.0)
-        cos_i = np.abs(np.einsum("ij,ij->i", n, d_w))
-        theta = np.arccos(np.clip(cos_i, 0.0, 1.0))
-        pts = T_wd[:3, 3] + d_w * np.where(hit, t, 0.0)[:, None]
-        albedo = self._albedo(pts, cls, hit, octaves=1)
-        rho_ir = np.clip(0.8 * albedo.mean(axis=1) + 0.04, 0.0, 1.0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            amp = np.where(hit, nz.ir_gain * rho_ir * cos_i / np.maximum(t, 1e-3) ** 2, 0.0)
+        f32 = np.float32
+        hit = np.isfinite(hits.t) & self._dok
+        t = np.where(hit, hits.t, f32(0.0))
+        z = t * d_cam[:, 2]
+        cos_i = np.abs(np.einsum("ij,ij->i", hits.n, d_w))
+        np.minimum(cos_i, f32(1.0), out=cos_i)
+        theta = np.arccos(cos_i)
+        cls = np.where(hit, hits.cls, 0).astype(np.uint8)
+        pts = T_wd[:3, 3].astype(f32) + d_w * t[:, None]
+        if hits.row is None:
+            rho_ir = self._ir_reflectance(self._albedo(pts, cls, self._attrs(hits, pts, cls), octaves=1))
+        else:  # interpolated from the triangle corners: the IR texture (1 octave) is smooth at mesh scale
+            rho_ir = _barycentric(self._tri[2].take(hits.row, axis=0), hits.uv)
+        amp = np.where(hit, f32(nz.ir_gain) * rho_ir * cos_i / np.maximum(t, f32(1e-3)) ** 2, f32(0.0))
         if nz.ir_noise > 0:
-            amp = amp + rng.standard_normal(amp.shape, dtype=np.float32) * nz.ir_noise * np.sqrt(np.maximum(amp, 0.0))
-        ir = np.clip(amp, 0.0, 65535.0).astype(np.float32)
+            amp += rng.standard_normal(amp.shape, dtype=f32) * f32(nz.ir_noise) * np.sqrt(amp)
+        ir = np.clip(amp, 0.0, 65535.0)
         valid = hit & (z >= nz.min_depth) & (z <= nz.max_depth) & (theta <= nz.max_incidence) & (ir >= nz.min_ir)
         if nz.max_incidence > nz.grazing_start:
-            p_drop = np.clip((theta - nz.grazing_start) / (nz.max_incidence - nz.grazing_start), 0.0, 1.0)
-            valid &= rng.random(p_drop.shape) >= p_drop
+            g = np.flatnonzero(valid & (theta > nz.grazing_start))
+            p_drop = (theta[g] - f32(nz.grazing_start)) / f32(nz.max_incidence - nz.grazing_start)
+            valid[g[rng.random(len(g), dtype=f32) < p_drop]] = False
         if nz.axial_scale > 0:
-            sigma_m = nz.axial_scale * axial_sigma_mm(z, theta) * 1e-3
-            z = z + rng.standard_normal(z.shape, dtype=np.float32) * sigma_m
-        z_img = np.where(valid, z, 0.0).reshape(h, w)
+            th = np.minimum(theta, f32(math.pi / 2 - 1e-3))
+            r = th / (f32(math.pi / 2) - th)
+            sigma_mm = f32(1.5) + z * (f32(-0.5) + f32(0.3) * z) + f32(0.1) * z * np.sqrt(z) * r * r
+            z = z + rng.standard_normal(z.shape, dtype=f32) * (f32(nz.axial_scale * 1e-3) * sigma_mm)
+        z_img = np.where(valid, z, f32(0.0)).reshape(h, w)
         if nz.flying_pixel_prob > 0:
             z_img = self._flying_pixels(z_img, rng)
-        labels = np.where(hit, cls, 0).astype(np.uint8).reshape(h, w)
-        return (z_img * 1000.0).astype(np.float32), ir.reshape(h, w), labels
+        return z_img * f32(1000.0), ir.reshape(h, w), cls.reshape(h, w)
 
     def _flying_pixels(self, z: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         nz = self.noise
+        f32 = np.float32
         best = np.zeros_like(z)
         gap = np.zeros_like(z)
+        pos = z > 0
         for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
             nb = np.zeros_like(z)
             ys = slice(max(dy, 0), z.shape[0] + min(dy, 0))
@@ -364,104 +493,144 @@ class KinectSim:
             xs = slice(max(dx, 0), z.shape[1] + min(dx, 0))
             xd = slice(max(-dx, 0), z.shape[1] + min(-dx, 0))
             nb[yd, xd] = z[ys, xs]
-            diff = np.where((nb > 0) & (z > 0), np.abs(nb - z), 0.0)
-            take = diff > gap
-            gap = np.where(take, diff, gap)
-            best = np.where(take, nb, best)
-        edge = (gap > nz.edge_threshold * z) & (z > 0)
-        fly = edge & (rng.random(z.shape) < nz.flying_pixel_prob)
-        frac = rng.uniform(0.2, 0.8, z.shape)
-        return np.where(fly, z + frac * (best - z), z)
+            diff = np.abs(nb - z)
+            take = (diff > gap) & (nb > 0) & pos
+            np.copyto(gap, diff, where=take)
+            np.copyto(best, nb, where=take)
+        e = np.flatnonzero((gap > f32(nz.edge_threshold) * z) & pos)
+        fly = e[rng.random(len(e), dtype=f32) < nz.flying_pixel_prob]
+        out = z.copy().ravel()
+        frac = rng.uniform(0.2, 0.8, len(fly)).astype(f32)
+        out[fly] += frac * (best.ravel()[fly] - out[fly])
+        return out.reshape(z.shape)
 
     # ---- texture ------------------------------------------------------------------------------
-    def _albedo(self, pts: np.ndarray, cls: np.ndarray, hit: np.ndarray, octaves: int = 2) -> np.ndarray:
-        """Linear RGB albedo (N, 3) of the hit points, by surface class with procedural texture."""
-        out = np.zeros((len(pts), 3), dtype=np.float32)
-        idx = np.flatnonzero(hit)
-        if len(idx) == 0:
-            return out
-        p = pts[idx].astype(np.float32)
-        c = cls[idx]
-        fine = self._tex.fbm(p, 6.0, octaves=octaves)
-        z_rel, deb = self._surface_height(pts[idx], c)
-        vals = np.zeros((len(idx), 3), dtype=np.float32)
-        m = (c == _WALL) | (c == _FACE)
-        if np.any(m):
-            h = z_rel[m]
-            coarse = self._tex(p[m] + 101.0, 0.8)
-            band = np.sin(2 * math.pi * (h + 0.15 * coarse) / 0.9)
-            rock = (h < 0.5) | (h > 2.3) | (band > 0.85)  # floor and roof strata, thin partings in the seam
-            coal = np.array([0.045, 0.045, 0.05], dtype=np.float32)
-            stone = np.array([0.30, 0.28, 0.25], dtype=np.float32)
-            base = np.where(rock[:, None], stone, coal)
-            dust = (coarse > 0.62)[:, None]  # stone-dust patches sprayed on the walls
-            base = np.where(dust, np.array([0.55, 0.55, 0.52], dtype=np.float32), base)
-            vals[m] = base * (0.55 + 0.9 * fine[m])[:, None]
-        m = c == _FLOOR
-        if np.any(m):
-            w = np.clip((deb[m] - 0.01) / 0.04, 0.0, 1.0)[:, None].astype(np.float32)  # debris: broken rock
-            dusty = np.array([0.24, 0.21, 0.17], dtype=np.float32) * (0.7 + 0.6 * fine[m])[:, None]
-            broken = np.array([0.20, 0.19, 0.18], dtype=np.float32) * (0.2 + 1.6 * fine[m] ** 2)[:, None]
-            vals[m] = (1 - w) * dusty + w * broken
-        m = c == _SUPPORT
-        if np.any(m):
-            vals[m] = np.array([0.65, 0.48, 0.06], dtype=np.float32) * (0.75 + 0.5 * fine[m])[:, None]
-        m = c == _OBSTACLE
-        if np.any(m):
-            grain = 0.5 + 0.5 * np.sin(40.0 * (p[m, 0] + p[m, 1]) + 6 * fine[m])
-            vals[m] = np.array([0.36, 0.22, 0.10], dtype=np.float32) * (0.7 + 0.4 * grain)[:, None]
-        out[idx] = vals
-        return out
+    def _smooth_attrs(self, pts: np.ndarray, cls: np.ndarray) -> np.ndarray:
+        """(N, 2) float32 texture terms that vary slowly over a triangle.
 
-    def _surface_height(self, pts: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(height above the floor line on walls, debris height on the floor) for texture.
-
-        Worlds without a floor model (e.g. a MeshWorld) give 1 m and 0.
+        Column 0: height above the nominal floor line on walls/faces (1 m in worlds without a
+        floor model, e.g. a MeshWorld), debris height on the floor; column 1: the coarse
+        noise on walls/faces (strata waviness, stone-dust patches).
         """
-        h, deb = np.ones(len(pts)), np.zeros(len(pts))
+        out = np.zeros((len(pts), 2), dtype=np.float32)
+        wall = np.flatnonzero((cls == _WALL) | (cls == _FACE))
+        floor = np.flatnonzero(cls == _FLOOR)
         f = getattr(self.world, "height_above_floor_level", None)
         if f is None:
-            return h, deb
-        m = (c == _WALL) | (c == _FACE)
-        if np.any(m):
-            h[m] = f(pts[m])[0]
-        m = c == _FLOOR
-        if np.any(m):
-            deb[m] = self.world.debris_height(pts[m, 0], pts[m, 1])
-        return h, deb
+            out[wall, 0] = 1.0
+        else:
+            if len(wall):
+                out[wall, 0] = f(pts[wall])[0]
+            if len(floor):
+                out[floor, 0] = self.world.debris_height(pts[floor, 0], pts[floor, 1])
+        if len(wall):
+            out[wall, 1] = self._tex(pts[wall] + 101.0, 0.8)
+        return out
+
+    def _tri_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Per-triangle-corner texture tables, or None.
+
+        Returns (row offset per geometry id, (T, 6) smooth attributes at the 3 corners of every
+        triangle, (T, 3) IR reflectance at the corners). Built once per world and texture seed
+        from the world's mesh parts; None when the world does not expose them (then everything
+        is evaluated per pixel, more slowly).
+        """
+        parts = getattr(self.world, "_parts", None)
+        gclass = getattr(self.world, "geometry_class", None)
+        if not isinstance(parts, Mapping) or not gclass or any(c not in parts for c in gclass.values()):
+            return None
+        try:
+            per_world = _TRI_TABLE_CACHE.setdefault(self.world, {})
+        except TypeError:  # not weak-referenceable: no cache
+            per_world = {}
+        if self._seed in per_world:
+            return per_world[self._seed]
+        offs = np.zeros(max(gclass) + 2, dtype=np.int64)
+        attr_t, rho_t, off = [], [], 0
+        for gid in sorted(gclass):
+            cls = gclass[gid]
+            v, tri = parts[cls]
+            v = np.asarray(v, dtype=np.float32)
+            c = np.full(len(v), cls, dtype=np.uint8)
+            attrs = self._smooth_attrs(v, c)
+            tri = np.asarray(tri, dtype=np.intp)
+            attr_t.append(attrs[tri].reshape(len(tri), 6))
+            rho_t.append(self._ir_reflectance(self._albedo(v, c, attrs, octaves=1))[tri])
+            offs[gid] = off
+            off += len(tri)
+        out = (offs, np.concatenate(attr_t), np.concatenate(rho_t))
+        per_world[self._seed] = out
+        return out
+
+    def _attrs(self, hits: _Hits, pts: np.ndarray, cls: np.ndarray) -> np.ndarray:
+        """Smooth texture terms at the hits: barycentric interpolation of the corner table (or direct)."""
+        if hits.row is None:
+            return self._smooth_attrs(pts, cls)
+        return _barycentric(self._tri[1].take(hits.row, axis=0).reshape(-1, 3, 2), hits.uv)
+
+    @staticmethod
+    def _ir_reflectance(albedo: np.ndarray) -> np.ndarray:
+        """Near-infrared reflectance (N,) from the visible albedo (N, 3): dark coal stays dark, with a floor."""
+        return np.clip(np.float32(0.8 / 3) * albedo.sum(axis=1) + np.float32(0.04), 0.0, 1.0)
+
+    def _albedo(self, pts: np.ndarray, cls: np.ndarray, attrs: np.ndarray, octaves: int = 2) -> np.ndarray:
+        """Linear RGB albedo (N, 3) float32 of the hit points by surface class with procedural texture (0: no hit).
+
+        Walls: coal seam with rock strata (floor/roof rock and thin partings) and stone-dust
+        patches; floor: dusty, broken rock on the debris piles; props: yellow; obstacles: wood grain.
+        """
+        f32 = np.float32
+        fine = self._tex.fbm(pts, 6.0, octaves=octaves)
+        a = attrs[:, 0]
+        coarse = attrs[:, 1]
+        wall = (cls == _WALL) | (cls == _FACE)
+        band = np.sin(f32(2 * math.pi / 0.9) * (a + f32(0.15) * coarse))
+        rock = (a < 0.5) | (a > 2.3) | (band > 0.85)
+        colour = np.where(wall & (coarse > 0.62), _DUST, np.where(wall & rock, _STONE, _CLASS_COLOUR[cls]))
+        out = _PALETTE[colour] * (_CLASS_A0[cls] + _CLASS_A1[cls] * fine)[:, None]
+        fl = np.flatnonzero(cls == _FLOOR)
+        if len(fl):  # debris: broken rock where the pile rises above ~1 cm
+            wgt = np.clip((a[fl] - f32(0.01)) / f32(0.04), 0.0, 1.0)[:, None]
+            broken = _PALETTE[_BROKEN_ROCK] * (f32(0.2) + f32(1.6) * fine[fl] ** 2)[:, None]
+            out[fl] += wgt * (broken - out[fl])
+        ob = np.flatnonzero(cls == _OBSTACLE)
+        if len(ob):
+            grain = 0.5 + 0.5 * np.sin(40.0 * (pts[ob, 0] + pts[ob, 1]) + 6 * fine[ob])
+            out[ob] = _PALETTE[_WOOD] * (0.7 + 0.4 * grain).astype(f32)[:, None]
+        return out
 
     # ---- color --------------------------------------------------------------------------------
-    def _render_color(self, T_wb: np.ndarray, T_wc: np.ndarray) -> np.ndarray:
+    def _render_color(self, T_wb: np.ndarray, T_wc: np.ndarray, d_w: np.ndarray, hits: _Hits) -> np.ndarray:
         import cv2
 
         ci, L, rng = self._color_render_intr, self.lamp, self._rng
-        d_w = self._color_dirs @ T_wc[:3, :3].T
-        t, n, cls = self.world.raycast_full(np.broadcast_to(T_wc[:3, 3], d_w.shape), d_w)
-        hit = np.isfinite(t) & self._color_ok
-        pts = T_wc[:3, 3] + d_w * np.where(hit, t, 0.0)[:, None]
-        albedo = self._albedo(pts, cls, hit)
-        lamp_p = (T_wb[:3, :3] @ self._lamp_pos_b + T_wb[:3, 3]).astype(np.float32)
-        lamp_d = (T_wb[:3, :3] @ self._lamp_dir_b).astype(np.float32)
-        to_l = lamp_p - pts.astype(np.float32)
-        dist2 = np.maximum(np.einsum("ij,ij->i", to_l, to_l), np.float32(0.0025))
+        f32 = np.float32
+        hit = np.isfinite(hits.t) & self._color_ok
+        t = np.where(hit, hits.t, f32(0.0))
+        pts = T_wc[:3, 3].astype(f32) + d_w * t[:, None]
+        cls = np.where(hit, hits.cls, 0).astype(np.uint8)
+        albedo = self._albedo(pts, cls, self._attrs(hits, pts, cls), octaves=2)
+        lamp_p = (T_wb[:3, :3] @ self._lamp_pos_b + T_wb[:3, 3]).astype(f32)
+        lamp_d = (T_wb[:3, :3] @ self._lamp_dir_b).astype(f32)
+        to_l = lamp_p - pts
+        dist2 = np.maximum(np.einsum("ij,ij->i", to_l, to_l), f32(0.0025))
         inv = 1.0 / np.sqrt(dist2)
-        n32 = n.astype(np.float32)
-        facing = np.einsum("ij,ij->i", n32, d_w.astype(np.float32)) > 0
-        lam = np.einsum("ij,ij->i", n32, to_l) * inv
+        n = hits.n
+        facing = np.einsum("ij,ij->i", n, d_w) > 0
+        lam = np.einsum("ij,ij->i", n, to_l) * inv
         lambert = np.clip(np.where(facing, -lam, lam), 0.0, 1.0)  # normals turned to face the viewer
-        cos_off = -(to_l @ lamp_d) * inv
+        cos_off = -np.einsum("ij,j->i", to_l, lamp_d) * inv
         c_in, c_out = math.cos(L.half_angle - L.edge / 2), math.cos(L.half_angle + L.edge / 2)
-        spot = np.clip((cos_off - c_out) / (c_in - c_out), 0.0, 1.0)
+        spot = np.clip((cos_off - f32(c_out)) * f32(1.0 / (c_in - c_out)), 0.0, 1.0)
         spot = spot * spot * (3 - 2 * spot)  # smoothstep edge
-        irr = (L.intensity * spot * lambert / dist2 + L.ambient) * self._vignette
-        lin = (L.exposure * albedo) * np.where(hit, irr, 0.0).astype(np.float32)[:, None]
-        # shot noise (relative, per pixel), gamma by look-up table, read noise in 8 bits
-        lin *= 1.0 + 0.03 * rng.standard_normal(len(lin), dtype=np.float32)[:, None]
-        q = (np.clip(lin, 0.0, 1.0) * 4095.0).astype(np.int16)
+        irr = (f32(L.intensity) * spot * lambert / dist2 + f32(L.ambient)) * self._vignette
+        # exposure, shot noise (relative, per pixel), gamma by look-up table, read noise in 8 bits
+        gain = np.where(hit, f32(L.exposure) * irr * (1 + f32(0.03) * rng.standard_normal(len(irr), dtype=f32)), 0)
+        lin = albedo[:, ::-1] * gain[:, None]  # BGR
+        q = (np.clip(lin, 0.0, 1.0) * f32(4095.0)).astype(np.int16)
         srgb = self._gamma_lut[q]
-        srgb += (L.noise_dn * rng.standard_normal(srgb.shape, dtype=np.float32)).astype(np.int16)
-        rgb = np.clip(srgb, 0, 255).astype(np.uint8).reshape(ci.height, ci.width, 3)
-        bgr = np.ascontiguousarray(rgb[:, :, ::-1])
+        srgb += (f32(L.noise_dn) * rng.standard_normal(srgb.shape, dtype=f32)).astype(np.int16)
+        bgr = np.clip(srgb, 0, 255).astype(np.uint8).reshape(ci.height, ci.width, 3)
         full = self.color_intrinsics
         if (ci.width, ci.height) != (full.width, full.height):
             bgr = cv2.resize(bgr, (full.width, full.height), interpolation=cv2.INTER_LINEAR)
@@ -469,7 +638,44 @@ class KinectSim:
 
     def __repr__(self) -> str:
         d = self.depth_intrinsics
-        return f"KinectSim(depth {d.width}x{d.height}, color_scale={self.color_scale})"
+        return f"KinectSim(depth {d.width}x{d.height}, color_scale={self.color_scale:.3g})"
+
+
+@dataclass(frozen=True)
+class _Hits:
+    """One ray cast's answers (float32); ``row``/``uv`` index the triangle-corner table when there is one."""
+
+    t: np.ndarray
+    n: np.ndarray
+    cls: np.ndarray
+    row: np.ndarray | None
+    uv: np.ndarray | None
+
+    def part(self, a: int, b: int) -> _Hits:
+        def sl(x: np.ndarray | None) -> np.ndarray | None:
+            return None if x is None else x[a:b]
+
+        return _Hits(t=self.t[a:b], n=self.n[a:b], cls=self.cls[a:b], row=sl(self.row), uv=sl(self.uv))
+
+
+def _barycentric(corners: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Values at the hits from values at the triangle corners (N, 3[, k]); Embree's (u, v) weight corners 1, 2."""
+    u, v = uv[:, 0], uv[:, 1]
+    if corners.ndim == 3:
+        u, v = u[:, None], v[:, None]
+    c0 = corners[:, 0]
+    return c0 + u * (corners[:, 1] - c0) + v * (corners[:, 2] - c0)
+
+
+def _rotate(d: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Directions (N, 3) float32 rotated by T's rotation.
+
+    Not ``d @ R.T``: a transposed 3x3 sends numpy to multithreaded BLAS, which on a loaded
+    2-core machine costs ~50x more than this single pass.
+    """
+    import cv2
+
+    return cv2.transform(np.ascontiguousarray(d).reshape(-1, 1, 3), T[:3, :3].astype(np.float32)).reshape(-1, 3)
 
 
 def _check_T(T: Any, name: str) -> np.ndarray:
