@@ -114,16 +114,38 @@ def clahe(img: np.ndarray, *, clip_limit: float = 2.0, tiles: int = 8) -> np.nda
     return _on_luma(img, op.apply)
 
 
-def _rebalance(ll: np.ndarray, strength: float, blur_sigma: float) -> np.ndarray:
-    """Adaptive gamma on the normalised LL band: γ = 2^(strength·(m − 0.5)/0.5), m = local mean.
+#: well-exposed band of local mean display values: ±1.5 stops around mid-grey (18 % linear) at
+#: display gamma 2.2, i.e. 0.064..0.51 linear. Regions inside keep their brightness.
+WELL_EXPOSED = ((0.18 / 2**1.5) ** (1 / 2.2), (0.18 * 2**1.5) ** (1 / 2.2))
 
-    Dark surroundings (m < 0.5) get γ < 1 (lifted), bright ones γ > 1 (compressed): the
-    source's balance between the under- and over-exposed parts, after Moroney's local
-    color correction.
+
+def exposure_target(m: np.ndarray, *, strength: float = 0.5, band: tuple[float, float] = WELL_EXPOSED) -> np.ndarray:
+    """Target local mean for a region of local mean ``m`` (display values 0..1).
+
+    Identity inside the well-exposed ``band``; below it the distance to the band edge in
+    stops is shrunk by ``1 − strength`` (lift); above it the same on the complement 1 − m
+    (compress toward the band, never past it). Monotone and continuous, so no region
+    overtakes a brighter one.
     """
-    m = cv2.GaussianBlur(ll, (0, 0), blur_sigma)
-    gamma = np.exp2(strength * (m - 0.5) / 0.5)
-    return np.power(np.clip(ll, 1e-4, 1.0), gamma)
+    lo, hi = band
+    m = np.clip(m, 1e-3, 1.0 - 1e-3)
+    p = 1.0 - strength
+    under = lo * (np.minimum(m, lo) / lo) ** p
+    over = 1.0 - (1.0 - hi) * ((1.0 - np.maximum(m, hi)) / (1.0 - hi)) ** p
+    return np.where(m < lo, under, np.where(m > hi, over, m))
+
+
+def _rebalance(ll: np.ndarray, strength: float, blur_sigma: float) -> np.ndarray:
+    """Exposure-driven gain on the normalised LL band (the illumination).
+
+    Each pixel is scaled by T(m)/m, m its local mean and T :func:`exposure_target`: a region
+    of mean m ends at mean T(m), and its relative (Weber) contrast is kept, as a local
+    change of exposure would do (under-exposed parts gain > 1, over-exposed ones < 1,
+    well-exposed ones exactly 1). A gamma instead would squeeze the lifted shadows' contrast
+    and pile them up at mid-grey, which lowers the entropy.
+    """
+    m = np.clip(cv2.GaussianBlur(ll, (0, 0), blur_sigma), 1e-3, 1.0 - 1e-3)
+    return ll * (exposure_target(m, strength=strength) / m).astype(np.float32)
 
 
 def wavelet_enhance(
@@ -131,7 +153,7 @@ def wavelet_enhance(
     *,
     wavelet: str = "db2",
     levels: int = 3,
-    strength: float = 1.0,
+    strength: float = 0.5,
     detail_gain: float = 1.6,
     max_gain: float = 4.0,
     denoise: float = 1.0,
@@ -139,34 +161,41 @@ def wavelet_enhance(
     """The source's wavelet enhancement of the luminance (Fig. 6 of the primary source).
 
     1. ``levels``-level 2-D DWT of the luminance L ∈ [0, 1].
-    2. Rebalance LL (the illumination): adaptive gamma, lifting dark and compressing bright parts.
+    2. Rebalance LL (the illumination) by the local exposure (:func:`_rebalance`): lift the
+       under-exposed parts, compress the over-exposed ones, leave well-exposed ones alone.
     3. Details: soft-threshold at ``denoise`` × the noise level (so the mean rises without
        raising the noise), then scale by ``detail_gain`` × the local brightening ratio LL'/LL
        (capped at ``max_gain``), so texture in lifted shadows keeps its relative contrast.
-    4. Inverse DWT, then a 0.5 %/99.5 % stretch to the 8-bit range.
+    4. Inverse DWT, clipped to the 8-bit range (no global stretch: that would undo step 2's
+       choice of which parts keep their brightness).
     """
     if levels < 1:
         raise InputDataError(f"wavelet_enhance: expected levels >= 1, got {levels}")
 
     def fn(y: np.ndarray) -> np.ndarray:
-        L = y.astype(np.float32) / 255.0
+        L = y.astype(np.float32) * np.float32(1.0 / 255.0)
         lv = max(1, min(levels, pywt.dwt_max_level(min(L.shape), pywt.Wavelet(wavelet).dec_len)))
         coeffs = pywt.wavedec2(L, wavelet, level=lv, mode="symmetric")
-        ll = coeffs[0] / (2.0**lv)  # orthonormal DWT scales LL by 2 per level
+        scale = np.float32(2.0**lv)  # orthonormal DWT scales LL by 2 per level
+        ll = coeffs[0] / scale
         sigma = float(np.median(np.abs(coeffs[-1][2])) / 0.6745)  # noise in the finest diagonal band
-        ll_new = _rebalance(ll.astype(np.float32), strength, blur_sigma=max(2.0, min(ll.shape) / 16))
-        ratio = np.clip(ll_new / np.maximum(ll, 1e-3), 1.0 / max_gain, max_gain)
-        out = [ll_new * (2.0**lv)]
+        ll_new = _rebalance(ll, strength, blur_sigma=max(2.0, min(ll.shape) / 16))
+        ratio = np.clip(ll_new / np.maximum(ll, 1e-3), 1.0 / max_gain, max_gain).astype(np.float32)
+        out = [ll_new * scale]
+        t = np.float32(denoise * sigma)
         for details in coeffs[1:]:
             r = cv2.resize(ratio, (details[0].shape[1], details[0].shape[0]), interpolation=cv2.INTER_LINEAR)
+            r *= np.float32(detail_gain)
+            # soft threshold where the details are amplified, in proportion: output noise stays
+            # ~σ·(g − 1)+ … at gain g, and a part left at gain 1 is left exactly as it was
+            tl = t * np.maximum(0.0, 1.0 - 1.0 / r) if t > 0 else None
             band = []
             for c in details:
-                c = pywt.threshold(c, denoise * sigma, mode="soft") if denoise > 0 else c
-                band.append(c * detail_gain * r)
+                if tl is not None:
+                    c = np.sign(c) * np.maximum(np.abs(c) - tl, 0)
+                band.append(c * r)
             out.append(tuple(band))
         rec = pywt.waverec2(out, wavelet, mode="symmetric")[: L.shape[0], : L.shape[1]]
-        lo, hi = np.percentile(rec, [0.5, 99.5])
-        rec = (rec - lo) / max(hi - lo, 1e-6)
         return np.clip(rec * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
     return _on_luma(img, fn)

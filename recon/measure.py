@@ -13,7 +13,8 @@ map, a dense sample of a mesh and a single back-projected depth frame all work.
   simulated world's truth uses.
 * debris: a height map over the floor plane (the 001 source's depth-map volume idea: Σ height
   × cell area), objects found against a coarse floor, each integrated over its footprint
-  against a plane fitted to the ring of floor around it. :func:`volume_from_depth` does the
+  against the floor under it predicted by kriging from the visible floor around it (the
+  floor's bumps continue under a pile; a plane through the ring misses them). :func:`volume_from_depth` does the
   same from one depth frame (pinhole back-projection) as a per-frame check.
 * clearance: per station, the lowest overhead point over a driving corridor and the nearest
   structure (props, walls, obstacles) left and right of the axis.
@@ -430,8 +431,9 @@ class FloorObject:
     index: int
     centre: tuple[float, float, float]  # world, on the floor under the object
     volume_m3: float
-    footprint_m2: float
+    footprint_m2: float  # where it stands > 2 cm above the estimated floor
     max_height_m: float
+    volume_sigma_m3: float | None = None  # 1σ from the floor hidden under it (None: plane fallback)
     s: float | None = None  # along the axis, when an axis is known
     offset: float | None = None
 
@@ -456,6 +458,113 @@ def _heightmap(uv: np.ndarray, h: np.ndarray, cell: float):
     return lo, mean, cnt, hmin.reshape(shape), hmax.reshape(shape)
 
 
+def _floor_under(
+    H: np.ndarray,
+    floor_cells: np.ndarray,
+    comp: np.ndarray,
+    region: np.ndarray,
+    cell: float,
+    *,
+    method: str = "kriging",
+    ring_out: float = 0.45,
+    cond_out: float = 0.8,
+    fit_out: float = 1.5,
+    max_fit: int = 1500,
+) -> tuple[np.ndarray, float | None]:
+    """The floor height under an object, and the 1σ of the volume error it implies (m³).
+
+    WHY a σ: a real (and the simulated) roadway floor has bumps of ~1 cm over 0.3–2 m, and
+    the part hidden under a pile is what its volume is measured against, yet no map sees it.
+    ``method="plane"``: least-squares plane through the floor ring ``ring_out`` around the
+    object. ``method="kriging"``: universal kriging (linear trend, exponential covariance)
+    from the floor within ``cond_out``. Either way the floor's covariance (sill, correlation
+    length, nugget) is estimated from the map's own visible floor within ``fit_out`` of the
+    object, and σ is the error standard deviation of Σ floor over the footprint for that
+    estimator's weights. σ is None when there is too little floor to estimate the covariance.
+    """
+    from scipy.linalg import cho_factor, cho_solve
+    from scipy.optimize import curve_fit
+
+    ii, jj = np.indices(H.shape)
+    dist = ndimage.distance_transform_edt(~comp) * cell
+    ring = floor_cells & (dist < ring_out)
+    if ring.sum() < 6:
+        ring = floor_cells & (dist < cond_out)
+    cond = floor_cells & (dist < cond_out) if method == "kriging" else ring
+    fit = floor_cells & (dist < fit_out)
+    Xr = np.column_stack([ii[region], jj[region]]) * cell
+    Fr = np.column_stack([np.ones(len(Xr)), Xr])
+    Xc = np.column_stack([ii[cond], jj[cond]]) * cell
+    zc = H[cond]
+    F = np.column_stack([np.ones(len(Xc)), Xc])
+
+    # the plane (also the fallback and the fill outside the footprint), with two outlier passes
+    keep = np.ones(len(zc), bool)
+    coef = np.linalg.lstsq(F, zc, rcond=None)[0]
+    for _ in range(2):
+        res = zc - F @ coef
+        keep = np.abs(res) < max(0.01, 2.5 * np.std(res))
+        coef = np.linalg.lstsq(F[keep], zc[keep], rcond=None)[0]
+    base = coef[0] + coef[1] * ii * cell + coef[2] * jj * cell
+
+    # covariance of the floor's residual to a plane, from its semivariogram
+    cov_ok = fit.sum() >= 60
+    if cov_ok:
+        X = np.column_stack([ii[fit], jj[fit]]) * cell
+        z = H[fit]
+        A = np.column_stack([np.ones(len(X)), X])
+        r = z - A @ np.linalg.lstsq(A, z, rcond=None)[0]
+        k = np.random.default_rng(0).choice(len(X), min(len(X), max_fit), replace=False)
+        D = np.linalg.norm(X[k, None] - X[None, k], axis=2).ravel()
+        G = (0.5 * (r[k, None] - r[None, k]) ** 2).ravel()
+        edges = np.arange(cell, fit_out, cell)
+        bi = np.digitize(D, edges)
+        cnt = np.bincount(bi, minlength=len(edges) + 1)[1:-1]
+        gam = np.bincount(bi, weights=G, minlength=len(edges) + 1)[1:-1] / np.maximum(cnt, 1)
+        hc = 0.5 * (edges[1:] + edges[:-1])
+        ok = cnt >= 50
+        var = float(np.var(r))
+        cov_ok = ok.sum() >= 5 and var > 0
+    if cov_ok:
+        try:
+            (sill, L, nug), _ = curve_fit(
+                lambda h, sill, L, nug: nug + sill * (1.0 - np.exp(-h / L)),
+                hc[ok],
+                gam[ok],
+                p0=[var, 0.3, 0.05 * var],
+                bounds=([0, cell, 0], [4 * var, 3.0, 2 * var]),
+            )
+        except (RuntimeError, ValueError):
+            cov_ok = False
+    if not cov_ok:
+        return base, None
+    nug = max(nug, 1e-4 * sill, 1e-12)
+
+    def cov(a, b):
+        return sill * np.exp(-np.linalg.norm(a[:, None] - b[None], axis=2) / L)
+
+    kr_one = cov(Xc, Xr).sum(axis=1)  # Σ over the footprint of cov(cond cell, footprint cell)
+    K = cov(Xc, Xc) + nug * np.eye(len(Xc))
+    if method == "kriging":
+        cf = cho_factor(K)
+        KiF = cho_solve(cf, F)
+        B = np.linalg.solve(F.T @ KiF, KiF.T)  # trend estimate: beta = B @ zc
+        beta = B @ zc
+        w = cho_solve(cf, zc - F @ beta)
+        base[region] = Fr @ beta + cov(Xr, Xc) @ w
+        # footprint sum = lam @ zc with lam = (Fr B + k_rc K^-1 (I - F B))^T 1; F^T lam = Fr^T 1
+        ki = cho_solve(cf, kr_one)
+        lam = B.T @ Fr.sum(axis=0) + ki - B.T @ (F.T @ ki)
+    elif method == "plane":
+        Fk = F[keep]
+        lam = np.zeros(len(zc))
+        lam[keep] = Fk @ np.linalg.solve(Fk.T @ Fk, Fr.sum(axis=0))
+    else:
+        raise InputDataError(f"debris: floor method must be 'plane' or 'kriging', got {method!r}")
+    v = float(cov(Xr, Xr).sum()) - 2.0 * float(lam @ kr_one) + float(lam @ K @ lam)
+    return base, float(np.sqrt(max(v, 0.0)) * cell * cell)
+
+
 def debris_piles(
     points: np.ndarray,
     floor: Plane,
@@ -466,6 +575,7 @@ def debris_piles(
     min_footprint: float = 0.05,
     max_height: float = 1.5,
     tall_spread: float = 0.25,
+    floor_method: str = "kriging",
 ) -> list[FloorObject]:
     """Objects on the floor and their volumes (m³) above it.
 
@@ -474,8 +584,8 @@ def debris_piles(
     out. Objects are cells ``min_height`` above a coarse floor (0.5 m block floor, grey-opened
     over 2.5 m so piles vanish from it). Each object's volume is Σ (height − local floor) ×
     cell² over its footprint grown by 0.2 m (so the thin rim under the threshold counts),
-    with the local floor a plane fitted to the ring of floor 0.2–0.45 m around it; empty
-    cells inside take their nearest neighbour's height.
+    with the local floor under it kriged from the visible floor around it (:func:`_floor_under`;
+    its 1σ is ``volume_sigma_m3``); empty cells inside take their nearest neighbour's height.
     """
     p = _points(points)
     h = floor.height(p)
@@ -533,21 +643,15 @@ def debris_piles(
         ring &= valid & ~cand
         if ring.sum() < 6:
             continue
-        A = np.column_stack([np.ones(ring.sum()), ii[ring], jj[ring]])
-        z = H[ring]
-        coef = np.linalg.lstsq(A, z, rcond=None)[0]
-        for _ in range(2):
-            r = z - A @ coef
-            keep = np.abs(r) < max(0.01, 2.5 * np.std(r))
-            coef = np.linalg.lstsq(A[keep], z[keep], rcond=None)[0]
-        base = coef[0] + coef[1] * ii + coef[2] * jj
+        floor_cells = valid & ~ndimage.binary_dilation(cand, iterations=grow)
+        base, sigma = _floor_under(H, floor_cells, comp, region, cell, method=floor_method)
         rel = Hf - base
         vol = float(np.sum(rel[region]) * cell * cell)
         w = np.clip(rel[comp], 0, None)
         ci = float(np.sum(ii[comp] * w) / max(w.sum(), 1e-12))
         cj = float(np.sum(jj[comp] * w) / max(w.sum(), 1e-12))
         uvc = lo + (np.array([ci, cj]) + 0.5) * cell
-        zc = float(coef[0] + coef[1] * ci + coef[2] * cj)
+        zc = float(base[round(ci), round(cj)])
         world = uvc[0] * e1 + uvc[1] * e2 + (zc - floor.offset) * floor.normal
         s_ax = off = None
         if line is not None:
@@ -558,7 +662,8 @@ def debris_piles(
                 index=len(out),
                 centre=(float(world[0]), float(world[1]), float(world[2])),
                 volume_m3=vol,
-                footprint_m2=float(comp.sum() * cell * cell),
+                volume_sigma_m3=sigma,
+                footprint_m2=float(np.count_nonzero(region & (rel > 0.02)) * cell * cell),
                 max_height_m=float(rel[comp].max()),
                 s=s_ax,
                 offset=off,

@@ -39,7 +39,8 @@ def test_enhancement_measures_move_the_right_way():
     before = en.measure(img)
     he, cl, wv = (en.measure(f(img)) for f in (en.equalize, en.clahe, en.wavelet_enhance))
     # every method brightens the dim frame
-    assert he.mean > before.mean + 20 and cl.mean > before.mean + 5 and wv.mean > before.mean + 20
+    # (the wavelet method halves the stops of under-exposure by default, and has no global stretch)
+    assert he.mean > before.mean + 20 and cl.mean > before.mean + 5 and wv.mean > before.mean + 10
     # a global point mapping cannot add information; the local methods do
     assert he.entropy <= before.entropy + 1e-9
     assert cl.entropy > before.entropy and wv.entropy > before.entropy
@@ -53,7 +54,8 @@ def test_wavelet_lifts_shadows_and_keeps_colour_and_shape():
     assert out.shape == img.shape and out.dtype == np.uint8
     g0, g1 = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), cv2.cvtColor(out, cv2.COLOR_BGR2GRAY)
     dark = g0 < np.quantile(g0, 0.3)
-    assert g1[dark].mean() > 2 * g0[dark].mean()  # under-exposed part lifted
+    # under-exposed part lifted: about sqrt(band edge / local mean) at the default strength 0.5
+    assert g1[dark].mean() > 1.5 * g0[dark].mean()
     # the hot spot is compressed, not blown out: hardly any pixel saturates, its texture is kept
     assert np.mean(g1 >= 250) < 0.01
     spot = g0 >= np.quantile(g0, 0.98)
@@ -80,3 +82,47 @@ def test_on_real_kitchen_frames():
     cl = en.measure(en.clahe(img))
     assert cl.entropy >= before.entropy - 0.05
     assert en.measure(en.equalize(img)).entropy <= before.entropy + 1e-9
+
+
+def test_exposure_target_lifts_compresses_and_keeps_the_well_exposed():
+    from hypothesis import given
+    from hypothesis import strategies as st
+
+    lo, hi = en.WELL_EXPOSED
+    assert 0.25 < lo < 0.35 and 0.7 < hi < 0.78  # ±1.5 stops around 18 % grey at gamma 2.2
+
+    @given(st.floats(0.0, 1.0), st.floats(0.0, 1.0), st.floats(0.0, 0.9))
+    def prop(a, b, strength):
+        m = np.array([min(a, b), max(a, b)])
+        t = en.exposure_target(m, strength=strength)
+        assert t[0] <= t[1] + 1e-12  # monotone: no region overtakes a brighter one
+        mc = np.clip(m, 1e-3, 1 - 1e-3)
+        for x, y in zip(mc, t, strict=True):
+            if x < lo:
+                assert x - 1e-9 <= y <= lo + 1e-9  # lifted, not past the band
+            elif x > hi:
+                assert hi - 1e-9 <= y <= x + 1e-9  # compressed, not past the band
+            else:
+                assert y == pytest.approx(x)
+
+    prop()
+
+
+def test_well_exposed_image_is_left_nearly_unchanged():
+    img = mine_lit()
+    g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    mid = np.clip(128 + 0.4 * (g - g.mean()), 0, 255).astype(np.uint8)  # same texture, mid-grey, no lamp
+    out = en.wavelet_enhance(mid)
+    assert abs(float(out.mean()) - float(mid.mean())) < 1.5
+    assert en.entropy(out) >= en.entropy(mid) - 0.02
+
+
+def test_wavelet_on_real_frames_raises_mean_and_entropy_not_noise():
+    from conftest import shared_data
+
+    d = shared_data("7scenes-kitchen-a")
+    for k in (0, 20, 40):
+        img = cv2.imread(str(d / f"frame-{k:06d}.color.jpg"))
+        before, wv, he = en.measure(img), en.measure(en.wavelet_enhance(img)), en.measure(en.equalize(img))
+        assert wv.mean >= before.mean and wv.entropy >= before.entropy
+        assert wv.noise <= he.noise

@@ -122,3 +122,25 @@ def test_measurements_serialise_and_bad_input_is_clear():
         me.measure_tunnel(np.zeros((10, 2)))
     with pytest.raises(ReconError, match="up"):
         me.fit_floor(arch_tunnel(length=4.0, density=500), up=(1.0, 0.0, 0.0))
+
+
+def test_pile_on_a_bumpy_floor_is_measured_against_the_floor_under_it():
+    """The floor's 1 cm bumps continue under the pile; the volume is within 3σ of the truth and σ is reported."""
+    r, h = 0.6, 0.3
+    true = math.pi * r * r * h / 3
+    rng = np.random.default_rng(11)
+    k = rng.uniform(2 * math.pi / 2.0, 2 * math.pi / 0.3, 24) * np.exp(1j * rng.uniform(0, 2 * math.pi, 24))
+    ph = rng.uniform(0, 2 * math.pi, 24)
+
+    def bumps(x, y):
+        return 0.01 * np.sqrt(2 / 24) * np.cos(np.outer(x, k.real) + np.outer(y, k.imag) + ph).sum(axis=1)
+
+    pts = arch_tunnel(cone=(5.0, 0.5, r, h), density=4000, rng=np.random.default_rng(12))
+    floor = pts[:, 2] < 0.5  # floor and cone points (walls start at z = 0 too, but bumps there do no harm)
+    pts[floor, 2] += bumps(pts[floor, 0], pts[floor, 1])
+    m = me.measure_tunnel(pts)
+    (obj,) = m.objects
+    assert obj.volume_sigma_m3 is not None and 0 < obj.volume_sigma_m3 < 0.15 * true
+    assert abs(obj.volume_m3 - true) < 3 * obj.volume_sigma_m3
+    plane = me.debris_piles(pts, m.floor, floor_method="plane")[0]
+    assert plane.volume_sigma_m3 is not None and plane.volume_sigma_m3 > obj.volume_sigma_m3  # kriging is tighter
