@@ -241,7 +241,9 @@ class _ValueNoise:
     values of scipy's ``map_coordinates(order=1, mode="grid-wrap")`` at a fraction of its cost.
     """
 
-    def __init__(self, rng: np.random.Generator, n: int = 48) -> None:
+    def __init__(self, rng: np.random.Generator, n: int = 64) -> None:
+        if n & (n - 1):
+            raise ValueError(f"value noise lattice size must be a power of two, got {n}")
         self.n = n
         self.grid = rng.random((n, n, n)).astype(np.float32)
         self._m = n + 1
@@ -251,10 +253,11 @@ class _ValueNoise:
         q = np.asarray(p, dtype=np.float32) * np.float32(freq)
         fl = np.floor(q)
         f = q - fl
-        i = np.mod(fl, np.float32(self.n)).astype(np.intp)
+        i = fl.astype(np.int32)
+        i &= self.n - 1  # periodic lattice: a power of two wraps with a mask (float mod is ~100x slower)
         m, g = self._m, self._flat
         base = (i[:, 0] * m + i[:, 1]) * m + i[:, 2]
-        fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
+        fx, fy, fz = f[:, 0], f[:, 1], np.ascontiguousarray(f[:, 2])
 
         def edge(off: int) -> np.ndarray:  # lerp along the lattice's third axis
             a = g.take(base + off)
@@ -365,6 +368,7 @@ class KinectSim:
         rr = ((u - ci.cx) / ci.width) ** 2 + ((v - ci.cy) / ci.height) ** 2
         self._vignette = (1.0 - self.lamp.vignetting * np.clip(rr / 0.5, 0, 1)).ravel().astype(np.float32)
         self._gamma_lut = np.round((np.arange(4096) / 4095.0) ** (1 / 2.2) * 255.0).astype(np.int16)
+        self._read_noise_lut = _gaussian_dn_lut(self.lamp.noise_dn)
         L = self.lamp
         c, s = math.cos(L.pitch_down), math.sin(L.pitch_down)
         self._lamp_pos_b = np.array(L.xyz, dtype=float)
@@ -395,13 +399,13 @@ class KinectSim:
             n_rays = nd + (len(self._color_dirs) if want_color else 0)
             rays = self._rays[:n_rays]
             rays[:nd, :3] = T_wd[:3, 3]
-            rays[:nd, 3:] = _rotate(d_cam, T_wd)
+            rays[:nd, 3:] = dw_depth = _rotate(d_cam, T_wd)  # (contiguous copies for the shading below)
             if T_wc is not None:
                 rays[nd:, :3] = T_wc[:3, 3]
-                rays[nd:, 3:] = _rotate(self._color_dirs, T_wc)
+                rays[nd:, 3:] = dw_color = _rotate(self._color_dirs, T_wc)
             hits = self._cast(rays)
-            depth, ir, labels = self._render_depth(T_wd, d_cam, rays[:nd, 3:], hits.part(0, nd))
-            img = self._render_color(T_wb, T_wc, rays[nd:, 3:], hits.part(nd, n_rays)) if T_wc is not None else None
+            depth, ir, labels = self._render_depth(T_wd, d_cam, dw_depth, hits.part(0, nd))
+            img = self._render_color(T_wb, T_wc, dw_color, hits.part(nd, n_rays)) if T_wc is not None else None
             self._sequence += 1
             seq = self._sequence
         return SimKinectFrame(depth=depth, ir=ir, color=img, time=float(t), sequence=seq, labels=labels,
@@ -428,18 +432,20 @@ class KinectSim:
         """First hits of unit rays (N, 6) float32: one ``cast_rays`` on the world's scene, or its raycast_full."""
         if self._scene is None:
             t, n, cls = self.world.raycast_full(rays[:, :3], rays[:, 3:])
-            return _Hits(t.astype(np.float32), n.astype(np.float32), np.asarray(cls, dtype=np.uint8), None, None)
+            return _Hits(t.astype(np.float32), n.astype(np.float32), np.asarray(cls, dtype=np.uint8), None, None, None)
         import open3d as o3d
 
         ans = self._scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=1 if len(rays) < 4096 else 0)
         gid = ans["geometry_ids"].numpy()
         cls = self._class_lut[np.minimum(gid, len(self._class_lut) - 1)]
-        row = None
+        row = u = v = None
         if self._tri is not None:
             offs = self._tri[0]
             hit = cls > 0
             row = np.where(hit, offs[np.minimum(gid, len(offs) - 1)] + ans["primitive_ids"].numpy(), 0)
-        return _Hits(ans["t_hit"].numpy(), ans["primitive_normals"].numpy(), cls, row, ans["primitive_uvs"].numpy())
+            uv = ans["primitive_uvs"].numpy()
+            u, v = np.ascontiguousarray(uv[:, 0]), np.ascontiguousarray(uv[:, 1])
+        return _Hits(ans["t_hit"].numpy(), ans["primitive_normals"].numpy(), cls, row, u, v)
 
     # ---- depth and IR -------------------------------------------------------------------------
     def _render_depth(
@@ -458,9 +464,9 @@ class KinectSim:
         cls = np.where(hit, hits.cls, 0).astype(np.uint8)
         pts = T_wd[:3, 3].astype(f32) + d_w * t[:, None]
         if hits.row is None:
-            rho_ir = self._ir_reflectance(self._albedo(pts, cls, self._attrs(hits, pts, cls), octaves=1))
+            rho_ir = self._ir_reflectance(self._albedo(pts, cls, *self._attrs(hits, pts, cls), octaves=1))
         else:  # interpolated from the triangle corners: the IR texture (1 octave) is smooth at mesh scale
-            rho_ir = _barycentric(self._tri[2].take(hits.row, axis=0), hits.uv)
+            rho_ir = _barycentric(self._tri[1][2], hits)
         amp = np.where(hit, f32(nz.ir_gain) * rho_ir * cos_i / np.maximum(t, f32(1e-3)) ** 2, f32(0.0))
         if nz.ir_noise > 0:
             amp += rng.standard_normal(amp.shape, dtype=f32) * f32(nz.ir_noise) * np.sqrt(amp)
@@ -485,19 +491,15 @@ class KinectSim:
         f32 = np.float32
         best = np.zeros_like(z)
         gap = np.zeros_like(z)
-        pos = z > 0
-        for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
-            nb = np.zeros_like(z)
-            ys = slice(max(dy, 0), z.shape[0] + min(dy, 0))
-            yd = slice(max(-dy, 0), z.shape[0] + min(-dy, 0))
-            xs = slice(max(dx, 0), z.shape[1] + min(dx, 0))
-            xd = slice(max(-dx, 0), z.shape[1] + min(-dx, 0))
-            nb[yd, xd] = z[ys, xs]
+        zp = np.pad(z, 1)  # zero (invalid) outside the image
+        h, w = z.shape
+        for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):  # the largest jump to a valid 4-neighbour
+            nb = zp[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
             diff = np.abs(nb - z)
-            take = (diff > gap) & (nb > 0) & pos
+            take = (diff > gap) & (nb > 0)
             np.copyto(gap, diff, where=take)
             np.copyto(best, nb, where=take)
-        e = np.flatnonzero((gap > f32(nz.edge_threshold) * z) & pos)
+        e = np.flatnonzero((gap > f32(nz.edge_threshold) * z) & (z > 0))
         fly = e[rng.random(len(e), dtype=f32) < nz.flying_pixel_prob]
         out = z.copy().ravel()
         frac = rng.uniform(0.2, 0.8, len(fly)).astype(f32)
@@ -527,11 +529,13 @@ class KinectSim:
             out[wall, 1] = self._tex(pts[wall] + 101.0, 0.8)
         return out
 
-    def _tri_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    def _tri_tables(self) -> tuple[np.ndarray, np.ndarray] | None:
         """Per-triangle-corner texture tables, or None.
 
-        Returns (row offset per geometry id, (T, 6) smooth attributes at the 3 corners of every
-        triangle, (T, 3) IR reflectance at the corners). Built once per world and texture seed
+        Returns (row offset per geometry id, (3, 3, T) float32 planes): for the quantities
+        [height / debris term, coarse noise, IR reflectance] the value at corner 0 and its
+        steps to corners 1 and 2, each a contiguous column, so that a hit's value is
+        ``p[0][row] + u * p[1][row] + v * p[2][row]``. Built once per world and texture seed
         from the world's mesh parts; None when the world does not expose them (then everything
         is evaluated per pixel, more slowly).
         """
@@ -546,34 +550,41 @@ class KinectSim:
         if self._seed in per_world:
             return per_world[self._seed]
         offs = np.zeros(max(gclass) + 2, dtype=np.int64)
-        attr_t, rho_t, off = [], [], 0
+        corner_vals, off = [], 0
         for gid in sorted(gclass):
             cls = gclass[gid]
             v, tri = parts[cls]
             v = np.asarray(v, dtype=np.float32)
             c = np.full(len(v), cls, dtype=np.uint8)
             attrs = self._smooth_attrs(v, c)
-            tri = np.asarray(tri, dtype=np.intp)
-            attr_t.append(attrs[tri].reshape(len(tri), 6))
-            rho_t.append(self._ir_reflectance(self._albedo(v, c, attrs, octaves=1))[tri])
+            rho = self._ir_reflectance(self._albedo(v, c, attrs[:, 0], attrs[:, 1], octaves=1))
+            per_vertex = np.stack([attrs[:, 0], attrs[:, 1], rho])  # (3, V)
+            corner_vals.append(per_vertex[:, np.asarray(tri, dtype=np.intp)])  # (3, T_g, 3)
             offs[gid] = off
             off += len(tri)
-        out = (offs, np.concatenate(attr_t), np.concatenate(rho_t))
+        cv = np.concatenate(corner_vals, axis=1)
+        c0 = cv[:, :, 0]
+        planes = np.ascontiguousarray(np.stack([c0, cv[:, :, 1] - c0, cv[:, :, 2] - c0], axis=1), dtype=np.float32)
+        out = (offs, planes)
         per_world[self._seed] = out
         return out
 
-    def _attrs(self, hits: _Hits, pts: np.ndarray, cls: np.ndarray) -> np.ndarray:
-        """Smooth texture terms at the hits: barycentric interpolation of the corner table (or direct)."""
+    def _attrs(self, hits: _Hits, pts: np.ndarray, cls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Smooth texture terms (height/debris term, coarse noise) at the hits: interpolated, or direct."""
         if hits.row is None:
-            return self._smooth_attrs(pts, cls)
-        return _barycentric(self._tri[1].take(hits.row, axis=0).reshape(-1, 3, 2), hits.uv)
+            a = self._smooth_attrs(pts, cls)
+            return a[:, 0], a[:, 1]
+        planes = self._tri[1]
+        return _barycentric(planes[0], hits), _barycentric(planes[1], hits)
 
     @staticmethod
     def _ir_reflectance(albedo: np.ndarray) -> np.ndarray:
         """Near-infrared reflectance (N,) from the visible albedo (N, 3): dark coal stays dark, with a floor."""
         return np.clip(np.float32(0.8 / 3) * albedo.sum(axis=1) + np.float32(0.04), 0.0, 1.0)
 
-    def _albedo(self, pts: np.ndarray, cls: np.ndarray, attrs: np.ndarray, octaves: int = 2) -> np.ndarray:
+    def _albedo(
+        self, pts: np.ndarray, cls: np.ndarray, a: np.ndarray, coarse: np.ndarray, octaves: int = 2
+    ) -> np.ndarray:
         """Linear RGB albedo (N, 3) float32 of the hit points by surface class with procedural texture (0: no hit).
 
         Walls: coal seam with rock strata (floor/roof rock and thin partings) and stone-dust
@@ -581,8 +592,6 @@ class KinectSim:
         """
         f32 = np.float32
         fine = self._tex.fbm(pts, 6.0, octaves=octaves)
-        a = attrs[:, 0]
-        coarse = attrs[:, 1]
         wall = (cls == _WALL) | (cls == _FACE)
         band = np.sin(f32(2 * math.pi / 0.9) * (a + f32(0.15) * coarse))
         rock = (a < 0.5) | (a > 2.3) | (band > 0.85)
@@ -609,7 +618,7 @@ class KinectSim:
         t = np.where(hit, hits.t, f32(0.0))
         pts = T_wc[:3, 3].astype(f32) + d_w * t[:, None]
         cls = np.where(hit, hits.cls, 0).astype(np.uint8)
-        albedo = self._albedo(pts, cls, self._attrs(hits, pts, cls), octaves=2)
+        albedo = self._albedo(pts, cls, *self._attrs(hits, pts, cls), octaves=2)
         lamp_p = (T_wb[:3, :3] @ self._lamp_pos_b + T_wb[:3, 3]).astype(f32)
         lamp_d = (T_wb[:3, :3] @ self._lamp_dir_b).astype(f32)
         to_l = lamp_p - pts
@@ -629,7 +638,7 @@ class KinectSim:
         lin = albedo[:, ::-1] * gain[:, None]  # BGR
         q = (np.clip(lin, 0.0, 1.0) * f32(4095.0)).astype(np.int16)
         srgb = self._gamma_lut[q]
-        srgb += (f32(L.noise_dn) * rng.standard_normal(srgb.shape, dtype=f32)).astype(np.int16)
+        srgb += self._read_noise_lut.take(rng.integers(0, 1 << 16, srgb.shape, dtype=np.uint16))
         bgr = np.clip(srgb, 0, 255).astype(np.uint8).reshape(ci.height, ci.width, 3)
         full = self.color_intrinsics
         if (ci.width, ci.height) != (full.width, full.height):
@@ -649,22 +658,31 @@ class _Hits:
     n: np.ndarray
     cls: np.ndarray
     row: np.ndarray | None
-    uv: np.ndarray | None
+    u: np.ndarray | None
+    v: np.ndarray | None
 
     def part(self, a: int, b: int) -> _Hits:
         def sl(x: np.ndarray | None) -> np.ndarray | None:
             return None if x is None else x[a:b]
 
-        return _Hits(t=self.t[a:b], n=self.n[a:b], cls=self.cls[a:b], row=sl(self.row), uv=sl(self.uv))
+        return _Hits(t=self.t[a:b], n=self.n[a:b], cls=self.cls[a:b], row=sl(self.row), u=sl(self.u), v=sl(self.v))
 
 
-def _barycentric(corners: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Values at the hits from values at the triangle corners (N, 3[, k]); Embree's (u, v) weight corners 1, 2."""
-    u, v = uv[:, 0], uv[:, 1]
-    if corners.ndim == 3:
-        u, v = u[:, None], v[:, None]
-    c0 = corners[:, 0]
-    return c0 + u * (corners[:, 1] - c0) + v * (corners[:, 2] - c0)
+def _barycentric(plane: np.ndarray, hits: _Hits) -> np.ndarray:
+    """A quantity at the hits from its (3, T) plane form; Embree's (u, v) weight corners 1 and 2."""
+    r = hits.row
+    return plane[0].take(r) + hits.u * plane[1].take(r) + hits.v * plane[2].take(r)
+
+
+def _gaussian_dn_lut(sigma_dn: float) -> np.ndarray:
+    """Read noise in whole DN (truncated toward 0) at the 65536 quantiles of N(0, sigma_dn²).
+
+    Indexed by uniform 16-bit integers it samples the same integer distribution as
+    ``int(sigma * standard_normal())`` (tails to ±4.3σ) at a quarter of the cost.
+    """
+    from scipy.special import ndtri
+
+    return np.trunc(sigma_dn * ndtri((np.arange(1 << 16) + 0.5) / (1 << 16))).astype(np.int16)
 
 
 def _rotate(d: np.ndarray, T: np.ndarray) -> np.ndarray:
