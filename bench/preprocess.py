@@ -204,9 +204,11 @@ def enhance_table(sims, kitchen):
     hdr = ("images", "method", "mean", "entropy", "noise", "ms/frame")
     print("| " + " | ".join(hdr) + " |")
     print("|" + "---|" * len(hdr))
-    sets = [("sim mine-lit (960x540)", [s[2] for s in sims if s[2] is not None])]
+    simc = [s[2] for s in sims if s[2] is not None]
+    sets = [(f"sim mine-lit ({simc[0].shape[1]}x{simc[0].shape[0]})", simc)]
     if kitchen:
-        sets.append(("real kitchen (640x480)", [c for _, c in kitchen]))
+        k0 = kitchen[0][1]
+        sets.append((f"real kitchen ({k0.shape[1]}x{k0.shape[0]})", [c for _, c in kitchen]))
     for label, imgs in sets:
         for name, fn in [("original", lambda x: x), *en.METHODS.items()]:
             ms = np.array([list(en.measure(fn(i)).to_dict().values()) for i in imgs])
@@ -235,6 +237,7 @@ def measure_table():
                                                                            length=1.5, width=1.2)),
         ),
     }  # fmt: skip
+    piles = []
     for label, cfg in worlds.items():
         w = TunnelWorld(cfg)
         mesh = w.mesh_legacy(colored=False)
@@ -244,9 +247,15 @@ def measure_table():
         m = me.measure_tunnel(P, path=path)
         tr = w.truth()
         verr = []
+        plane = me.debris_piles(P, m.floor, floor_method="plane")
         for d in tr["debris"]:
-            near = min(m.objects, key=lambda o: np.hypot(o.centre[0] - d["centre"][0], o.centre[1] - d["centre"][1]))
-            verr.append(100 * (near.volume_m3 / d["volume_m3"] - 1))
+
+            def near(objs, d=d):
+                return min(objs, key=lambda ob: np.hypot(ob.centre[0] - d["centre"][0], ob.centre[1] - d["centre"][1]))
+
+            o, op = near(m.objects), near(plane)
+            verr.append(100 * (o.volume_m3 / d["volume_m3"] - 1))
+            piles.append((label.split(",")[0], d["index"], d["volume_m3"], o, op))
         aerr, werr, herr = [], [], []
         for sec in m.sections:
             sw, _ = w.project(np.array([sec.centre[0]]), np.array([sec.centre[1]]))
@@ -260,6 +269,15 @@ def measure_table():
                            ("section height", herr, "cm")):  # fmt: skip
             e = np.asarray(e)
             print(f"| {label} | {q} | {len(e)} | {np.median(e):+.2f} {unit} | {e[np.argmax(np.abs(e))]:+.2f} {unit} |")
+    print("\n## Debris piles: floor under the pile by kriging (default) vs a plane through the ring around it")
+    hdr = ("world", "pile", "true m³", "measured m³", "±1σ m³", "error %", "error/σ", "plane m³", "plane error %")
+    print("| " + " | ".join(hdr) + " |")
+    print("|" + "---|" * len(hdr))
+    for wl, i, tv, o, op in piles:
+        sg = o.volume_sigma_m3 or float("nan")
+        e, ep = 100 * (o.volume_m3 / tv - 1), 100 * (op.volume_m3 / tv - 1)
+        print(f"| {wl} | {i} | {tv:.4f} | {o.volume_m3:.4f} | {sg:.4f} | {e:+.2f} | "
+              f"{(o.volume_m3 - tv) / sg:+.2f} | {op.volume_m3:.4f} | {ep:+.2f} |")  # fmt: skip
 
 
 def main(argv=None) -> int:
