@@ -3,9 +3,9 @@
 Model. Each telemetry sample gives the accumulated counts of the two track encoders and
 the body pitch/roll from the tilt sensor. Over one step the tracks travel ``dl``, ``dr``
 (m); the body moves ``d = (dl + dr)/2`` along its own x axis and turns ``d_psi_body =
-(dr - dl) / effective_gauge`` about its own z axis. Pitch and roll are taken from the tilt
-sensor (absolute, gravity-referenced), yaw is integrated: on a slope a body-z turn changes
-the world heading by ``d_psi_body * cos(roll) / cos(pitch)``. The translation integrates
+(dr - dl) / effective_gauge`` about its own z axis. Pitch and roll come from the tilt
+sensor through :class:`TiltFilter` (below), yaw is integrated: on a slope a body-z turn
+changes the world heading by ``d_psi_body * cos(roll) / cos(pitch)``. The translation integrates
 ``d`` along the body x axis at the step's mid-heading and mid-pitch (exact for an arc of
 constant curvature on a constant slope). ``T_world_base = [Rz(yaw) Ry(pitch) Rx(roll) | p]``
 with REP-103 signs (pitch positive nose down, roll positive left side up).
@@ -14,8 +14,37 @@ Covariance. 6x6 over ``(x, y, z, roll, pitch, yaw)`` in the world frame (transla
 m, angles in rad). Per step the track distance gets a random-walk variance
 ``distance_noise^2 * |d|`` and the heading ``turn_noise^2 * |d_psi| + heading_drift^2 *
 |d|``, propagated through the motion Jacobian; so it grows with distance and faster with
-turning. Roll and pitch are measured every step, so their variance stays at the tilt
-sensor's ``tilt_noise^2``.
+turning. Roll and pitch are the tilt filter's estimates: their variance and their
+correlation with the position are carried through the fixed-gain update (see below), so a
+pitch error that persists (lag, an uncompensated acceleration) shows up in the z variance.
+
+Tilt. The tilt sensor is an accelerometer: it measures the specific force, so at a forward
+acceleration ``a_x`` it reads ``pitch_meas = pitch - atan2(a_x, g)`` (REP-103: positive
+pitch is nose down, and accelerating tips the gravity vector back) and in a turn
+``roll_meas = roll + atan2(v*omega, g)`` (centripetal). Uncorrected, a 0.8 m/s^2 ramp reads
+as 0.08 rad of pitch and z drifts by 8 cm per metre driven. The odometry knows the body
+acceleration from the tracks, so :class:`TiltFilter` does what an AHRS without a gyro can:
+
+1. ``a_x`` is the track speed (per sample, from the counts) differentiated and low-passed
+   with ``accel_time_constant`` (the bandwidth of the sensor's own filter); a raw step
+   beyond ``max_accel`` is an encoder/timing artefact (a stale count followed by a double
+   one) and is skipped. ``a_y = v * omega`` from the same speeds.
+2. The reading is compensated ``pitch_c = pitch_meas + atan2(a_x, g)``, ``roll_c =
+   roll_meas - atan2(a_y, g)``; the reading used is the one ``encoder_latency`` older than
+   the counts (the counts reach the host board over CAN later than the tilt sample; with
+   the twins the compensated residual is smallest at 20 ms).
+3. A gate rejects readings no chassis can produce: an innovation beyond
+   ``max_rate * (dt + time_constant) + gate_sigma * sigma`` (a wall contact reads as a
+   0.5 rad jump within one sample) or a compensation beyond ``max_accel``. A rejected run
+   longer than ``reacquire_s`` is a real change (lifted, tipped onto a step): the estimate
+   jumps to the reading and its variance restarts at the reading's.
+4. A first-order low-pass with ``time_constant`` (gain ``alpha = 1 - exp(-dt/tau)``)
+   smooths what the compensation leaves (encoder quantisation, timing). Its variance is
+   propagated exactly for a fixed gain: ``P <- (1-alpha)^2 (P + q) + alpha^2 R`` with
+   ``R = tilt_noise^2 + (compensation_uncertainty * |correction|)^2`` (a large correction
+   is trusted less: track slip makes ``a_x`` wrong) and ``q = terrain_noise^2 * |d|``
+   (how far the true tilt can wander per metre driven), floored at ``tilt_noise^2`` (the
+   sensor's stated accuracy; its bias is not averaged away).
 
 Robustness. Encoder counts are i32 and wrap at 2^31: deltas are taken modulo 2^32. A board
 reset (the link reports a fresh HELLO, or ``board_time`` jumps backwards by more than
@@ -51,11 +80,13 @@ from .kinematics import TrackKinematics
 
 __all__ = [
     "BoardClock",
+    "G",
     "Odometry",
     "OdometryNoise",
     "OdometryStats",
     "Pose",
     "PoseUnavailableError",
+    "TiltFilter",
     "matrix_to_quat",
     "quat_to_matrix",
     "rpy_to_matrix",
@@ -65,6 +96,8 @@ __all__ = [
 
 _TWO32 = 1 << 32
 _TWO31 = 1 << 31
+G = 9.80665  # m/s^2, standard gravity (what an accelerometer tilt sensor is calibrated against)
+_PITCH, _ROLL = 4, 3  # their rows in the covariance
 
 
 class PoseUnavailableError(RobotError):
@@ -153,6 +186,31 @@ class OdometryNoise:
     reset_position_var: float = 0.01  # m^2 added at a board reset (motion during the reset is unseen)
 
 
+@dataclass(frozen=True, kw_only=True)
+class TiltFilter:
+    """How the tilt readings become pitch and roll (see "Tilt" in the module docstring).
+
+    The defaults suit an accelerometer inclinometer on a tracked chassis at up to ~1 m/s;
+    :meth:`raw` takes the readings as they are (a sensor that compensates itself).
+    """
+
+    compensate: bool = True  # subtract the acceleration the tracks measure
+    time_constant: float = 0.05  # s, low-pass of the compensated reading (0: none); lag vs smoothing
+    accel_time_constant: float = 0.02  # s, low-pass of the differentiated track speed
+    encoder_latency: float = 0.02  # s, the counts lag the tilt sample by this much
+    max_accel: float = 9.80665  # m/s^2: beyond 1 g a raw acceleration step is an artefact
+    max_rate: float | None = 1.0  # rad/s: fastest real body tilt change (None: no gate)
+    gate_sigma: float = 4.0  # the gate's allowance for noise, in standard deviations
+    reacquire_s: float = 0.3  # s of consecutive rejections after which the reading is believed
+    compensation_uncertainty: float = 0.25  # relative error of the correction (slip, timing)
+    terrain_noise: float = 0.05  # rad/sqrt(m): true tilt random walk while driving
+
+    @classmethod
+    def raw(cls) -> TiltFilter:
+        """Readings taken straight (no compensation, no filter, no gate): the previous behaviour."""
+        return cls(compensate=False, time_constant=0.0, encoder_latency=0.0, max_rate=None)
+
+
 @dataclass
 class OdometryStats:
     """Counters a user reads to judge the pose: every anomaly the odometry absorbed."""
@@ -163,6 +221,8 @@ class OdometryStats:
     gaps: int = 0
     late: int = 0
     wraps: int = 0
+    tilt_rejected: int = 0  # tilt readings refused by the plausibility gate (wall contact, bump)
+    tilt_reacquired: int = 0  # times a long rejected run was accepted as a real tilt change
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -244,6 +304,55 @@ class _State:
     distance: float = 0.0
 
 
+class _TiltEstimator:
+    """State of the tilt compensation and filter (the covariance lives in the odometry's P)."""
+
+    def __init__(self, cfg: TiltFilter) -> None:
+        self.cfg = cfg
+        self.value = [0.0, 0.0]  # pitch, roll
+        self.known = [False, False]
+        self.rejected_since: list[int | None] = [None, None]  # board us a run of rejections began
+        self.readings: deque[tuple[int, float | None, float | None]] = deque(maxlen=64)
+        self.reset_motion()
+
+    def reset_motion(self) -> None:
+        """The counts were re-baselined: the speed history is gone."""
+        self._prev: tuple[float, float] | None = None  # (v, dt) of the last step
+        self.v = self.omega = 0.0
+        self.a_x = 0.0
+
+    def motion(self, v: float, omega: float, dt: float) -> None:
+        """One step of the track-derived forward speed (m/s) and yaw rate (rad/s) over ``dt`` s."""
+        tc = self.cfg.accel_time_constant
+        k = 1.0 if tc <= 0 else 1.0 - math.exp(-dt / tc)
+        if self._prev is not None:
+            v0, dt0 = self._prev
+            a_raw = (v - v0) / (0.5 * (dt + dt0))
+            if abs(a_raw) <= self.cfg.max_accel:  # beyond: a stale count then a double one, not motion
+                self.a_x += k * (a_raw - self.a_x)
+        self._prev = (v, dt)
+        self.v += k * (v - self.v)
+        self.omega += k * (omega - self.omega)
+
+    def corrections(self) -> tuple[float, float]:
+        """(pitch, roll) to add to a reading to remove the acceleration the tracks measure."""
+        if not self.cfg.compensate:
+            return 0.0, 0.0
+        return math.atan2(self.a_x, G), -math.atan2(self.v * self.omega, G)
+
+    def reading(self, board_us: int, pitch: float | None, roll: float | None) -> tuple[float | None, float | None]:
+        """The reading closest to ``encoder_latency`` before ``board_us`` (the time the counts describe)."""
+        q = self.readings
+        q.append((board_us, pitch, roll))
+        if not all(self.known):  # nothing to compare with yet: the newest reading seeds the estimate
+            return pitch, roll
+        target = board_us - self.cfg.encoder_latency * 1e6
+        best = min(range(len(q)), key=lambda j: abs(q[j][0] - target))
+        for _ in range(best):
+            q.popleft()
+        return q[0][1], q[0][2]
+
+
 class Odometry:
     """Integrates telemetry into poses; thread-safe (fed by a reader thread, read by others)."""
 
@@ -258,7 +367,9 @@ class Odometry:
         late_tolerance_s: float = 1.0,
         clock: BoardClock | None = None,
         initial_yaw: float = 0.0,
+        tilt: TiltFilter | None = None,
     ) -> None:
+        """``tilt``: how tilt readings become pitch and roll (default :class:`TiltFilter`)."""
         self.kin = kinematics
         self.metres_per_tick = float(metres_per_tick)
         self.noise = noise or OdometryNoise()
@@ -266,6 +377,8 @@ class Odometry:
         self.late_tolerance_us = int(late_tolerance_s * 1e6)
         self.clock = clock or BoardClock()
         self.stats = OdometryStats()
+        self.tilt = tilt or TiltFilter()
+        self._tilt = _TiltEstimator(self.tilt)
         self._lock = threading.Lock()
         self._st = _State(yaw=initial_yaw)
         self._st.P[3, 3] = self._st.P[4, 4] = self.noise.tilt_noise**2
@@ -298,9 +411,11 @@ class Odometry:
 
     def _rebaseline(self, P: np.ndarray, count_reset: bool) -> None:
         self._last_ticks = None
+        self._tilt.reset_motion()
         if count_reset:
             self.stats.resets += 1
             self.clock.reset()
+            self._tilt.readings.clear()  # their board times belong to the old clock
         P[0, 0] += self.noise.reset_position_var
         P[1, 1] += self.noise.reset_position_var
 
@@ -327,9 +442,9 @@ class Odometry:
                 self.stats.gaps += 1
             else:
                 self._dt_typ_us += 0.01 * (dt_us - self._dt_typ_us)
-        new_pitch = st.pitch if pitch is None else float(pitch)
-        new_roll = st.roll if roll is None else float(roll)
         v = omega = 0.0
+        step: tuple[float, float] | None = None
+        dt = 0.0 if dt_us is None else max(dt_us, 1) * 1e-6
         if self._last_ticks is not None and dt_us is not None:
             dl_t = wrap_i32_delta(lt, self._last_ticks[0])
             dr_t = wrap_i32_delta(rt, self._last_ticks[1])
@@ -341,10 +456,15 @@ class Odometry:
                 self.stats.discontinuities += 1
                 self._rebaseline(st.P, count_reset=False)
             else:
-                d, dpsi_body = self.kin.displacement(dl, dr)
-                self._integrate(d, dpsi_body, new_pitch, new_roll)
-                dt = max(dt_us, 1) * 1e-6
-                v, omega = d / dt, dpsi_body / dt
+                step = self.kin.displacement(dl, dr)
+                v, omega = step[0] / dt, step[1] / dt
+                self._tilt.motion(v, omega, dt)
+        plans = self._tilt_plans(board_us, pitch, roll, abs(step[0]) if step else 0.0, dt)
+        new_pitch, new_roll = plans[0][0], plans[1][0]
+        if step is not None:
+            self._integrate(step[0], step[1], new_pitch, new_roll)
+        for (_value, accept, alpha, R, q), idx in zip(plans, (_PITCH, _ROLL), strict=True):
+            self._tilt_covariance(idx, accept, alpha, R, q)
         st.pitch, st.roll = new_pitch, new_roll
         self._last_ticks = (int(lt), int(rt))
         self._last_board_us = board_us
@@ -366,6 +486,68 @@ class Odometry:
         self._poses.append(pose)
         return pose
 
+    def _tilt_plans(
+        self, board_us: int, pitch: float | None, roll: float | None, dist: float, dt: float
+    ) -> list[tuple[float, bool | None, float, float, float]]:
+        """Per angle (pitch, roll): (new value, accepted? (None: no reading, snap: ...), gain, R, q).
+
+        ``accept`` is True (filtered in), False (rejected: predicted only), None (no reading)
+        or the string ``"snap"`` (first reading, or re-acquired after a long rejected run).
+        """
+        cfg, est, n = self.tilt, self._tilt, self.noise
+        r0 = n.tilt_noise**2
+        readings = est.reading(board_us, pitch, roll)
+        corrections = est.corrections()
+        alpha = 1.0 if cfg.time_constant <= 0 else 1.0 - math.exp(-dt / cfg.time_constant)
+        q = cfg.terrain_noise**2 * dist
+        out = []
+        for k, idx in enumerate((_PITCH, _ROLL)):
+            meas, corr = readings[k], corrections[k]
+            if meas is None:
+                out.append((est.value[k], None, 0.0, r0, q))
+                continue
+            z = float(meas) + corr
+            R = r0 + (cfg.compensation_uncertainty * corr) ** 2
+            if not est.known[k]:
+                est.known[k], est.value[k] = True, z
+                out.append((z, "snap", 1.0, R, q))
+                continue
+            innov = math.atan2(math.sin(z - est.value[k]), math.cos(z - est.value[k]))
+            ok = True
+            if cfg.max_rate is not None:
+                sigma = math.sqrt(max(self._st.P[idx, idx], 0.0) + q + R)
+                ok = abs(innov) <= cfg.max_rate * (dt + cfg.time_constant) + cfg.gate_sigma * sigma
+            if ok:
+                est.rejected_since[k] = None
+                est.value[k] += alpha * innov
+                out.append((est.value[k], True, alpha, R, q))
+                continue
+            self.stats.tilt_rejected += 1
+            since = est.rejected_since[k]
+            if since is None:
+                est.rejected_since[k] = board_us
+            elif board_us - since >= cfg.reacquire_s * 1e6:  # held that long: the body really moved
+                self.stats.tilt_reacquired += 1
+                est.rejected_since[k] = None
+                est.value[k] = z
+                out.append((z, "snap", 1.0, R, q))
+                continue
+            out.append((est.value[k], False, 0.0, R, q))
+        return out
+
+    def _tilt_covariance(self, idx: int, accept, alpha: float, R: float, q: float) -> None:
+        """Fixed-gain update of one tilt angle's row/column of P (see "Tilt" in the module docstring)."""
+        P = self._st.P
+        P[idx, idx] += q
+        if accept == "snap":
+            P[idx, :] = P[:, idx] = 0.0
+            P[idx, idx] = R
+        elif accept:
+            P[idx, :] *= 1.0 - alpha
+            P[:, idx] *= 1.0 - alpha
+            P[idx, idx] += alpha**2 * R
+        P[idx, idx] = max(P[idx, idx], self.noise.tilt_noise**2)  # never better than the sensor's accuracy
+
     def _integrate(self, d: float, dpsi_body: float, new_pitch: float, new_roll: float) -> None:
         st = self._st
         n = self.noise
@@ -378,15 +560,11 @@ class Odometry:
         F = np.eye(6)
         F[0:3, 5] = d * np.array([-spsi * cth, cpsi * cth, 0.0])
         F[0:3, 4] = d * np.array([-cpsi * sth, -spsi * sth, -cth])
-        G = np.zeros((6, 2))
-        G[0:3, 0] = u
-        G[5, 1] = 1.0
+        Gm = np.zeros((6, 2))
+        Gm[0:3, 0] = u
+        Gm[5, 1] = 1.0
         Q = np.diag([n.distance_noise**2 * abs(d), n.turn_noise**2 * abs(dpsi) + n.heading_drift**2 * abs(d)])
-        P = F @ st.P @ F.T + G @ Q @ G.T
-        # roll and pitch are measured by the tilt sensor every step
-        P[3, :] = P[:, 3] = 0.0
-        P[4, :] = P[:, 4] = 0.0
-        P[3, 3] = P[4, 4] = n.tilt_noise**2
+        P = F @ st.P @ F.T + Gm @ Q @ Gm.T
         st.P = 0.5 * (P + P.T)
         st.p = st.p + d * u
         st.yaw = math.atan2(math.sin(st.yaw + dpsi), math.cos(st.yaw + dpsi))
@@ -417,8 +595,9 @@ class Odometry:
             st = self._st
             st.p = T[:3, 3].copy()
             st.yaw = math.atan2(T[1, 0], T[0, 0])
+            tilt_var = st.P[3, 3], st.P[4, 4]  # pitch and roll stay the tilt filter's
             st.P = np.zeros((6, 6))
-            st.P[3, 3] = st.P[4, 4] = self.noise.tilt_noise**2
+            st.P[3, 3], st.P[4, 4] = tilt_var
 
     def pose_at(self, t_ns: int, *, max_extrapolation_s: float = 0.05) -> Pose:
         """The pose at host monotonic time ``t_ns``, interpolated between telemetry samples.

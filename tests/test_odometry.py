@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from tunnelbot.robot.kinematics import TrackKinematics
 from tunnelbot.robot.odometry import (
     BoardClock,
+    G,
     Odometry,
     PoseUnavailableError,
     matrix_to_quat,
@@ -31,7 +32,13 @@ def to_i32(x: int) -> int:
 
 
 def feed(odo, n, vl, vr, *, dt_us=10_000, start_ticks=(0, 0), t0_us=1_000_000, pitch=0.0, roll=0.0, skip=()):
-    """Drive n samples at constant track speeds (m/s); returns the final tick counts."""
+    """Drive n samples at constant track speeds (m/s); returns the final tick counts.
+
+    The tilt readings are an accelerometer's, as on the robot: at constant track speeds the
+    only specific force besides gravity is the centripetal ``v * omega`` (read as roll).
+    """
+    v, w = KIN.to_body(vl, vr)
+    roll_read = roll + math.atan2(v * w, G)
     lt, rt = start_ticks
     fl, fr = float(lt), float(rt)
     for k in range(n + 1):
@@ -42,7 +49,7 @@ def feed(odo, n, vl, vr, *, dt_us=10_000, start_ticks=(0, 0), t0_us=1_000_000, p
                 left_ticks=to_i32(round(fl)),
                 right_ticks=to_i32(round(fr)),
                 pitch=pitch,
-                roll=roll,
+                roll=roll_read,
             )
         fl += vl * dt_us * 1e-6 / MPT
         fr += vr * dt_us * 1e-6 / MPT
