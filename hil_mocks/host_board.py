@@ -39,6 +39,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -128,8 +129,10 @@ class _SlaveLink:
 class HostBoard:
     """Host firmware: serial protocol to the PC on ``port``, CAN to the slaves on ``bus``.
 
-    The simulation calls :meth:`poll` once per tick (I/O) and :meth:`step` on every 1 kHz
-    firmware tick; ``read_tilt`` / ``read_range`` sample the sensors (None = no reading).
+    The simulation calls :meth:`poll` once per tick (CAN, power-on, and serial bytes unless
+    :meth:`serve_serial` answers them as they arrive) and :meth:`step` on every 1 kHz firmware
+    tick; ``read_tilt`` / ``read_range`` sample the sensors (None = no reading). Every entry
+    point takes :attr:`lock`, so the UART interrupt and the main loop never interleave.
     """
 
     def __init__(
@@ -149,6 +152,9 @@ class HostBoard:
         self.read_range = read_range
         self.clock = clock  # time.monotonic() of a received chunk -> simulation time
         self.decoder = codec.FrameDecoder()
+        #: held for every state change: the 1 kHz step, the main-loop poll and the UART interrupt
+        self.lock = threading.RLock()
+        self._now: Callable[[], float] | None = None
         self.stats = {"rx_frames": 0, "tx_frames": 0, "can_tx": 0, "can_rx": 0, "can_errors": 0, "resets": 0}
         self.alive = False
         self._power_on_at: float | None = 0.0
@@ -188,10 +194,11 @@ class HostBoard:
 
     def reset(self, t: float, downtime: float = 0.2, cause: ResetCause = ResetCause.EXTERNAL) -> None:
         """Pull the reset line: silent for ``downtime`` s, then boot with all state lost."""
-        self.alive = False
-        self.stats["resets"] += 1
-        self._power_on_at = t + downtime
-        self._pending_cause = cause
+        with self.lock:
+            self.alive = False
+            self.stats["resets"] += 1
+            self._power_on_at = t + downtime
+            self._pending_cause = cause
         log.info("host twin: reset at %.3f s (%.3f s down)", t, downtime)
 
     # -- helpers ------------------------------------------------------------------------
@@ -278,29 +285,61 @@ class HostBoard:
         self.targets = [0.0] * 6
         self.next_command = t  # tell the slaves now
 
-    # -- the firmware's I/O tick -----------------------------------------------------------
+    # -- the firmware's I/O: UART interrupt and main-loop poll ------------------------------
+    def serve_serial(self, now: Callable[[], float]) -> None:
+        """Answer the serial line as it arrives (the UART interrupt), not once per :meth:`poll`.
+
+        ``now()`` is the simulation time at the moment of the call. Each chunk is decoded and
+        handled on the port's thread under :attr:`lock`: ACK / NACK / PARAM_VALUE go out at
+        once through the paced writer; new motor targets reach the slaves on the next 1 kHz
+        step, as on the real board. :meth:`poll` still handles the CAN bus and power-on.
+        """
+        self._now = now
+        self.port.on_receive = self._uart_rx
+
+    def stop_serving(self) -> None:
+        """Back to polling the UART from :meth:`poll` (a hand-stepped simulation)."""
+        if self.port.on_receive == self._uart_rx:
+            self.port.on_receive = None
+        self._now = None
+
+    def _uart_rx(self, stamp: float, data: bytes) -> None:
+        now = self._now
+        if now is None:
+            return
+        with self.lock:
+            if not self.alive or self.hello_due is not None:
+                return  # in reset or still booting: the UART is not listening yet
+            self._serial_chunk(now(), stamp, data)
+
     def poll(self, t: float) -> None:
-        """Handle what arrived on the serial line and the CAN bus."""
-        chunks = self.port.read()
-        if not self.alive:
-            if self._power_on_at is not None and t >= self._power_on_at:
-                self._power_on_at = None
-                self._boot(t, getattr(self, "_pending_cause", ResetCause.EXTERNAL))
-            else:
+        """Main-loop I/O at ``t``: power-on after a reset, queued serial bytes, the CAN bus."""
+        with self.lock:
+            chunks = self.port.read()  # empty while serve_serial() takes the bytes as they arrive
+            if not self.alive:
+                if self._power_on_at is not None and t >= self._power_on_at:
+                    self._power_on_at = None
+                    self._boot(t, getattr(self, "_pending_cause", ResetCause.EXTERNAL))
+                else:
+                    self._drain_can(t, discard=True)
+                    return
+            if self.hello_due is not None:  # still booting: the UART is not listening yet
                 self._drain_can(t, discard=True)
                 return
-        if self.hello_due is not None:  # still booting: the UART is not listening yet
-            self._drain_can(t, discard=True)
-            return
-        for stamp, data in chunks:
-            t_rx = t if self.clock is None else min(t, max(self.boot_t, self.clock(stamp)))
-            for d in self.decoder.feed(data):
-                self.stats["rx_frames"] += 1
-                try:
-                    self._on_serial(t, d.msg, d.seq, t_rx)
-                except ProtocolError as err:  # a reply we could not encode: a firmware bug, say so
-                    log.error("host twin: %s", err)
-        self._drain_can(t)
+            for stamp, data in chunks:
+                self._serial_chunk(t, stamp, data)
+            self._drain_can(t)
+
+    def _serial_chunk(self, t: float, stamp: float, data: bytes) -> None:
+        # arrival on the simulation clock (the same clock the watchdog runs on); may be slightly
+        # ahead of ``t`` when the simulation lags the wall clock, never before this boot
+        t_rx = t if self.clock is None else max(self.boot_t, self.clock(stamp))
+        for d in self.decoder.feed(data):
+            self.stats["rx_frames"] += 1
+            try:
+                self._on_serial(t, d.msg, d.seq, t_rx)
+            except ProtocolError as err:  # a reply we could not encode: a firmware bug, say so
+                log.error("host twin: %s", err)
 
     def _drain_can(self, t: float, *, discard: bool = False) -> None:
         bus = self.bus
@@ -404,8 +443,9 @@ class HostBoard:
 
     def _on_serial(self, t: float, msg: object, seq: int, t_rx: float | None = None) -> None:
         if isinstance(msg, m.Heartbeat):
-            # the watchdog counts from when the bytes arrived, not from the tick that read them
-            self.last_hb = t if t_rx is None else t_rx
+            # the watchdog counts from when the bytes arrived, not from when they were handled
+            arrived = t if t_rx is None else t_rx
+            self.last_hb = arrived if self.last_hb is None else max(self.last_hb, arrived)
             self.pc_time = msg.sender_time
         elif isinstance(msg, m.Hello):
             if msg.spec_hash != m.SPEC_HASH or msg.protocol_version != m.PROTOCOL_VERSION:
@@ -531,6 +571,10 @@ class HostBoard:
         """Timed work due at ``t``: boot messages, watchdog, sensors, telemetry, slave commands."""
         if not self.alive:
             return
+        with self.lock:
+            self._step(t)
+
+    def _step(self, t: float) -> None:
         if self.hello_due is not None and t >= self.hello_due:
             self.hello_due = None
             self._on_booted(t)

@@ -16,6 +16,11 @@ sets it up like any tty. Three things make it behave like a serial line rather t
 
 Byte-level faults plug in through ``tx_hook`` (board → PC: returns the mangled bytes and an
 extra delay) and ``rx_hook`` (PC → board).
+
+**Receiving.** The port's thread blocks in ``select`` on the master, so bytes from the PC are
+read the moment they arrive. With ``on_receive`` set (the board's UART interrupt) each chunk is
+handed to it at once, on the port's thread, after ``rx_hook``; without it chunks queue for
+:meth:`read` (a board that polls its UART from its main loop, e.g. a hand-stepped simulation).
 """
 
 from __future__ import annotations
@@ -43,6 +48,7 @@ log = logging.getLogger(__name__)
 
 TxHook = Callable[[bytes], tuple[bytes, float]]
 RxHook = Callable[[bytes], bytes]
+RxHandler = Callable[[float, bytes], None]
 
 
 @dataclass
@@ -69,6 +75,7 @@ class PtyPort:
         tx_buffer: int = 16384,
         tx_hook: TxHook | None = None,
         rx_hook: RxHook | None = None,
+        on_receive: RxHandler | None = None,
     ) -> None:
         if baudrate <= 0:
             raise SimError(f"serial baudrate: expected a positive bit rate, found {baudrate!r}")
@@ -80,6 +87,9 @@ class PtyPort:
         self.tx_buffer = tx_buffer
         self.tx_hook = tx_hook
         self.rx_hook = rx_hook
+        #: called as ``on_receive(time.monotonic(), bytes)`` on the port's thread for every chunk
+        #: received (after ``rx_hook``); None: chunks queue for :meth:`read`
+        self.on_receive = on_receive
         self._own_dir = link_dir is None
         self._dir = Path(link_dir) if link_dir is not None else Path(tempfile.mkdtemp(prefix="tunnelbot-sim-"))
         self._link = self._dir / name
@@ -296,10 +306,16 @@ class PtyPort:
         if self.rx_hook is not None:
             data = self.rx_hook(data)
         now = time.monotonic()
+        handler = self.on_receive
         with self._lock:
             self.stats.rx_bytes += len(data)
-            if data:
+            if data and handler is None:
                 self._rx.append((now, data))
+        if data and handler is not None:
+            try:
+                handler(now, data)
+            except Exception:  # a board bug must not take the cable down with it
+                log.exception("serial twin: receive handler failed")
         return False
 
     def _flush_due(self, master: int, now: float) -> None:

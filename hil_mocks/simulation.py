@@ -7,16 +7,24 @@
         ...
 
 One thread runs the simulation in ticks of ``steps_per_tick`` physics steps (10 × 1 ms by
-default). Per tick it handles the boards' I/O once (serial bytes from the pty, CAN frames
-from the bus) and then runs the fixed-step physics: slave control loops → DC motors →
-tracked vehicle, with the boards' timed work (reports, telemetry, watchdog) on every 1 ms
-step. In real time a tick starts every 10 ms of wall-clock time; faster than real time
-(``realtime=False``) ticks run back to back (or at ``speed`` × real time).
+default). Per tick it handles the CAN bus once and then runs the fixed-step physics: slave
+control loops → DC motors → tracked vehicle, with the boards' timed work (reports, telemetry,
+watchdog) on every 1 ms step. In real time a tick starts every 10 ms of wall-clock time; faster
+than real time (``realtime=False``) ticks run back to back (or at ``speed`` × real time).
 
-Determinism: the physics (motors, control loops, vehicle, sensor noise, fault dice) is a
-pure function of the seed and of the commands each tick receives. With a PC in the loop
-the tick at which a command arrives depends on the OS, so only the physics is reproducible,
-not a whole run against a driver.
+Serial input. While the clock runs (:meth:`run`), the host twin answers the serial line as
+bytes arrive, from the pty's thread (its UART interrupt): ACK / NACK / PARAM_VALUE go out at
+once, a command's effect on the motors applies at the next physics step. A simulation stepped
+by hand (:meth:`open` + :meth:`tick`) reads its serial input in :meth:`tick` instead, so what
+a command does depends only on the tick it was sent before.
+
+Real time. The clock follows the wall clock through one mapping ``sim = sim0 + (wall − wall0)
+× speed``, used both to pace the ticks and to time-stamp the PC's heartbeats, so the watchdog
+compares heartbeat arrival and its own steps on the same clock. When the machine stalls, ticks
+run back to back to catch up by at most ``realtime_max_lag`` (default 20 ms, well below the
+100 ms watchdog); beyond that the simulation lets its time slip behind the wall clock
+(:attr:`Simulation.overruns` counts the slips, :attr:`Simulation.slipped` the seconds lost),
+rather than replaying 100 ms of physics in a burst against a PC that was on time.
 
 Ground truth is written with ``groundtruth.GroundTruthWriter`` (``tunnelbot-groundtruth/1``)
 at ``ground_truth_rate``; :meth:`Simulation.truth` is the latest sample as a dict.
@@ -121,6 +129,9 @@ class SimConfig:
     # simulation
     physics_rate: float = param(default=1000.0, unit="Hz", ge=100.0, le=10000.0)
     steps_per_tick: int = param(default=10, ge=1, le=100, doc="physics steps per I/O tick")
+    realtime_max_lag: float = param(
+        default=0.02, unit="s", ge=0.0, le=1.0, doc="real time: catch up at most this much, then let sim time slip"
+    )
     contact_period: float = param(default=0.02, unit="s", gt=0.0, le=0.1, doc="vehicle floor-contact solve period")
     ground_truth_rate: float = param(default=100.0, unit="Hz", gt=0.0, le=10000.0)
     start_s: float = param(default=1.0, unit="m", ge=0.0, doc="start position along the tunnel centreline")
@@ -240,10 +251,12 @@ class Simulation:
         self._error: BaseException | None = None
         self.time = 0.0
         self.ticks = 0
-        self.overruns = 0
+        self.overruns = 0  # real time: times the clock slipped behind the wall clock (machine stalled)
+        self.slipped = 0.0  # s of simulation time given up to those slips
+        self.max_lag = 0.0  # s, the largest lag caught up without slipping
         self._replug_at: float | None = None
         self._slave_bus: Any = None
-        self._clock_ref: tuple[float, float, float] | None = None
+        self._clock_ref: tuple[float, float, float, float] | None = None  # wall0, sim0, speed, max ahead
         self._gt_period = 1.0 / cfg.ground_truth_rate
         self._gt_next = 0.0
         self._build_drivetrain()
@@ -556,43 +569,58 @@ class Simulation:
         """Simulation time of a ``time.monotonic()`` instant (paced runs; else the current time).
 
         The pty stamps each chunk it receives, so the host knows when a heartbeat really
-        arrived, not just the tick that handled it.
+        arrived. The mapping is the one that paces the ticks; while the clock lags the wall
+        clock (by at most the catch-up limit) an arrival can lie slightly ahead of
+        :attr:`time`: the board will have got it by the time its clock gets there.
         """
         ref = self._clock_ref
         if ref is None:
             return self.time
-        wall0, sim0, speed = ref
-        # a chunk stamped before this tick's slot arrived during the previous tick (late if the machine stalled)
-        earliest = max(0.0, sim0 - self.tick_steps * self.dt)
-        return min(self.time, max(earliest, sim0 + (mono - wall0) * speed))
+        wall0, sim0, speed, ahead = ref
+        return max(0.0, min(self.time + ahead, sim0 + (mono - wall0) * speed))
 
     def _run(self) -> None:
         period = self.tick_steps * self.dt
-        wall_per_tick = None if self.speed is None else period / self.speed
-        next_wall = time.monotonic()
+        host = self.host
+        if host is not None:
+            host.serve_serial(lambda: self.time)
         try:
-            while not self._stop.is_set():
-                if wall_per_tick is not None:
-                    self._clock_ref = (next_wall, self.time, self.speed)
-                self.tick()
-                if wall_per_tick is None:
+            if self.speed is None:
+                while not self._stop.is_set():
+                    self.tick()
                     time.sleep(0)  # let the pty thread and the PC in
-                    continue
-                next_wall += wall_per_tick
-                delay = next_wall - time.monotonic()
-                if delay > 0:
-                    self._stop.wait(delay)
-                elif delay < -0.1:  # fell behind by 100 ms (machine busy): do not try to catch up in a burst
+                return
+            speed = self.speed
+            max_lag = max(self.config.realtime_max_lag, period)  # sim seconds of catch-up allowed
+            wall0, sim0 = time.monotonic(), self.time
+            self._clock_ref = (wall0, sim0, speed, max_lag + period)
+            while not self._stop.is_set():
+                self.tick()
+                lag = time.monotonic() - (wall0 + (self.time - sim0) / speed)  # wall s behind schedule
+                if lag < 0:
+                    self._stop.wait(-lag)
+                elif lag * speed > max_lag:
+                    # the machine stalled: let the simulation slip rather than replay the gap in a burst
                     self.overruns += 1
-                    next_wall = time.monotonic()
+                    self.slipped += lag * speed
+                    wall0 += lag
+                    self._clock_ref = (wall0, sim0, speed, max_lag + period)
+                else:
+                    self.max_lag = max(self.max_lag, lag * speed)
         except BaseException as err:  # record it for the owner, then stop
             self._error = err
             log.exception("simulation thread stopped")
         finally:
+            if host is not None:
+                host.stop_serving()
             self._clock_ref = None
 
     def tick(self) -> None:
-        """One I/O tick and ``steps_per_tick`` physics steps (the loop thread calls this)."""
+        """One I/O tick and ``steps_per_tick`` physics steps (the loop thread calls this).
+
+        Called by hand (the clock not running), it also handles the serial bytes that arrived
+        since the last tick, so stepped tests are deterministic for what they sent in between.
+        """
         host = self.host
         slaves = self.slaves
         bank = self.bank
@@ -601,9 +629,12 @@ class Simulation:
         dt = self.dt
         volt = self._voltage
         t = self.time
-        self._fire_events(t)
         if host is not None:
-            host.poll(t)
+            with host.lock:
+                self._fire_events(t)
+                host.poll(t)
+        else:
+            self._fire_events(t)
         self._poll_slaves(t)
         load = np.zeros(6)
         vp = vehicle.params
