@@ -30,9 +30,10 @@ acceleration from the tracks, so :class:`TiltFilter` does what an AHRS without a
    beyond ``max_accel`` is an encoder/timing artefact (a stale count followed by a double
    one) and is skipped. ``a_y = v * omega`` from the same speeds.
 2. The reading is compensated ``pitch_c = pitch_meas + atan2(a_x, g)``, ``roll_c =
-   roll_meas - atan2(a_y, g)``; the reading used is the one ``encoder_latency`` older than
-   the counts (the counts reach the host board over CAN later than the tilt sample; with
-   the twins the compensated residual is smallest at 20 ms).
+   roll_meas - atan2(a_y, g)``; the reading used is the one from when ``a_x`` applies:
+   one telemetry period back (the difference of two per-step speeds is centred there) plus
+   ``encoder_latency`` (the counts reach the host board over CAN after the tilt sample;
+   against the twins the compensated residual is smallest at 10 ms).
 3. A gate rejects readings no chassis can produce: an innovation beyond
    ``max_rate * (dt + time_constant) + gate_sigma * sigma`` (a wall contact reads as a
    0.5 rad jump within one sample) or a compensation beyond ``max_accel``. A rejected run
@@ -197,7 +198,7 @@ class TiltFilter:
     compensate: bool = True  # subtract the acceleration the tracks measure
     time_constant: float = 0.05  # s, low-pass of the compensated reading (0: none); lag vs smoothing
     accel_time_constant: float = 0.02  # s, low-pass of the differentiated track speed
-    encoder_latency: float = 0.02  # s, the counts lag the tilt sample by this much
+    encoder_latency: float = 0.01  # s, the counts reach the host board this much after the tilt sample
     max_accel: float = 9.80665  # m/s^2: beyond 1 g a raw acceleration step is an artefact
     max_rate: float | None = 1.0  # rad/s: fastest real body tilt change (None: no gate)
     gate_sigma: float = 4.0  # the gate's allowance for noise, in standard deviations
@@ -341,12 +342,14 @@ class _TiltEstimator:
         return math.atan2(self.a_x, G), -math.atan2(self.v * self.omega, G)
 
     def reading(self, board_us: int, pitch: float | None, roll: float | None) -> tuple[float | None, float | None]:
-        """The reading closest to ``encoder_latency`` before ``board_us`` (the time the counts describe)."""
+        """The reading taken when the acceleration estimate applies: ``encoder_latency`` + one step before."""
         q = self.readings
         q.append((board_us, pitch, roll))
-        if not all(self.known):  # nothing to compare with yet: the newest reading seeds the estimate
+        if not all(self.known) or not self.cfg.compensate:  # seed the estimate / nothing to align with
             return pitch, roll
-        target = board_us - self.cfg.encoder_latency * 1e6
+        # a_x from two speed steps describes one step period ago, the counts encoder_latency before that
+        lag = self.cfg.encoder_latency + (self._prev[1] if self._prev is not None else 0.0)
+        target = board_us - lag * 1e6
         best = min(range(len(q)), key=lambda j: abs(q[j][0] - target))
         for _ in range(best):
             q.popleft()
