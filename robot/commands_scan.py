@@ -61,6 +61,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="stop cleanly before free disk space drops below MB (default 256)")  # fmt: skip
     p.add_argument("--frame-timeout", metavar="S", type=float, default=10.0, help="camera silence that ends (10 s)")
     p.add_argument(
+        "--clear-faults", metavar="N", type=int, default=0, help="clear up to N board-fault-only stops and drive on"
+    )
+    p.add_argument(
         "--world-truth", metavar="FILE", help="twins only: the world's truth JSON (debris volumes, sections) to record"
     )
     p.set_defaults(func=_scan)
@@ -111,6 +114,7 @@ def _scan(args: argparse.Namespace) -> int:
         latency=args.latency,
         frame_clock=args.frame_clock,
         frame_timeout=args.frame_timeout,
+        fault_retries=args.clear_faults,
     )
     config = config_from_args(args)
     if args.max_mb is not None and not args.max_mb > 0:

@@ -124,7 +124,7 @@ def _capture(twins, route: Route, out, **opts):
         camera.open()
         camera.start()
         robot.start()
-        options = CaptureOptions.from_route(route, **opts)
+        options = CaptureOptions.from_route(route, fault_retries=3, **opts)  # the twins' flipper stall faults
         truth = GroundTruthTail(twins.ground_truth_path, every=5)
         with open_writer(out, config=config, camera=camera, route=route, options=options,
                          world_truth=twins.truth) as writer:  # fmt: skip

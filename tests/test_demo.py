@@ -43,7 +43,8 @@ def test_demo_bad_input_is_one_line(args, fragment):
 def test_demo_end_to_end_on_a_short_roadway(tmp_path):
     """Twins → route with an obstacle → stop-and-scan recording → odometry-seeded reconstruction → report."""
     out = tmp_path / "demo"
-    res = run_cli("demo", "--out", str(out), "--length", "8", "--spacing", "1.0", "--frames-per-scan", "1", "--seed", "4", timeout=240)
+    args = ("--length", "8", "--spacing", "1.0", "--frames-per-scan", "1", "--seed", "4")
+    res = run_cli("demo", "--out", str(out), *args, timeout=240)
     assert res.returncode == 0, res.stderr[-3000:]
     assert "demo finished" in res.stdout and "ATE" in res.stdout
     for name in ("map.ply", "mesh.ply", "trajectory.tum", "odometry.tum", "groundtruth.tum", "metrics.json",

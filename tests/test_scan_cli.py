@@ -110,7 +110,7 @@ def _scan_cmd(twins, route, rec, *extra):
     truth.write_text(json.dumps(twins.truth))
     return [sys.executable, "-m", "tunnelbot.robot.cli", "scan", "--robot", twins.serial_port, "--kinect",
             twins.kinect_address, "--route", str(route), "--out", str(rec), "--world-truth", str(truth),
-            *extra]  # fmt: skip
+            "--clear-faults", "3", *extra]  # fmt: skip
 
 
 @pytest.mark.slow
