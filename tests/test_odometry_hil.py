@@ -1,0 +1,87 @@
+"""Tilt compensation against the twins: a sloped drive through the real pty, pitch and z vs ground truth.
+
+The twins' tilt sensor (``TrackedVehicle.tilt_reading``) is accelerometer-type: it reads the
+filtered track acceleration as pitch (``- accel / g``) and ``v * omega / g`` as roll. The
+robot's odometry (compensated, the default :class:`TiltFilter`) and a second odometry fed the
+same telemetry with :meth:`TiltFilter.raw` (the readings taken straight) are compared
+with the ground truth on the same run.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+from tunnelbot.hil_mocks.world import default_world_config
+from tunnelbot.robot.config import load_config
+from tunnelbot.robot.kinematics import TrackKinematics
+from tunnelbot.robot.odometry import Odometry, OdometryNoise, TiltFilter
+from tunnelbot.robot.robot import Robot
+
+pytestmark = pytest.mark.hil
+
+CFG = load_config()
+SLOPE = 0.1  # rad, climbing
+
+
+@pytest.mark.slow
+def test_sloped_drive_z_error_shrinks_with_compensation(make_sim):
+    world = default_world_config(
+        support_kind="none", width=8.0, section="rectangular", slope=SLOPE, undulation=0.0, floor_roughness=0.0
+    )
+    sim = make_sim(start_s=5.0, world=world, seed=7)
+    geo = CFG.geometry
+    raw = Odometry(
+        TrackKinematics.from_geometry(geo),
+        geo.metres_per_tick,
+        noise=OdometryNoise(tilt_noise=CFG.sensors.tilt.noise_std),
+        tilt=TiltFilter.raw(),
+    )
+    rows = []
+    with Robot.open(CFG, sim.serial_port) as robot:
+
+        def on_telemetry(s):
+            p_raw = raw.update(
+                board_time_us=s.board_time_us,
+                host_rx_ns=s.host_time_ns,
+                left_ticks=s.track_ticks[0],
+                right_ticks=s.track_ticks[1],
+                pitch=s.pitch,
+                roll=s.roll,
+            )
+            rows.append((robot.odometry.latest(), p_raw, sim.truth()))
+
+        robot.board.add_telemetry_callback(on_telemetry)  # after the robot's own: its pose is this sample's
+        time.sleep(0.3)
+        robot.drive(0.6, 0.0)
+        time.sleep(2.5)
+        robot.stop()
+        time.sleep(1.0)
+    rows = [r for r in rows if r[0] is not None and r[1] is not None]
+    comp, rw, tr = zip(*rows, strict=True)
+    c0, r0, t0 = comp[0], rw[0], tr[0]
+    true_pitch = np.array([t["pitch"] for t in tr])
+    true_z = np.array([t["z"] - t0["z"] for t in tr])
+    moving = np.array([abs(t["v"]) > 0.02 for t in tr])
+    pitch_err = {
+        "comp": np.array([p.pitch for p in comp]) - true_pitch,
+        "raw": np.array([p.pitch for p in rw]) - true_pitch,
+    }
+    z_err = {
+        "comp": np.array([p.position[2] - c0.position[2] for p in comp]) - true_z,
+        "raw": np.array([p.position[2] - r0.position[2] for p in rw]) - true_z,
+    }
+    rms = {k: float(np.sqrt(np.mean(v[moving] ** 2))) for k, v in pitch_err.items()}
+    zmax = {k: float(np.abs(v[moving]).max()) for k, v in z_err.items()}
+    climbed = float(true_z[-1])
+    print(
+        f"sloped drive: climbed {climbed:.3f} m; pitch rms error while moving raw {rms['raw']:.4f} "
+        f"compensated {rms['comp']:.4f} rad; max |z error| raw {zmax['raw']:.4f} compensated {zmax['comp']:.4f} m"
+    )
+    assert climbed > 0.7 * math.sin(SLOPE)  # it really drove up the slope
+    assert rms["raw"] > 0.03  # the readings carry a/g: what the test is about
+    assert rms["comp"] < rms["raw"] / 3
+    assert zmax["comp"] < 0.6 * zmax["raw"]
+    assert robot.odometry.stats.tilt_rejected <= 0.05 * len(rows)  # the gate is not fighting normal driving
