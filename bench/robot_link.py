@@ -50,14 +50,30 @@ def unwrapper():
 
 
 class BoardTap:
-    """Wraps the twin's pty tx hook: records every frame the board writes (seq, message id, hit by a fault)."""
+    """Wraps the twin's pty hooks: every frame the board writes (seq, message id, hit by a fault), and
+    when each PC heartbeat reached the board's end of the pty (to tell a late PC from a twin at fault)."""
 
     def __init__(self, sim: Simulation) -> None:
         self.inner = sim.port.tx_hook
+        self.inner_rx = sim.port.rx_hook
         self.frames: list[tuple[int, int, bool]] = []  # (unwrapped seq, msg id, damaged)
+        self.heartbeats: list[float] = []  # time.monotonic() a PC HEARTBEAT was read from the pty
+        self.rx_decoder = codec.FrameDecoder()
         self.unwrap = unwrapper()
         self.lock = threading.Lock()
         sim.port.tx_hook = self
+        sim.port.rx_hook = self.rx
+
+    def rx(self, data: bytes) -> bytes:
+        now = time.monotonic()
+        for d in self.rx_decoder.feed(data):  # the PC's bytes before any injected fault
+            if isinstance(d.msg, m.Heartbeat):
+                self.heartbeats.append(now)
+        return self.inner_rx(data) if self.inner_rx is not None else data
+
+    def late_heartbeats(self, limit: float) -> int:
+        """Gaps longer than ``limit`` between heartbeats reaching the board (the PC or the machine was late)."""
+        return sum(1 for a, b in itertools.pairwise(self.heartbeats) if b - a > limit)
 
     def __call__(self, data: bytes) -> tuple[bytes, float]:
         out, extra = self.inner(data) if self.inner is not None else (data, 0.0)
@@ -104,7 +120,14 @@ def run_scenario(name: str, *, telemetry_rate: float, duration: float, cmd_rate:
         ack_timeout=0.1,
         retries=2,
     )
-    board.link.add_frame_listener(lambda msg, seq, rx: received.append((rx_unwrap(seq), msg.MSG_ID)))
+    wd_stops: list[int] = []  # FAULT watchdog_stop frames the PC received (spurious: the PC kept beating)
+
+    def on_frame(msg, seq, rx) -> None:
+        received.append((rx_unwrap(seq), msg.MSG_ID))
+        if isinstance(msg, m.Fault) and msg.code == m.FaultCode.WATCHDOG_STOP:
+            wd_stops.append(msg.board_time)
+
+    board.link.add_frame_listener(on_frame)
     board.add_telemetry_callback(lambda s: tel.append((s.board_time_us, s.host_time_ns)))
     try:
         with board:
@@ -169,6 +192,10 @@ def run_scenario(name: str, *, telemetry_rate: float, duration: float, cmd_rate:
         "retries": stats.retries,
         "timeouts": stats.timeouts,
         "overruns": sim.overruns,
+        "slipped_s": sim.slipped,
+        "max_lag_ms": sim.max_lag * 1e3,
+        "watchdog_stops": len(wd_stops),
+        "late_heartbeats": tap.late_heartbeats(sim.config.watchdog_timeout),
     }
 
 
@@ -315,7 +342,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{args.cmd_rate:g} commands/s each waiting for its ACK\n")  # fmt: skip
     head = ("scenario", "telem Hz", "sim s", "cmds", "ACK med ms", "ACK p99 ms", "line ms", "med-line", "p99-line",
             "telem sent", "delivered", "reordered", "frames sent", "lost", "fault-hit", "counted lost",
-            "crc err")  # fmt: skip
+            "crc err", "wd stops", "hb gaps>wd", "slips")  # fmt: skip
     print(" | ".join(head))
     print("|".join("-" * (len(h) + 2) for h in head))
     for r in rows:
@@ -324,7 +351,8 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['ack_median_ms']:.2f}", f"{r['ack_p99_ms']:.2f}", f"{r['line_ms']:.2f}",
             f"{r['ack_median_ms'] - r['line_ms']:.2f}", f"{r['ack_p99_ms'] - r['line_ms']:.2f}",
             r["tel_sent"], r["tel_delivered"], r["tel_reordered"], r["frames_sent"], r["frames_lost"],
-            r["fault_hit"], r["counted_lost"], r["crc_errors"])))  # fmt: skip
+            r["fault_hit"], r["counted_lost"], r["crc_errors"], r["watchdog_stops"], r["late_heartbeats"],
+            r["overruns"])))  # fmt: skip
     proc = run_process_twin(duration=args.duration, cmd_rate=args.cmd_rate)
     print(f"{proc['scenario']}: {proc['commands']} commands, ACK median {proc['ack_median_ms']:.2f} ms, "
           f"p99 {proc['ack_p99_ms']:.2f} ms; telemetry delivered {proc['tel_delivered']}, reordered "
@@ -339,7 +367,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{r['scenario']}: {r['frames_lost']} frames lost, {r['counted_lost']} counted by the link "
               f"({r['fault_hit']} hit by a fault, {r['lost_not_hit']} lost without a fault, "
               f"{r['hit_not_lost']} hit but delivered); retries {r['retries']}, timeouts {r['timeouts']}, "
-              f"command failures {r['cmd_failures']}, twin overruns {r['overruns']}, wall {r['wall_s']:.1f} s"
+              f"command failures {r['cmd_failures']}, watchdog stops {r['watchdog_stops']} (PC heartbeat gaps over "
+              f"the timeout at the board: {r['late_heartbeats']}), twin clock "
+              f"slipped {r['overruns']}x ({r['slipped_s'] * 1e3:.0f} ms; largest lag caught up "
+              f"{r['max_lag_ms']:.1f} ms), "
+              f"wall {r['wall_s']:.1f} s"
               f" -> {'every lost frame counted' if ok else 'MISMATCH'}")  # fmt: skip
     return 0
 

@@ -360,3 +360,53 @@ def test_physics_is_deterministic_for_a_seed(make_sim):
     a, b = run(3), run(3)
     assert a == b
     assert a["v"] > 0.1 and a["omega"] < -0.1
+
+
+def test_commands_are_answered_as_they_arrive_not_on_the_next_tick(make_sim):
+    # the clock stands still (stepped by hand), so any answer comes from the UART interrupt path
+    s = make_sim(start=False)
+    with ProtocolClient(s.serial_port) as client:
+        for _ in range(10):
+            s.tick()  # boot (HELLO after 50 ms)
+        client.wait_for(m.Hello, timeout=2.0, since=0)
+        s.host.serve_serial(lambda: s.time)
+        ticks, t = s.ticks, s.time
+        mark = client.mark()
+        assert isinstance(client.command(m.GetParam(param=P.TELEMETRY_RATE), timeout=2.0), m.Ack)
+        _, value = client.wait_for(m.ParamValue, since=mark)
+        assert value.value == pytest.approx(s.config.telemetry_rate)
+        client.send(m.Heartbeat(sender_time=1, echo_time=0))
+        assert isinstance(client.drive(0.3, 0.3), m.Ack)
+        assert s.ticks == ticks and s.time == t  # answered without the simulation moving
+        assert s.host.targets[:2] == [0.3, 0.3]  # in force; the slaves hear of it on the next step
+        s.host.stop_serving()
+        mark = client.mark()
+        client.send(m.GetParam(param=P.WATCHDOG_TIMEOUT))
+        time.sleep(0.1)
+        assert not client.messages(m.ParamValue, since=mark)  # polled again: waits for a tick
+        s.tick()
+        _, value = client.wait_for(m.ParamValue, since=mark, timeout=2.0)
+        assert value.value == pytest.approx(s.config.watchdog_timeout)
+
+
+def test_a_stalled_twin_slips_instead_of_bursting_and_keeps_the_watchdog_quiet(make_sim):
+    # A PC that keeps beating must not see watchdog stops because the twin's own thread stalled.
+    s = make_sim(watchdog_timeout=0.1)
+    with ProtocolClient(s.serial_port) as client:
+        client.hello()
+        client.heartbeats(True)
+        mark = client.mark()
+        assert isinstance(client.drive(0.2, 0.2), m.Ack)
+        wall0, sim0, slips0, slipped0 = time.monotonic(), s.time, s.overruns, s.slipped
+        for _ in range(4):
+            with s.host.lock:  # the firmware's main loop stops (as when the machine is busy)
+                time.sleep(0.08)
+            time.sleep(0.15)
+        wall = time.monotonic() - wall0
+        faults = [f for _, f in client.messages(m.Fault, since=mark) if f.code == m.FaultCode.WATCHDOG_STOP]
+        assert not faults
+        assert not any(tel.status & S.WATCHDOG_STOP for _, tel in client.messages(m.Telemetry, since=mark))
+        slipped = s.slipped - slipped0
+        assert s.overruns - slips0 >= 4 and slipped >= 4 * 0.04
+        # paced on one clock: the simulation never runs ahead of the wall clock minus what it gave up
+        assert s.time - sim0 <= wall - slipped + 2 * s.tick_steps * s.dt
