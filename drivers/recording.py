@@ -1287,6 +1287,13 @@ class RecordingReader:
         """topic → (message type, message count)."""
         return {t: (cs[0].msgtype, sum(c.msgcount for c in cs)) for t, cs in sorted(self._by_topic.items())}
 
+    def _read(self, connections: list) -> Iterator[tuple[Any, int, bytes]]:
+        """Messages on ``connections`` only. rosbags reads *every* connection when handed an empty
+        list, so a topic the recording does not have must yield nothing rather than everything."""
+        if not connections:
+            return iter(())
+        return self._reader.messages(connections=connections)
+
     def count(self, topic: str) -> int:
         return sum(c.msgcount for c in self._by_topic.get(topic, []))
 
@@ -1296,7 +1303,7 @@ class RecordingReader:
     def _latched(self, topic: str) -> str | None:
         if topic not in self._latched_cache:
             text = None
-            for conn, _t, raw in self._reader.messages(connections=self._by_topic.get(topic, [])):
+            for conn, _t, raw in self._read(self._by_topic.get(topic, [])):
                 text = self._ts.deserialize_cdr(raw, conn.msgtype).data
             self._latched_cache[topic] = text
         return self._latched_cache[topic]
@@ -1315,7 +1322,7 @@ class RecordingReader:
         text = self._latched(T_CALIBRATION)
         out = json.loads(text) if text else {"depth": None, "color": None, "T_depth_color": None, "T_base_kinect": None}
         if out.get("depth") is None:  # a bag from elsewhere: fall back to the CameraInfo topic
-            for conn, _t, raw in self._reader.messages(connections=self._by_topic.get(T_DEPTH_INFO, [])):
+            for conn, _t, raw in self._read(self._by_topic.get(T_DEPTH_INFO, [])):
                 m = self._ts.deserialize_cdr(raw, conn.msgtype)
                 k, d = m.k, list(m.d) + [0.0] * 5
                 out["depth"] = {
@@ -1349,7 +1356,7 @@ class RecordingReader:
 
     def _track(self, topic: str) -> OdometryTrack:
         ts_, Ts, covs = [], [], []
-        for conn, _t, raw in self._reader.messages(connections=self._by_topic.get(topic, [])):
+        for conn, _t, raw in self._read(self._by_topic.get(topic, [])):
             m = self._ts.deserialize_cdr(raw, conn.msgtype)
             ts_.append(_stamp_ns(m.header.stamp) * 1e-9)
             Ts.append(_pose_T(m.pose.pose))
@@ -1387,7 +1394,7 @@ class RecordingReader:
 
     def messages(self, topic: str) -> Iterator[tuple[int, Any]]:
         """(log time ns, decoded message) for any topic."""
-        for conn, t, raw in self._reader.messages(connections=self._by_topic.get(topic, [])):
+        for conn, t, raw in self._read(self._by_topic.get(topic, [])):
             yield t, self._ts.deserialize_cdr(raw, conn.msgtype)
 
     def events(self) -> list[dict[str, Any]]:
@@ -1416,7 +1423,7 @@ class RecordingReader:
         group: dict[str, tuple] = {}
         stamp = None
         index = 0
-        for conn, t, raw in self._reader.messages(connections=conns):
+        for conn, t, raw in self._read(conns):
             if stamp is not None and t != stamp:
                 if T_FRAME_INFO in group:
                     if index % every == 0:

@@ -529,3 +529,19 @@ def test_bad_frame_input(tmp_path: Path) -> None:
             w.write_frame(make_frame(3, color=False), np.eye(3))
     with pytest.raises(RecordingError, match="color"):
         RecordingWriter(tmp_path / "x", color="png")
+
+
+def test_a_robot_recording_without_truth_has_none(tmp_path: Path) -> None:
+    """A real robot's scan has no truth topics: asking for them must give nothing, not another topic's data."""
+    path = tmp_path / "robot"
+    with RecordingWriter(path, config_yaml="name: tunnelbot-01\n", calibration=CAL, reserve_bytes=0) as w:
+        for i in range(3):
+            f = make_frame(i)
+            w.write_odometry(f.host_time_ns - 1, pose_of(i), np.eye(6) * 1e-4)
+            w.write_frame(f, pose_of(i), np.eye(6))
+    r = RecordingReader(path)
+    assert r.truth() is None
+    assert r.count("/ground_truth/world") == 0
+    assert list(r.messages("/no/such/topic")) == []
+    assert r.config_yaml() == "name: tunnelbot-01\n"
+    assert len(list(r.frames())) == 3
