@@ -292,6 +292,8 @@ for _c, _col, _a0, _a1 in ((_WALL, _COAL, 0.55, 0.9), (_FACE, _COAL, 0.55, 0.9),
                            (_SUPPORT, _PROP_YELLOW, 0.75, 0.5), (_OBSTACLE, _WOOD, 0.7, 0.0)):  # fmt: skip
     _CLASS_COLOUR[_c], _CLASS_A0[_c], _CLASS_A1[_c] = _col, _a0, _a1
 
+#: Triangles with a longer edge (m) are textured per pixel, not from the corner tables (walls: ~0.12 m, floor ~0.07 m).
+_MAX_TABLE_EDGE = 0.3
 #: Per (world, texture seed): the smooth texture attributes at every triangle corner (see KinectSim._tri_tables).
 _TRI_TABLE_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
@@ -356,7 +358,8 @@ class KinectSim:
             raise SimError(f"kinect sim: color_scale must be in 0.05..1, got {color_scale}")
         self.color_scale = color_scale
         self._seed = seed
-        self._rng = np.random.default_rng([seed, 0x4B1])
+        self._rng = np.random.default_rng([seed, 0x4B1])  # depth and IR
+        self._rng_color = np.random.default_rng([seed, 0xC01])  # its own stream: color is shaded in parallel
         self._tex = _ValueNoise(np.random.default_rng([seed, 0x7E7]))
         self._sequence = 0
         self._lock = threading.Lock()
@@ -404,8 +407,27 @@ class KinectSim:
                 rays[nd:, :3] = T_wc[:3, 3]
                 rays[nd:, 3:] = dw_color = _rotate(self._color_dirs, T_wc)
             hits = self._cast(rays)
-            depth, ir, labels = self._render_depth(T_wd, d_cam, dw_depth, hits.part(0, nd))
-            img = self._render_color(T_wb, T_wc, dw_color, hits.part(nd, n_rays)) if T_wc is not None else None
+            img = None
+            if T_wc is not None:  # shade color on a second core meanwhile (numpy releases the GIL)
+                box: dict[str, Any] = {}
+
+                def shade_color() -> None:
+                    try:
+                        box["img"] = self._render_color(T_wb, T_wc, dw_color, hits.part(nd, n_rays))
+                    except BaseException as e:  # re-raised in the caller's thread
+                        box["err"] = e
+
+                worker = threading.Thread(target=shade_color, name="kinect-sim-color", daemon=True)
+                worker.start()
+            try:
+                depth, ir, labels = self._render_depth(T_wd, d_cam, dw_depth, hits.part(0, nd))
+            finally:
+                if T_wc is not None:
+                    worker.join()
+            if T_wc is not None:
+                if "err" in box:
+                    raise box["err"]
+                img = box["img"]
             self._sequence += 1
             seq = self._sequence
         return SimKinectFrame(depth=depth, ir=ir, color=img, time=float(t), sequence=seq, labels=labels,
@@ -462,11 +484,16 @@ class KinectSim:
         np.minimum(cos_i, f32(1.0), out=cos_i)
         theta = np.arccos(cos_i)
         cls = np.where(hit, hits.cls, 0).astype(np.uint8)
-        pts = T_wd[:3, 3].astype(f32) + d_w * t[:, None]
         if hits.row is None:
+            pts = T_wd[:3, 3].astype(f32) + d_w * t[:, None]
             rho_ir = self._ir_reflectance(self._albedo(pts, cls, *self._attrs(hits, pts, cls), octaves=1))
         else:  # interpolated from the triangle corners: the IR texture (1 octave) is smooth at mesh scale
             rho_ir = _barycentric(self._tri[1][2], hits)
+            big = np.flatnonzero(self._tri[2].take(hits.row) & hit)
+            if len(big):  # large triangles: textured at the hit
+                p = T_wd[:3, 3].astype(f32) + d_w[big] * t[big, None]
+                direct = self._smooth_attrs(p, cls[big])
+                rho_ir[big] = self._ir_reflectance(self._albedo(p, cls[big], direct[:, 0], direct[:, 1], octaves=1))
         amp = np.where(hit, f32(nz.ir_gain) * rho_ir * cos_i / np.maximum(t, f32(1e-3)) ** 2, f32(0.0))
         if nz.ir_noise > 0:
             amp += rng.standard_normal(amp.shape, dtype=f32) * f32(nz.ir_noise) * np.sqrt(amp)
@@ -529,13 +556,15 @@ class KinectSim:
             out[wall, 1] = self._tex(pts[wall] + 101.0, 0.8)
         return out
 
-    def _tri_tables(self) -> tuple[np.ndarray, np.ndarray] | None:
+    def _tri_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """Per-triangle-corner texture tables, or None.
 
         Returns (row offset per geometry id, (3, 3, T) float32 planes): for the quantities
         [height / debris term, coarse noise, IR reflectance] the value at corner 0 and its
         steps to corners 1 and 2, each a contiguous column, so that a hit's value is
-        ``p[0][row] + u * p[1][row] + v * p[2][row]``. Built once per world and texture seed
+        ``p[0][row] + u * p[1][row] + v * p[2][row]``, and per triangle whether it is too large
+        for that (an edge over :data:`_MAX_TABLE_EDGE`: end faces, long beams, obstacles; their
+        hits are textured per pixel). Built once per world and texture seed
         from the world's mesh parts; None when the world does not expose them (then everything
         is evaluated per pixel, more slowly).
         """
@@ -550,7 +579,7 @@ class KinectSim:
         if self._seed in per_world:
             return per_world[self._seed]
         offs = np.zeros(max(gclass) + 2, dtype=np.int64)
-        corner_vals, off = [], 0
+        corner_vals, big, off = [], [], 0
         for gid in sorted(gclass):
             cls = gclass[gid]
             v, tri = parts[cls]
@@ -559,13 +588,16 @@ class KinectSim:
             attrs = self._smooth_attrs(v, c)
             rho = self._ir_reflectance(self._albedo(v, c, attrs[:, 0], attrs[:, 1], octaves=1))
             per_vertex = np.stack([attrs[:, 0], attrs[:, 1], rho])  # (3, V)
-            corner_vals.append(per_vertex[:, np.asarray(tri, dtype=np.intp)])  # (3, T_g, 3)
+            tri = np.asarray(tri, dtype=np.intp)
+            corner_vals.append(per_vertex[:, tri])  # (3, T_g, 3)
+            e = np.linalg.norm(v[tri] - v[np.roll(tri, 1, axis=1)], axis=2).max(axis=1)
+            big.append(e > _MAX_TABLE_EDGE)
             offs[gid] = off
             off += len(tri)
         cv = np.concatenate(corner_vals, axis=1)
         c0 = cv[:, :, 0]
         planes = np.ascontiguousarray(np.stack([c0, cv[:, :, 1] - c0, cv[:, :, 2] - c0], axis=1), dtype=np.float32)
-        out = (offs, planes)
+        out = (offs, planes, np.concatenate(big))
         per_world[self._seed] = out
         return out
 
@@ -575,7 +607,12 @@ class KinectSim:
             a = self._smooth_attrs(pts, cls)
             return a[:, 0], a[:, 1]
         planes = self._tri[1]
-        return _barycentric(planes[0], hits), _barycentric(planes[1], hits)
+        a, coarse = _barycentric(planes[0], hits), _barycentric(planes[1], hits)
+        big = np.flatnonzero(self._tri[2].take(hits.row) & (cls > 0))
+        if len(big):  # large triangles: evaluated at the hit
+            direct = self._smooth_attrs(pts[big], cls[big])
+            a[big], coarse[big] = direct[:, 0], direct[:, 1]
+        return a, coarse
 
     @staticmethod
     def _ir_reflectance(albedo: np.ndarray) -> np.ndarray:
@@ -612,7 +649,7 @@ class KinectSim:
     def _render_color(self, T_wb: np.ndarray, T_wc: np.ndarray, d_w: np.ndarray, hits: _Hits) -> np.ndarray:
         import cv2
 
-        ci, L, rng = self._color_render_intr, self.lamp, self._rng
+        ci, L, rng = self._color_render_intr, self.lamp, self._rng_color
         f32 = np.float32
         hit = np.isfinite(hits.t) & self._color_ok
         t = np.where(hit, hits.t, f32(0.0))

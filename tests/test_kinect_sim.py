@@ -228,3 +228,78 @@ def test_bad_inputs_fail_clearly():
         KinectSim(world, depth_intrinsics={"width": 512, "height": 424, "fy": 1.0, "cx": 1.0, "cy": 1.0})
     with pytest.raises(SimError, match="raycast"):
         KinectSim(object())
+
+
+def test_frames_are_reproducible_per_seed_with_parallel_color_shading(tunnel_frame):
+    ks, f, T_wb = tunnel_frame
+    a = KinectSim(ks.world, seed=3).render(T_wb, 1.25)
+    assert np.array_equal(a.depth, f.depth) and np.array_equal(a.ir, f.ir) and np.array_equal(a.color, f.color)
+    b = KinectSim(ks.world, seed=4).render(T_wb, 1.25)
+    assert not np.array_equal(b.depth, f.depth) and not np.array_equal(b.color, f.color)
+    # a depth-only frame draws the same depth noise as a frame with color (color has its own stream)
+    c = KinectSim(ks.world, seed=3, color=False).render(T_wb, 1.25)
+    assert np.array_equal(c.depth, f.depth) and c.color is None
+
+
+class _NoTables:
+    """The tunnel world without its mesh parts: the renderer must evaluate the texture per pixel."""
+
+    def __init__(self, world):
+        self._w = world
+
+    def __getattr__(self, name):
+        if name == "_parts":
+            raise AttributeError(name)
+        return getattr(self._w, name)
+
+
+def test_texture_tables_interpolate_what_the_per_pixel_evaluation_gives(tunnel_frame):
+    """The per-triangle-corner tables (barycentric on the ray caster's u, v) agree with direct evaluation."""
+    ks, _, T_wb = tunnel_frame
+    world = ks.world
+    fast = KinectSim(world, seed=3, color=False)
+    slow = KinectSim(_NoTables(world), seed=3, color=False)
+    assert fast._tri is not None and slow._tri is None
+    T_wd = T_wb @ fast.T_base_kinect
+    d_w = fast._dcam @ T_wd[:3, :3].T
+    rays = np.hstack([np.broadcast_to(T_wd[:3, 3], d_w.shape), d_w]).astype(np.float32)
+    hits = fast._cast(rays)
+    ok = np.isfinite(hits.t)
+    pts = (T_wd[:3, 3] + d_w * np.where(ok, hits.t, 0.0)[:, None]).astype(np.float32)
+    cls = np.where(ok, hits.cls, 0).astype(np.uint8)
+    a_tab, c_tab = fast._attrs(hits, pts, cls)
+    direct = fast._smooth_attrs(pts, cls)
+    wall = ok & ((cls == CLASS_NAMES.index("wall")) | (cls == CLASS_NAMES.index("face")))
+    assert wall.mean() > 0.1
+    assert np.percentile(np.abs(a_tab - direct[:, 0])[wall], 99) < 0.01  # height above the floor line, m
+    assert np.percentile(np.abs(c_tab - direct[:, 1])[wall], 99) < 0.02  # coarse noise (0..1)
+    # the IR image from the tables matches the per-pixel texture (1 octave, smooth at mesh scale)
+    quiet = KinectNoise(axial_scale=0, lateral_px=0, flying_pixel_prob=0, ir_noise=0)
+    ir_fast = KinectSim(world, seed=3, color=False, noise=quiet).render(T_wb, 0.0).ir
+    ir_slow = KinectSim(_NoTables(world), seed=3, color=False, noise=quiet).render(T_wb, 0.0).ir
+    lit = ir_slow > 20
+    rel = np.abs(ir_fast - ir_slow)[lit] / ir_slow[lit]
+    assert np.median(rel) < 0.05 and abs(np.median(ir_fast[lit] / ir_slow[lit]) - 1) < 0.02
+
+
+def test_value_noise_is_trilinear_on_a_periodic_lattice():
+    from scipy.ndimage import map_coordinates
+    from tunnelbot.hil_mocks.kinect_sim import _ValueNoise
+
+    vn = _ValueNoise(np.random.default_rng(0))
+    p = np.random.default_rng(1).uniform(-60, 60, (5000, 3)).astype(np.float32)
+    ref = map_coordinates(vn.grid, (p.astype(np.float64) * 6.0).T % vn.n, order=1, mode="grid-wrap")
+    assert np.abs(vn(p, 6.0) - ref).max() < 1e-4
+
+
+def test_read_noise_table_samples_truncated_gaussian_dn():
+    from tunnelbot.hil_mocks.kinect_sim import _gaussian_dn_lut
+
+    rng = np.random.default_rng(0)
+    lut = _gaussian_dn_lut(2.0)
+    drawn = lut.take(rng.integers(0, 1 << 16, 400_000, dtype=np.uint16)).astype(float)
+    ref = np.trunc(2.0 * rng.standard_normal(400_000))
+    assert abs(drawn.mean()) < 0.01
+    assert drawn.std() == pytest.approx(ref.std(), rel=0.01)
+    for k in range(4):
+        assert np.mean(np.abs(drawn) == k) == pytest.approx(np.mean(np.abs(ref) == k), abs=0.004)
