@@ -36,7 +36,7 @@ acceleration from the tracks, so :class:`TiltFilter` does what an AHRS without a
    against the twins the compensated residual is smallest at 10 ms).
 3. A gate rejects readings no chassis can produce: an innovation beyond
    ``max_rate * (dt + time_constant) + gate_sigma * sigma`` (a wall contact reads as a
-   0.5 rad jump within one sample) or a compensation beyond ``max_accel``. A rejected run
+   0.5 rad jump within one sample; ``sigma`` includes the compensation's uncertainty). A rejected run
    longer than ``reacquire_s`` is a real change (lifted, tipped onto a step): the estimate
    jumps to the reading and its variance restarts at the reading's.
 4. A first-order low-pass with ``time_constant`` (gain ``alpha = 1 - exp(-dt/tau)``)
@@ -492,7 +492,7 @@ class Odometry:
     def _tilt_plans(
         self, board_us: int, pitch: float | None, roll: float | None, dist: float, dt: float
     ) -> list[tuple[float, bool | None, float, float, float]]:
-        """Per angle (pitch, roll): (new value, accepted? (None: no reading, snap: ...), gain, R, q).
+        """Per angle (pitch, roll): ``(new value, accept, gain, R, q)`` for :meth:`_tilt_covariance`.
 
         ``accept`` is True (filtered in), False (rejected: predicted only), None (no reading)
         or the string ``"snap"`` (first reading, or re-acquired after a long rejected run).
