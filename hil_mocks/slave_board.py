@@ -322,11 +322,15 @@ class SlaveBoard:
 
     def _diagnose(self, ch: Channel, t: float, v: float) -> None:
         enc_bit = int(m.SlaveFaults.ENCODER_FAULT)
-        if abs(v) > 0.3 * self.supply and t - ch.still_since > self.ENCODER_FAULT_TIME:
+        i = abs(float(self.bank.current[ch.motor]))
+        # Driven hard with a motionless encoder is an encoder fault only if the motor is turning:
+        # a turning motor's back-EMF keeps its current well below the stall current V/R, while
+        # an arm pressed against the floor (a stall, not a fault) draws close to V/R (or the limit).
+        stall_current = min(abs(v) / float(self.bank.R[ch.motor]), float(self.bank.i_max[ch.motor]))
+        if abs(v) > 0.3 * self.supply and t - ch.still_since > self.ENCODER_FAULT_TIME and i < 0.5 * stall_current:
             if not ch.faults & enc_bit:
                 log.info("slave %d: motor %d driven but its encoder does not move", self.slave_id, ch.motor)
             ch.faults |= enc_bit
-        i = abs(float(self.bank.current[ch.motor]))
         oc_bit = int(m.SlaveFaults.OVERCURRENT)
         if i >= 0.98 * float(self.bank.i_max[ch.motor]):
             if ch.at_limit_since is None:

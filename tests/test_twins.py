@@ -410,3 +410,21 @@ def test_a_stalled_twin_slips_instead_of_bursting_and_keeps_the_watchdog_quiet(m
         assert s.overruns - slips0 >= 4 and slipped >= 4 * 0.04
         # paced on one clock: the simulation never runs ahead of the wall clock minus what it gave up
         assert s.time - sim0 <= wall - slipped + 2 * s.tick_steps * s.dt
+
+
+def test_a_stalled_arm_is_not_an_encoder_fault():
+    """An arm pushed against the floor draws stall current with a still encoder; a turning motor with a
+    dead encoder draws little. Only the second is an encoder fault (the first tripped demos at random)."""
+    from tunnelbot.hil_mocks.motor import MotorBank, flipper_motor
+    from tunnelbot.hil_mocks.slave_board import Channel, SlaveBoard
+
+    bank = MotorBank([flipper_motor(), flipper_motor()])
+    stalled, dead = (Channel(motor=i, kind="flipper", unit_per_rad=1 / 160, ticks_per_unit=52150.0) for i in (0, 1))
+    slave = SlaveBoard(2, (stalled, dead), bank, None)
+    bank.current[:] = [0.95 * bank.i_max[0], 0.2]  # at the current limit vs no-load current
+    t = slave.ENCODER_FAULT_TIME + 0.1
+    slave._diagnose(stalled, t, 24.0)
+    slave._diagnose(dead, t, 24.0)
+    enc = int(m.SlaveFaults.ENCODER_FAULT)
+    assert not stalled.faults & enc
+    assert dead.faults & enc
