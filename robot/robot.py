@@ -166,8 +166,10 @@ class Robot:
                 host_time_ns=s.host_time_ns,
                 speed=speed,
                 range_m=s.range,
-                pitch=s.pitch,
-                roll=s.roll,
+                # the odometry's tilt is the reading less the body's own acceleration: braking
+                # is not a tilt, so the limits judge the compensated attitude when there is one
+                pitch=pose.pitch if pose is not None else s.pitch,
+                roll=pose.roll if pose is not None else s.roll,
                 board_estop=s.estop,
                 board_watchdog_stop=s.watchdog_stop,
                 board_range_stop=s.range_stop,
