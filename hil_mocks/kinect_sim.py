@@ -322,8 +322,11 @@ class KinectSim:
     Speed: one batched ``cast_rays`` per frame for the depth and the color rays together
     (open3d's thread pool, all cores); per-pixel ray tables computed once per intrinsics;
     float32 throughout; the texture's smooth terms (height above the floor line, debris
-    height, coarse noise) are evaluated once per mesh vertex and interpolated at the hits
-    with the ray caster's barycentric coordinates, only the fine noise is evaluated per pixel.
+    height, coarse noise) and the IR reflectance are evaluated once per mesh vertex and
+    interpolated at the hits with the ray caster's barycentric coordinates (large triangles
+    are textured per pixel); only the color's fine noise is evaluated per pixel; the color is
+    shaded on a second thread while the depth is. Worlds without a ``scene``/mesh parts take
+    the slower per-pixel path through ``raycast_full``.
     """
 
     def __init__(
@@ -514,23 +517,26 @@ class KinectSim:
         return z_img * f32(1000.0), ir.reshape(h, w), cls.reshape(h, w)
 
     def _flying_pixels(self, z: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Mix depth-edge pixels with the neighbour across the edge (the largest jump to a valid 4-neighbour)."""
         nz = self.noise
         f32 = np.float32
-        best = np.zeros_like(z)
-        gap = np.zeros_like(z)
-        zp = np.pad(z, 1)  # zero (invalid) outside the image
         h, w = z.shape
-        for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):  # the largest jump to a valid 4-neighbour
+        zp = np.pad(z, 1)  # zero (invalid) outside the image
+        offsets = ((0, 1), (0, -1), (1, 0), (-1, 0))
+        gap = np.zeros_like(z)
+        for dy, dx in offsets:
             nb = zp[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
-            diff = np.abs(nb - z)
-            take = (diff > gap) & (nb > 0)
-            np.copyto(gap, diff, where=take)
-            np.copyto(best, nb, where=take)
+            np.maximum(gap, np.where(nb > 0, np.abs(nb - z), f32(0.0)), out=gap)
         e = np.flatnonzero((gap > f32(nz.edge_threshold) * z) & (z > 0))
         fly = e[rng.random(len(e), dtype=f32) < nz.flying_pixel_prob]
         out = z.copy().ravel()
-        frac = rng.uniform(0.2, 0.8, len(fly)).astype(f32)
-        out[fly] += frac * (best.ravel()[fly] - out[fly])
+        if len(fly):  # the neighbour with that jump (the first in ``offsets`` on ties)
+            r, c = np.divmod(fly, w)
+            nbv = np.stack([zp[r + 1 + dy, c + 1 + dx] for dy, dx in offsets])
+            jump = np.where(nbv > 0, np.abs(nbv - out[fly]), f32(0.0))
+            best = np.take_along_axis(nbv, jump.argmax(axis=0)[None], axis=0)[0]
+            frac = rng.uniform(0.2, 0.8, len(fly)).astype(f32)
+            out[fly] += frac * (best - out[fly])
         return out.reshape(z.shape)
 
     # ---- texture ------------------------------------------------------------------------------
