@@ -297,7 +297,6 @@ def reconstruct(
     it = frames()
     if progress is not None:
         it = progress(it)
-    first_times = []
     for frame in it:
         if registrar.poses and frame.timestamp <= registrar.times[-1]:
             raise InputDataError(
@@ -307,7 +306,6 @@ def reconstruct(
         if odometry is not None and prior.kind == "odometry" and not registrar.poses:
             registrar.T_start = odometry.interpolate(frame.timestamp)
         registrar.register_frame(frame)
-        first_times.append(frame.timestamp)
     if not registrar.poses:
         raise InputDataError(f"{source}: expected at least one frame, found none")
     before = registrar.trajectory()

@@ -36,6 +36,10 @@ class PriorIncrement:
 
     T: np.ndarray  # 4x4, T_prev_cur
     covariance: np.ndarray | None  # 6x6 (v, w)
+    #: absolute attitude at t_cur in the world frame (odometry whose roll/pitch come from a tilt sensor):
+    #: gravity is observable, so roll and pitch need not drift with the registration
+    T_world_abs: np.ndarray | None = None
+    tilt_sigma: float | None = None  # rad
 
     def information(self) -> np.ndarray:
         if self.covariance is None:
@@ -69,6 +73,10 @@ class OdometryNoise:
     yaw_per_m: float = field(default=0.02, metadata={"unit": "rad/m", "ge": 0.0, "le": 1.0})
     floor_trans: float = field(default=0.002, metadata={"unit": "m", "gt": 0.0, "le": 1.0})
     floor_rot: float = field(default=0.002, metadata={"unit": "rad", "gt": 0.0, "le": 1.0})
+    tilt_sigma: float = field(
+        default=0.01,
+        metadata={"unit": "rad", "ge": 0.0, "le": 1.0, "doc": "absolute roll/pitch std of the odometry (0 = unused)"},
+    )
 
     def covariance(self, T_inc: np.ndarray) -> np.ndarray:
         xi = se3_log(T_inc)
@@ -118,7 +126,8 @@ class OdometryPrior:
             cb = np.array([np.interp(t_cur, self.odometry.times, c) for c in flat])
             grow = np.diag((cb - ca).reshape(6, 6))
             cov = np.diag(np.maximum(grow, np.diag(self.noise.covariance(np.eye(4)))))
-        return PriorIncrement(T, cov)
+        tilt = self.noise.tilt_sigma or None
+        return PriorIncrement(T, cov, T_world_abs=Tb if tilt else None, tilt_sigma=tilt)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -23,7 +23,7 @@ from scipy.spatial import cKDTree
 from .degeneracy import DegeneracyConfig, DegeneracyReport, analyse
 from .pointcloud import Cloud, voxel_downsample
 from .priors import PriorIncrement
-from .trajectory import invert, se3_exp, se3_log
+from .trajectory import hat, invert, se3_exp, se3_log
 
 __all__ = ["LocalMap", "RegistrationConfig", "RegistrationResult", "register"]
 
@@ -125,6 +125,22 @@ class LocalMap:
         self.tree = cKDTree(self.points) if len(self.points) else None
 
 
+def _tilt_factor(T: np.ndarray, prior: PriorIncrement) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Newton terms of an absolute roll/pitch measurement (gravity seen in the body frame).
+
+    Residual: the estimated minus the measured gravity direction in the body frame,
+    ``R^T z - R_abs^T z``; under ``R <- R exp(w)`` it moves by ``hat(R^T z) w`` (yaw does not enter).
+    """
+    if prior.T_world_abs is None or not prior.tilt_sigma:
+        return np.zeros((6, 6)), np.zeros(6)
+    g_est = T[2, :3]  # R^T z: the third row of R
+    r = g_est - prior.T_world_abs[2, :3]
+    J = np.zeros((3, 6))
+    J[:, 3:] = hat(g_est)
+    w = 1.0 / prior.tilt_sigma**2
+    return w * J.T @ J, w * J.T @ r
+
+
 def _solve(H: np.ndarray, g: np.ndarray) -> np.ndarray:
     d = 1e-9 * max(np.trace(H), 1e-9)
     return -np.linalg.solve(H + d * np.eye(6), g)
@@ -176,7 +192,8 @@ def register(
         wsum = float(w.sum())
         rmse = float(np.sqrt(np.sum(w * r * r) / max(wsum, 1e-12)))
         e0 = se3_log(invert(T_pred) @ T) if has_prior else np.zeros(6)
-        xi = _solve(scale * H_icp + L_prior, scale * g_icp + L_prior @ e0)
+        H_t, g_t = _tilt_factor(T, prior)
+        xi = _solve(scale * H_icp + L_prior + H_t, scale * g_icp + L_prior @ e0 + g_t)
         T = T @ se3_exp(xi)
         step = float(np.linalg.norm(xi[:3]) + length0 * np.linalg.norm(xi[3:]))
         if step < config.convergence and dmax <= config.final_correspondence:
@@ -186,7 +203,7 @@ def register(
         if step < 0.25 * dmax:
             dmax = max(config.final_correspondence, 0.5 * dmax)
     info_icp = scale * H_icp
-    L = info_icp + L_prior
+    L = info_icp + L_prior + _tilt_factor(T, prior)[0]
     cov = np.linalg.inv(L + 1e-9 * max(np.trace(L), 1e-9) * np.eye(6))
     length = float(np.sqrt(np.mean(np.sum(P**2, axis=1)))) if len(P) else 1.0
     report = analyse(H_icp, wsum, length, config.degeneracy) if wsum > 0 else None
