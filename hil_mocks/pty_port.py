@@ -101,6 +101,7 @@ class PtyPort:
         self._last_due = 0.0
         self._rx: collections.deque[tuple[float, bytes]] = collections.deque()
         self._master: int | None = None
+        self._poller: select.poll | None = None
         self._device: str | None = None
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_r, False)
@@ -188,6 +189,25 @@ class PtyPort:
             self._rx.clear()
         return out
 
+    def io_pending(self) -> bool:
+        """True when the port's thread has work waiting: PC bytes unread, or a frame due on the line.
+
+        A simulation thread calls this between physics steps and, when True, yields the
+        interpreter for a moment, so the port's thread (the board's UART interrupt) is not
+        held off by the Python GIL for a whole switch interval (5 ms) behind the physics.
+        """
+        with self._lock:
+            poller = self._poller
+            due = self._tx[0][0] if self._tx else None
+        if due is not None and due <= time.monotonic():
+            return True
+        if poller is None:
+            return False
+        try:
+            return any(ev & select.POLLIN for _, ev in poller.poll(0))  # POLLHUP alone: no PC has the tty open
+        except (OSError, ValueError):
+            return False
+
     def hangup(self, duration: float | None = None) -> None:
         """Pull the cable: the tty disappears; it comes back after ``duration`` s (never if ``None``)."""
         with self._lock:
@@ -222,8 +242,11 @@ class PtyPort:
         except OSError as err:
             os.close(master)
             raise SimError(f"serial twin: could not create the device link {self._link}: {err}") from None
+        poller = select.poll()
+        poller.register(master, select.POLLIN)
         with self._lock:
             self._master = master
+            self._poller = poller
             self._device = device
             self._line_free = 0.0
             self._last_due = 0.0
@@ -232,6 +255,7 @@ class PtyPort:
     def _unplug(self) -> None:
         with self._lock:
             master, self._master, self._device = self._master, None, None
+            self._poller = None
             self.stats.tx_dropped_frames += len(self._tx)
             self._tx.clear()
             self._tx_pending = 0

@@ -68,6 +68,9 @@ MOTOR_NAMES = (
     "rear_right_flipper",
 )
 _TRACK = (True, True, False, False, False, False)
+#: s the loop thread sleeps between physics steps while the serial port has I/O waiting: long
+#: enough for the port's thread to take the GIL, short against the 1 ms step
+_IO_YIELD = 1e-4
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -254,6 +257,7 @@ class Simulation:
         self.overruns = 0  # real time: times the clock slipped behind the wall clock (machine stalled)
         self.slipped = 0.0  # s of simulation time given up to those slips
         self.max_lag = 0.0  # s, the largest lag caught up without slipping
+        self._serving = False  # the host answers the serial line from the pty's thread
         self._replug_at: float | None = None
         self._slave_bus: Any = None
         self._clock_ref: tuple[float, float, float, float] | None = None  # wall0, sim0, speed, max ahead
@@ -584,6 +588,7 @@ class Simulation:
         host = self.host
         if host is not None:
             host.serve_serial(lambda: self.time)
+            self._serving = True
         try:
             if self.speed is None:
                 while not self._stop.is_set():
@@ -611,6 +616,7 @@ class Simulation:
             self._error = err
             log.exception("simulation thread stopped")
         finally:
+            self._serving = False
             if host is not None:
                 host.stop_serving()
             self._clock_ref = None
@@ -640,7 +646,11 @@ class Simulation:
         vp = vehicle.params
         inertial = 0.5 * vp.mass * vp.sprocket_radius
         a_max = vp.traction * 9.81  # the ground cannot accelerate the body harder than traction allows
-        for _ in range(self.tick_steps):
+        serving = self._serving
+        port = self.port
+        for i in range(self.tick_steps):
+            if serving and i and port.io_pending():
+                time.sleep(_IO_YIELD)  # let the UART interrupt (the pty's thread) in between physics steps
             for s in slaves:
                 s.control(t, dt, volt)
             lt = vehicle.load_torque()
