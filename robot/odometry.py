@@ -76,6 +76,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .config import rpy_xyz_to_matrix
 from .errors import RobotError
 from .kinematics import TrackKinematics
 
@@ -111,22 +112,8 @@ def wrap_i32_delta(new: int, old: int) -> int:
 
 
 def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """3x3 rotation ``Rz(yaw) Ry(pitch) Rx(roll)``."""
-    cr, sr, cp, sp, cy, sy = (
-        math.cos(roll),
-        math.sin(roll),
-        math.cos(pitch),
-        math.sin(pitch),
-        math.cos(yaw),
-        math.sin(yaw),
-    )
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
+    """3x3 rotation ``Rz(yaw) Ry(pitch) Rx(roll)`` (the rotation block of the config's mount transform)."""
+    return np.ascontiguousarray(rpy_xyz_to_matrix((0.0, 0.0, 0.0), (roll, pitch, yaw))[:3, :3])
 
 
 def matrix_to_quat(R: np.ndarray) -> np.ndarray:
