@@ -114,11 +114,9 @@ class ReplayCamera(Camera):
         if _is_frame_directory(self.path):
             d = FrameDirectory(self.path, frame_rate=self.frame_rate, stride=self.stride, limit=self.limit)
             self._source = d
-            k = d.intrinsics
-            model = CameraModel(width=k.width, height=k.height, fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy)
             self._calibration = CameraCalibration(
-                depth=model,
-                color=model,
+                depth=d.intrinsics,  # a distortion-free CameraModel
+                color=d.intrinsics,
                 T_depth_color=np.eye(4),
                 source=f"{self.path}/camera-intrinsics.txt (color treated as registered to depth)",
             )

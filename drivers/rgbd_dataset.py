@@ -17,26 +17,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .camera import CameraModel
 from .errors import DriverError
 
-__all__ = ["DatasetFrame", "FrameDirectory", "PinholeIntrinsics"]
+__all__ = ["DatasetFrame", "FrameDirectory"]
 
 _FRAME_RE = re.compile(r"^frame-(\d+)\.depth\.png$")
-
-
-@dataclass(frozen=True)
-class PinholeIntrinsics:
-    """A camera's pinhole parameters (pixels) and image size, no distortion."""
-
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-
-    def matrix(self) -> np.ndarray:
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
 
 @dataclass(frozen=True)
@@ -70,7 +56,7 @@ class FrameDirectory:
         self.frame_rate = frame_rate
         self.intrinsics = self._read_intrinsics()
 
-    def _read_intrinsics(self) -> PinholeIntrinsics:
+    def _read_intrinsics(self) -> CameraModel:
         f = self.path / "camera-intrinsics.txt"
         first = self._depth_file(self.indices[0])
         depth = cv2.imread(str(first), cv2.IMREAD_UNCHANGED)
@@ -83,7 +69,9 @@ class FrameDirectory:
             K = np.loadtxt(f).reshape(3, 3)
         except ValueError as err:
             raise DriverError(f"{f}: expected a 3x3 camera matrix, found {err}") from None
-        return PinholeIntrinsics(w, h, float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
+        return CameraModel(
+            width=w, height=h, fx=float(K[0, 0]), fy=float(K[1, 1]), cx=float(K[0, 2]), cy=float(K[1, 2])
+        )
 
     def _depth_file(self, i: int) -> Path:
         return self.path / f"frame-{i:06d}.depth.png"
