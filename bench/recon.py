@@ -324,6 +324,18 @@ def cached_simulation(args):
     return data
 
 
+def smooth_tilt(odo: Trajectory, window_s: float) -> Trajectory:
+    """Roll/pitch of the odometry averaged over ``window_s``: the tilt sensor is an accelerometer, and
+    stop-and-go driving tilts its reading by a/g (0.08 rad at 0.8 m/s^2); the robot's odometry filters it."""
+    eul = Rotation.from_matrix(odo.poses[:, :3, :3]).as_euler("ZYX")
+    out = odo.poses.copy()
+    for k in range(len(odo)):
+        sel = np.abs(odo.times - odo.times[k]) <= window_s / 2
+        pr = eul[sel, 1:].mean(axis=0)
+        out[k, :3, :3] = Rotation.from_euler("ZYX", [eul[k, 0], pr[0], pr[1]]).as_matrix()
+    return Trajectory(odo.times.copy(), out)
+
+
 def sim_bench(args) -> None:
     try:
         import tunnelbot.hil_mocks.kinect_sim  # noqa: F401
@@ -332,6 +344,7 @@ def sim_bench(args) -> None:
         return
     data = cached_simulation(args)
     frames, gt, odo, sensor, wcfg = data["frames"], data["gt"], data["odo"], data["sensor"], data["wcfg"]
+    odo = smooth_tilt(odo, 1.0)
     print(
         f"[sim] truth distance {gt.distance():.1f} m, featureless span"
         f" {wcfg.featureless_span[0]:.1f}..{wcfg.featureless_span[1]:.1f} m"
