@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import abc
 import importlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from types import TracebackType
+from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
@@ -36,6 +37,8 @@ __all__ = [
     "EndOfStream",
     "Freenect2ColorParams",
     "KinectFrame",
+    "calibration_T_depth_color",
+    "field_getter",
     "open_camera",
     "parse_address",
 ]
@@ -166,6 +169,30 @@ class CameraCalibration:
     factory_color: Freenect2ColorParams | None = None
     mirrored_factory: bool = field(default=True)
     source: str = ""
+
+
+def field_getter(obj: Any) -> Callable[..., Any]:
+    """``get(key, default=None)`` over a mapping or an object's attributes.
+
+    Calibrations reach the drivers in several shapes (a :class:`CameraCalibration`, the robot
+    config's calibration, a mapping read back from JSON); this reads them all alike.
+    """
+    if isinstance(obj, Mapping):
+        return obj.get
+    return lambda k, d=None: getattr(obj, k, d)
+
+
+def calibration_T_depth_color(get: Callable[..., Any]) -> Any:
+    """A calibration's ``T_depth_color`` as given (4x4, or what a method of that name returns),
+    else built from ``R_depth_color``/``t_depth_color``; None when it has neither."""
+    T = get("T_depth_color")
+    if callable(T):
+        T = T()
+    if T is None and get("R_depth_color") is not None:
+        T = np.eye(4)
+        T[:3, :3] = np.asarray(get("R_depth_color"), dtype=float).reshape(3, 3)
+        T[:3, 3] = np.asarray(get("t_depth_color"), dtype=float)
+    return T
 
 
 def parse_address(address: str) -> tuple[str, str, dict[str, str]]:

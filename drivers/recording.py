@@ -82,7 +82,15 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .camera import FREENECT2_TICK, CameraCalibration, CameraModel, Freenect2ColorParams, KinectFrame
+from .camera import (
+    FREENECT2_TICK,
+    CameraCalibration,
+    CameraModel,
+    Freenect2ColorParams,
+    KinectFrame,
+    calibration_T_depth_color,
+    field_getter,
+)
 from .errors import DriverError
 
 __all__ = [
@@ -264,7 +272,7 @@ def _model_dict(m: Any) -> dict[str, float] | None:
     """Camera model fields from a CameraModel, the robot config's CameraIntrinsics or a mapping."""
     if m is None:
         return None
-    get = m.get if isinstance(m, Mapping) else (lambda k, d=None: getattr(m, k, d))
+    get = field_getter(m)
     out: dict[str, float] = {}
     for k in ("width", "height"):
         v = get(k)
@@ -285,16 +293,10 @@ def _calibration_dict(cal: Any, T_base_kinect: np.ndarray | None) -> dict[str, A
     """Plain-JSON calibration from a drivers CameraCalibration, a robot KinectCalibration or a mapping."""
     out: dict[str, Any] = {"depth": None, "color": None, "T_depth_color": None, "factory_color": None, "source": ""}
     if cal is not None:
-        get = cal.get if isinstance(cal, Mapping) else (lambda k, d=None: getattr(cal, k, d))
+        get = field_getter(cal)
         out["depth"] = _model_dict(get("depth"))
         out["color"] = _model_dict(get("color"))
-        T = get("T_depth_color")
-        if callable(T):
-            T = T()
-        if T is None and get("R_depth_color") is not None:
-            T = np.eye(4)
-            T[:3, :3] = np.asarray(get("R_depth_color"), dtype=float).reshape(3, 3)
-            T[:3, 3] = np.asarray(get("t_depth_color"), dtype=float)
+        T = calibration_T_depth_color(get)
         out["T_depth_color"] = None if T is None else _check_T(T, "calibration T_depth_color").tolist()
         fc = get("factory_color")
         if fc is not None:
@@ -306,6 +308,19 @@ def _calibration_dict(cal: Any, T_base_kinect: np.ndarray | None) -> dict[str, A
                 out[k] = float(get(k))
     out["T_base_kinect"] = None if T_base_kinect is None else _check_T(T_base_kinect, "T_base_kinect").tolist()
     return out
+
+
+def _image_msg(ts, t_ns: int, frame_id: str, img: np.ndarray, encoding: str):
+    """sensor_msgs/Image of a C-contiguous array: bgr8 (H, W, 3) uint8 or 32FC1 (H, W) little-endian float32."""
+    return ts.types["sensor_msgs/msg/Image"](
+        header=_header(ts, t_ns, frame_id),
+        height=img.shape[0],
+        width=img.shape[1],
+        encoding=encoding,
+        is_bigendian=0,
+        step=img.strides[0],  # bytes per row
+        data=img.view(np.uint8).reshape(-1),
+    )
 
 
 def _camera_info_msg(ts, t_ns: int, frame_id: str, m: dict[str, float]):
@@ -668,16 +683,7 @@ class RecordingWriter:
                     f"{self.path}: frame {frame.sequence}: expected color (H, W, 3), found {color.shape}"
                 )
             if self.color_mode == "raw":
-                msg = types["sensor_msgs/msg/Image"](
-                    header=_header(ts, t, COLOR_FRAME),
-                    height=color.shape[0],
-                    width=color.shape[1],
-                    encoding="bgr8",
-                    is_bigendian=0,
-                    step=color.shape[1] * 3,
-                    data=color.reshape(-1),
-                )
-                n += self._write(T_COLOR_RAW, t, msg)
+                n += self._write(T_COLOR_RAW, t, _image_msg(ts, t, COLOR_FRAME, color, "bgr8"))
             else:
                 ok, buf = cv2.imencode(".jpg", color, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
                 if not ok:
@@ -690,16 +696,7 @@ class RecordingWriter:
                 n += self._write(T_COLOR_INFO, t, _camera_info_msg(ts, t, COLOR_FRAME, self.calibration["color"]))
         if frame.ir is not None and self.ir:
             ir = np.ascontiguousarray(frame.ir, dtype="<f4")
-            msg = types["sensor_msgs/msg/Image"](
-                header=_header(ts, t, DEPTH_FRAME),
-                height=ir.shape[0],
-                width=ir.shape[1],
-                encoding="32FC1",
-                is_bigendian=0,
-                step=ir.shape[1] * 4,
-                data=ir.view(np.uint8).reshape(-1),
-            )
-            n += self._write(T_IR, t, msg)
+            n += self._write(T_IR, t, _image_msg(ts, t, DEPTH_FRAME, ir, "32FC1"))
         if self.depth_mode == "png":
             d = np.nan_to_num(depth.astype(np.float32, copy=False), nan=0.0, posinf=0.0, neginf=0.0)
             mm = np.clip(np.rint(d), 0, 65535).astype(np.uint16)
@@ -716,16 +713,7 @@ class RecordingWriter:
             self.stats.stored_depth_bytes += buf.size
         else:
             d = np.ascontiguousarray(depth, dtype="<f4")
-            msg = types["sensor_msgs/msg/Image"](
-                header=_header(ts, t, DEPTH_FRAME),
-                height=d.shape[0],
-                width=d.shape[1],
-                encoding="32FC1",
-                is_bigendian=0,
-                step=d.shape[1] * 4,
-                data=d.view(np.uint8).reshape(-1),
-            )
-            n += self._write(T_DEPTH_RAW, t, msg)
+            n += self._write(T_DEPTH_RAW, t, _image_msg(ts, t, DEPTH_FRAME, d, "32FC1"))
             self.stats.raw_depth_bytes += d.nbytes
             self.stats.stored_depth_bytes += d.nbytes
         if self.calibration.get("depth"):

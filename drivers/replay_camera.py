@@ -22,7 +22,16 @@ from typing import Any
 
 import numpy as np
 
-from .camera import FREENECT2_TICK, Camera, CameraCalibration, CameraModel, EndOfStream, KinectFrame
+from .camera import (
+    FREENECT2_TICK,
+    Camera,
+    CameraCalibration,
+    CameraModel,
+    EndOfStream,
+    KinectFrame,
+    calibration_T_depth_color,
+    field_getter,
+)
 from .errors import DeviceNotFoundError, DriverError
 from .rgbd_dataset import FrameDirectory
 
@@ -43,7 +52,7 @@ def _calibration_from(obj: Any, source: str) -> CameraCalibration | None:
     def model(m: Any) -> CameraModel | None:
         if m is None:
             return None
-        get = m.get if isinstance(m, dict) else lambda k, d=None: getattr(m, k, d)
+        get = field_getter(m)
         try:
             return CameraModel(
                 width=int(get("width")),
@@ -57,17 +66,11 @@ def _calibration_from(obj: Any, source: str) -> CameraCalibration | None:
         except (TypeError, ValueError):
             return None
 
-    get = obj.get if isinstance(obj, dict) else lambda k, d=None: getattr(obj, k, d)
+    get = field_getter(obj)
     depth = model(get("depth"))
     if depth is None:
         return None
-    T = get("T_depth_color")
-    if callable(T):
-        T = T()
-    if T is None and get("R_depth_color") is not None:
-        T = np.eye(4)
-        T[:3, :3] = np.asarray(get("R_depth_color"), dtype=float).reshape(3, 3)
-        T[:3, 3] = np.asarray(get("t_depth_color"), dtype=float)
+    T = calibration_T_depth_color(get)
     return CameraCalibration(
         depth=depth,
         color=model(get("color")),
