@@ -81,11 +81,25 @@ def max_encoded_size(payload: int) -> int:
     return body + (body + 253) // 254 + 2
 
 
+@dataclass(frozen=True, slots=True)
+class Decoded:
+    """One accepted frame: the typed message and its sequence number."""
+
+    msg: Any
+    seq: int
+
+
+class _DecodedTwin:
+    """Same slots as Decoded, mutable: built by plain stores, then its class is swapped (fast)."""
+
+    __slots__ = Decoded.__slots__  # type: ignore[attr-defined]
+
+
 # --------------------------------------------------------------------- code generation
 class Wire:
     """The compiled wire form of one message class."""
 
-    __slots__ = ("build", "cls", "encode", "key", "link", "name", "size", "spec", "struct", "unpack_from")
+    __slots__ = ("build", "cls", "encode", "frame", "key", "link", "name", "size", "spec", "struct", "unpack_from")
 
     def __init__(self, cls: type, msg: MessageSpec, ms: m.MessageSet) -> None:
         self.cls = cls
@@ -96,7 +110,9 @@ class Wire:
         self.struct = struct.Struct("<" + "".join(_fmt(f) for f in msg.fields))
         self.size = self.struct.size
         self.unpack_from = self.struct.unpack_from
-        self.encode, self.build = _generate(cls, msg, ms, self.struct)
+        #: ``frame(body) -> Decoded`` for a COBS-decoded serial frame whose CRC was checked
+        self.frame: Callable[[bytes], Decoded] | None
+        self.encode, self.build, self.frame = _generate(cls, msg, ms, self.struct)
 
 
 def _fmt(f: FieldSpec) -> str:
@@ -132,17 +148,27 @@ def _decode_str(raw: bytes) -> str:
     return text.decode("utf-8", "replace")
 
 
-def _generate(cls: type, msg: MessageSpec, ms: m.MessageSet, st: struct.Struct) -> tuple[Callable, Callable]:
-    """Source for ``encode(msg) -> payload`` and ``build(values) -> msg``, exec'd once."""
+def _generate(cls: type, msg: MessageSpec, ms: m.MessageSet, st: struct.Struct) -> tuple[Callable, Callable, Any]:
+    """Source for ``encode(msg) -> payload``, ``build(values) -> msg`` and (serial messages)
+    ``frame(body) -> Decoded``, exec'd once.
+
+    ``frame`` is the decoder's hot path for one message id: a single ``Struct.unpack`` of
+    the whole body (header, payload, CRC; a wrong body length is a ``struct.error``), the
+    header, range, enum and flag checks in one short-circuit expression, then the message
+    and its :class:`Decoded` built through mutable twins (see below), all in one call.
+    """
     env: dict[str, Any] = {
         "_pack": st.pack,
-        "_new": object.__new__,
         "_cls": cls,
         "_twin": type(f"_{cls.__name__}Builder", (), {"__slots__": cls.__slots__}),
         "_InvalidError": _InvalidError,
         "_str": _decode_str,
         "_from_bytes": int.from_bytes,
+        "_Decoded": Decoded,
+        "_dtwin": _DecodedTwin,
     }
+    if msg.link == "serial":
+        env["_unpack_frame"] = struct.Struct(_HEADER.format + st.format[1:] + "I").unpack
     enc = ["def encode(msg):"]
     enc_checks: list[str] = []
     pack_args: list[str] = []
@@ -159,7 +185,6 @@ def _generate(cls: type, msg: MessageSpec, ms: m.MessageSet, st: struct.Struct) 
         if ft.is_array:
             enc.append(f"    {', '.join(items)}, = {var}")
         raw_items = [f"r_{f.name}_{i}" for i in range(n)]
-        flat = len(dec_names)
         dec_names.extend(raw_items)
         value_items: list[str] = []
         if ft.is_str:
@@ -185,7 +210,10 @@ def _generate(cls: type, msg: MessageSpec, ms: m.MessageSet, st: struct.Struct) 
                     enc_checks.append(f"{vlo!r} <= {x} <= {vhi!r}")
                     inv = _inverse(f.scale)
                     packed = f"round({x} * {inv!r})" if inv else f"round({x} / {f.scale!r})"
-                    value = f"{r} / {inv!r}" if inv else f"{r} * {f.scale!r}"
+                    # int / int is one C call (float(r) / inv would try int's nb_true_divide first)
+                    # and the same correctly rounded double while both are below 2**53
+                    exact = inv and max(-lo, hi) < 2**53 and inv < 2**53
+                    value = f"{r} / {int(inv)}" if exact else f"{r} / {inv!r}" if inv else f"{r} * {f.scale!r}"
                 else:
                     packed = x
                     value = r
@@ -210,10 +238,7 @@ def _generate(cls: type, msg: MessageSpec, ms: m.MessageSet, st: struct.Struct) 
                 if (lo, hi) != (tlo, thi):
                     dec_checks.append(f"{lo} <= {r} <= {hi}")
                 value_items.append(value)
-        plain = ft.is_int and f.scale is None and not (f.enum or f.flags) and ft.base not in ("u24", "i24")
-        if ft.is_array and plain and (f.raw_bounds == ft.int_bounds):
-            dec_sets.append(f"    o.{f.name} = v[{flat}:{flat + n}]")
-        elif ft.is_array:
+        if ft.is_array:  # a tuple display of locals is cheaper than slicing v
             dec_sets.append(f"    o.{f.name} = ({', '.join(value_items)},)")
         else:
             dec_sets.append(f"    o.{f.name} = {value_items[0]}")
@@ -221,6 +246,9 @@ def _generate(cls: type, msg: MessageSpec, ms: m.MessageSet, st: struct.Struct) 
         enc.append("    if not (" + "\n            and ".join(enc_checks) + "):")
         enc.append("        raise _InvalidError()")
     enc.append(f"    return _pack({', '.join(pack_args)})")
+    # Build through a mutable twin with the same slots, then swap the class: a plain
+    # attribute store is about a tenth of the cost of the frozen class's object.__setattr__.
+    make = ["    o = _twin()", *dec_sets, "    o.__class__ = _cls"]
     dec = ["def build(v):"]
     if dec_names:
         dec.append(f"    {', '.join(dec_names)}, = v")
@@ -228,16 +256,26 @@ def _generate(cls: type, msg: MessageSpec, ms: m.MessageSet, st: struct.Struct) 
     if dec_checks:
         dec.append("    if not (" + "\n            and ".join(dec_checks) + "):")
         dec.append("        raise _InvalidError()")
-    # Build through a mutable twin with the same slots, then swap the class: a plain
-    # attribute store is about half the cost of the frozen class's descriptor __set__.
-    dec.append("    o = _new(_twin)")
-    dec.extend(dec_sets)
-    dec.append("    o.__class__ = _cls")
+    dec.extend(make)
     dec.append("    return o")
     source = "\n".join(enc) + "\n\n" + "\n".join(dec) + "\n"
+    if msg.link == "serial":
+        # HELLO keeps its layout across protocol versions, so any version is delivered
+        header = [] if msg.name == "HELLO" else [f"h_ver == {ms.protocol_version}"]
+        header.append(f"h_len == {st.size}")
+        frm = [
+            "def frame(body):",
+            f"    h_ver, h_seq, h_mid, h_len, {''.join(n + ', ' for n in dec_names)}h_crc = _unpack_frame(body)",
+        ]
+        frm.extend(dec_pre)
+        frm.append("    if not (" + "\n            and ".join(header + dec_checks) + "):")
+        frm.append("        raise _InvalidError()")
+        frm.extend(make)
+        frm += ["    d = _dtwin()", "    d.msg = o", "    d.seq = h_seq", "    d.__class__ = _Decoded", "    return d"]
+        source += "\n\n" + "\n".join(frm) + "\n"
     code = compile(source, f"<tunnelbot codec {msg.name}>", "exec")
     exec(code, env)  # noqa: S102 - source generated from the validated spec above
-    return env["encode"], env["build"]
+    return env["encode"], env["build"], env.get("frame")
 
 
 def _wire_table(ms: m.MessageSet) -> dict[type, Wire]:
@@ -450,23 +488,6 @@ def _explain_raw(w: Wire, values: tuple) -> str:
 
 
 # --------------------------------------------------------------------- streaming decoder
-@dataclass(frozen=True, slots=True)
-class Decoded:
-    """One accepted frame: the typed message and its sequence number."""
-
-    msg: Any
-    seq: int
-
-
-_new = object.__new__
-
-
-class _DecodedTwin:
-    """Same slots as Decoded, mutable: built by plain stores, then its class is swapped (fast)."""
-
-    __slots__ = Decoded.__slots__  # type: ignore[attr-defined]
-
-
 @dataclass(slots=True)
 class DecoderStats:
     """What the decoder saw. Every dropped frame is counted under exactly one reason."""
@@ -522,10 +543,13 @@ class FrameDecoder:
         self._table = {mid: (_WIRES[c].size, _WIRES[c].unpack_from, _WIRES[c].build) for mid, c in ms.by_id.items()}
         self._hello = ms.by_name["HELLO"].MSG_ID
         self._version = ms.protocol_version
+        # the hot path: every serial message but HELLO (HELLO's CRC is seeded with 0; _slow takes it)
+        self._fast = {mid: _WIRES[c].frame for mid, c in ms.by_id.items() if mid != self._hello}
+        self._hello_frame = _WIRES[ms.by_id[self._hello]].frame
         self._buf = b""
         self._skipping = False
         self._expect: int | None = None
-        self._ctx = (self._table, self._spec_hash, self._hello, self._version)
+        self._ctx = (self._fast, self._spec_hash)
 
     @property
     def spec_hash(self) -> int:
@@ -535,7 +559,7 @@ class FrameDecoder:
     @spec_hash.setter
     def spec_hash(self, value: int) -> None:
         self._spec_hash = value
-        self._ctx = (self._table, value, self._hello, self._version)
+        self._ctx = (self._fast, value)
 
     def _runaway(self, parts: list[bytes], tail: bytes) -> bytes:
         """Drop a frame longer than max_frame (counted once), however many feeds it spans."""
@@ -586,6 +610,17 @@ class FrameDecoder:
         self._skipping = False
         self._expect = None
 
+    def _slow(self, part: bytes) -> Decoded | None:
+        """A part the fast path refused: a HELLO (CRC seeded with 0), or counted and dropped."""
+        try:
+            body = _cobs_decode(part)
+            if body[3] == self._hello and _crc(body, 0) == CRC_RESIDUE:
+                return self._hello_frame(body)
+        except Exception:  # noqa: S110 - _reject below classifies and counts it
+            pass
+        self._reject(part)
+        return None
+
     def feed(self, data: bytes) -> list[Decoded]:
         """Decode every frame completed by ``data``."""
         stats = self.stats
@@ -600,40 +635,32 @@ class FrameDecoder:
         out: list[Decoded] = []
         if not parts:
             return out
-        table, seed, hello, version = self._ctx
-        crc = _crc
-        decode = _cobs_decode
+        fast, seed = self._ctx
         expect = self._expect
-        append = out.append
         for part in parts:
             if not part:
                 continue
-            # Fast path: one try around the checks a good frame passes; anything else is
-            # classified (and counted) by _reject, off the hot path.
+            # Fast path: C COBS, C CRC-32C, then the message id's generated frame(), which
+            # unpacks, checks and builds in one call. Anything it refuses (and HELLO) goes
+            # to _slow, off the hot path, which delivers a HELLO or counts why it dropped.
             try:
-                body = decode(part)  # an oversize part fails the length check below
-                mid = body[3]
-                if crc(body, seed if mid != hello else 0) != CRC_RESIDUE:
+                body = _cobs_decode(part)
+                if _crc(body, seed) != CRC_RESIDUE:
                     raise _RejectError
-                size, unpack_from, build = table[mid]
-                if body[4] != size or len(body) != size + 9 or (body[0] != version and mid != hello):
-                    raise _RejectError
-                msg = build(unpack_from(body, 5))
+                d = fast[body[3]](body)
             except Exception:
-                self._reject(part)
-                continue
-            seq = body[1] | body[2] << 8
-            if seq != expect and expect is not None and mid != hello:
+                d = self._slow(part)
+                if d is None:
+                    continue
+                expect = None  # a HELLO: the board (re)started, its sequence starts afresh
+            seq = d.seq
+            if seq != expect and expect is not None:
                 stats.seq_gaps += 1
                 gap = (seq - expect) & 0xFFFF
                 if gap < 0x8000:
                     stats.lost_frames += gap
             expect = (seq + 1) & 0xFFFF
-            d = _new(_DecodedTwin)
-            d.msg = msg
-            d.seq = seq
-            d.__class__ = Decoded
-            append(d)
+            out.append(d)
         self._expect = expect
         stats.frames += len(out)
         return out
