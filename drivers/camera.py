@@ -15,7 +15,9 @@ Both clocks are kept: the device timestamp in the device's ticks and the host's
 from __future__ import annotations
 
 import abc
+import contextlib
 import importlib
+import queue
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from types import TracebackType
@@ -35,6 +37,7 @@ __all__ = [
     "CameraCalibration",
     "CameraModel",
     "EndOfStream",
+    "FrameQueue",
     "Freenect2ColorParams",
     "KinectFrame",
     "calibration_T_depth_color",
@@ -222,6 +225,46 @@ def parse_address(address: str) -> tuple[str, str, dict[str, str]]:
 
 def _bad_address(address: object, why: str) -> str:
     return f"camera address {address!r}: {why}; expected one of " + ", ".join(ADDRESS_FORMS)
+
+
+class FrameQueue:
+    """Frames from a driver's reader thread to :meth:`Camera.read`: the newest ``size`` are kept.
+
+    A consumer slower than the camera loses the oldest frame (counted in ``dropped``), the way
+    a real Kinect drops frames; an error the reader puts is never dropped, and with
+    ``sticky_errors`` every later :meth:`get` raises it again (a stream that ended stays ended).
+    """
+
+    def __init__(self, size: int, *, sticky_errors: bool = False) -> None:
+        self._queue: queue.Queue[KinectFrame | BaseException] = queue.Queue(maxsize=max(1, size))
+        self.sticky_errors = sticky_errors
+        self.dropped = 0
+
+    def put(self, item: KinectFrame | BaseException) -> None:
+        """Queue a frame (or the error that ends the stream), dropping the oldest frame when full."""
+        while True:
+            try:
+                self._queue.put_nowait(item)
+                return
+            except queue.Full:
+                with contextlib.suppress(queue.Empty):
+                    old = self._queue.get_nowait()
+                    if isinstance(old, BaseException):  # never drop an error: keep it at the front
+                        self._queue.put_nowait(old)
+                        return
+                    self.dropped += 1
+
+    def empty(self) -> bool:
+        return self._queue.empty()
+
+    def get(self, timeout: float | None) -> KinectFrame:
+        """The next frame; raises the reader's error, or ``queue.Empty`` when none came within ``timeout``."""
+        item = self._queue.get(timeout=timeout)
+        if isinstance(item, BaseException):
+            if self.sticky_errors:
+                self._queue.put(item)
+            raise item
+        return item
 
 
 class Camera(abc.ABC):

@@ -34,6 +34,7 @@ from .camera import (
     Camera,
     CameraCalibration,
     CameraModel,
+    FrameQueue,
     Freenect2ColorParams,
     KinectFrame,
 )
@@ -109,11 +110,10 @@ class Freenect2Camera(Camera):
         self._device: Any = None
         self._listener: Any = None
         self._calibration: CameraCalibration | None = None
-        self._queue: queue.Queue[KinectFrame | BaseException] = queue.Queue(maxsize=max(1, queue_size))
+        self._frames = FrameQueue(queue_size)
         self._thread: threading.Thread | None = None
         self._running = threading.Event()
         self._started = False
-        self.dropped = 0
 
     # -- lifecycle --------------------------------------------------------------------
     def _make_pipeline(self, fn2: ModuleType) -> tuple[Any, str]:
@@ -210,7 +210,7 @@ class Freenect2Camera(Camera):
                 frames = self._wait()
             except Exception as err:
                 if self._running.is_set():
-                    self._put(DriverError(f"{self.address}: libfreenect2 frame wait failed: {err}"))
+                    self._frames.put(DriverError(f"{self.address}: libfreenect2 frame wait failed: {err}"))
                 return
             if frames is None or not self._running.is_set():
                 continue
@@ -218,7 +218,7 @@ class Freenect2Camera(Camera):
                 frame = self.convert(frames)
             finally:
                 self._listener.release(frames)
-            self._put(frame)
+            self._frames.put(frame)
 
     @staticmethod
     def convert(frames: Any) -> KinectFrame:
@@ -241,28 +241,20 @@ class Freenect2Camera(Camera):
             timestamp_unit=FREENECT2_TICK,
         )
 
-    def _put(self, item: KinectFrame | BaseException) -> None:
-        while True:
-            try:
-                self._queue.put_nowait(item)
-                return
-            except queue.Full:
-                with contextlib.suppress(queue.Empty):
-                    self._queue.get_nowait()
-                    self.dropped += 1
+    @property
+    def dropped(self) -> int:
+        """Frames dropped because the consumer read slower than the device streamed."""
+        return self._frames.dropped
 
     def read(self, timeout: float | None = 2.0) -> KinectFrame:
-        if not self._started and self._queue.empty():
+        if not self._started and self._frames.empty():
             raise DriverError(f"{self.address}: camera is not started (use `with open_camera(...)` or call start())")
         try:
-            item = self._queue.get(timeout=timeout)
+            return self._frames.get(timeout)
         except queue.Empty:
             raise DeviceTimeoutError(
                 f"{self.address}: no frame from Kinect v2 {self.serial} within {timeout:g} s"
             ) from None
-        if isinstance(item, BaseException):
-            raise item
-        return item
 
     # -- calibration ------------------------------------------------------------------
     def _read_calibration(self) -> CameraCalibration:

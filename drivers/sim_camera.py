@@ -19,7 +19,7 @@ import numpy as np
 
 from ..firmware_protocol import camera_stream as cs
 from ..firmware_protocol.errors import ProtocolError
-from .camera import Camera, CameraCalibration, CameraModel, EndOfStream, KinectFrame
+from .camera import Camera, CameraCalibration, CameraModel, EndOfStream, FrameQueue, KinectFrame
 from .errors import DeviceNotFoundError, DeviceTimeoutError, DriverError, LinkLostError
 
 __all__ = ["SimCamera"]
@@ -56,14 +56,13 @@ class SimCamera(Camera):
         self.address = address
         self._target = rest
         self.connect_timeout = connect_timeout
-        self._queue: queue.Queue[KinectFrame | BaseException] = queue.Queue(maxsize=max(1, queue_size))
+        self._frames = FrameQueue(queue_size, sticky_errors=True)  # every read after the end reports it
         self._sock: socket.socket | None = None
         self._thread: threading.Thread | None = None
         self._running = threading.Event()
         self._closing = threading.Event()
         self._calibration: CameraCalibration | None = None
         self.info: dict = {}
-        self.dropped = 0
         self.received = 0
         self.sequence_gaps = 0
 
@@ -154,7 +153,7 @@ class SimCamera(Camera):
                 header, payload = cs.read_message(sock)
                 host_ns = time.monotonic_ns()
                 if header.kind == cs.BYE:
-                    self._put(EndOfStream(f"{self.address}: the simulator shut down"))
+                    self._frames.put(EndOfStream(f"{self.address}: the simulator shut down"))
                     return
                 if header.kind != cs.FRAME:
                     continue
@@ -165,7 +164,7 @@ class SimCamera(Camera):
                 if not self._running.is_set():
                     continue  # open but not started: drain, like a device not yet streaming
                 f = cs.decode_frame(header, payload)
-                self._put(
+                self._frames.put(
                     KinectFrame(
                         depth=f.depth,
                         ir=f.ir,
@@ -179,39 +178,27 @@ class SimCamera(Camera):
                 )
         except cs.StreamClosedError as err:
             if not self._closing.is_set():
-                self._put(LinkLostError(f"{self.address}: {err}"))
+                self._frames.put(LinkLostError(f"{self.address}: {err}"))
         except ProtocolError as err:
-            self._put(DriverError(f"{self.address}: {err}"))
+            self._frames.put(DriverError(f"{self.address}: {err}"))
         except OSError as err:
             if not self._closing.is_set():
-                self._put(LinkLostError(f"{self.address}: connection lost ({err})"))
+                self._frames.put(LinkLostError(f"{self.address}: connection lost ({err})"))
 
-    def _put(self, item: KinectFrame | BaseException) -> None:
-        while True:
-            try:
-                self._queue.put_nowait(item)
-                return
-            except queue.Full:
-                with contextlib.suppress(queue.Empty):
-                    old = self._queue.get_nowait()
-                    if isinstance(old, BaseException):  # never drop an error: keep it at the front
-                        self._queue.put_nowait(old)
-                        return
-                    self.dropped += 1
+    @property
+    def dropped(self) -> int:
+        """Frames dropped because the consumer read slower than the server sent."""
+        return self._frames.dropped
 
     def read(self, timeout: float | None = 2.0) -> KinectFrame:
-        if self._sock is None and self._queue.empty():
+        if self._sock is None and self._frames.empty():
             raise DriverError(f"{self.address}: camera is not open (use `with open_camera(...)` or call start())")
-        if not self._running.is_set() and self._queue.empty():
+        if not self._running.is_set() and self._frames.empty():
             raise DriverError(f"{self.address}: camera is not started (call start())")
         try:
-            item = self._queue.get(timeout=timeout)
+            return self._frames.get(timeout)
         except queue.Empty:
             raise DeviceTimeoutError(f"{self.address}: no frame within {timeout:g} s") from None
-        if isinstance(item, BaseException):
-            self._queue.put(item)  # sticky: every later read reports the same end
-            raise item
-        return item
 
     @property
     def calibration(self) -> CameraCalibration:

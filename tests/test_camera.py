@@ -320,3 +320,30 @@ def test_stream_format_rejects_foreign_or_inconsistent_data():
     bad[-8:] = (95).to_bytes(8, "little")
     with pytest.raises(ProtocolError, match="payload is 95 bytes"):
         cs.decode_header(bytes(bad))
+
+
+@pytest.mark.parametrize("sticky", [False, True])
+def test_frame_queue_drops_oldest_frame_never_an_error(sticky):
+    import queue
+
+    from tunnelbot.drivers.camera import FrameQueue
+
+    def frame(seq: int) -> KinectFrame:
+        return KinectFrame(depth=np.zeros((2, 2), np.float32), device_timestamp=seq, sequence=seq, host_time_ns=seq)
+
+    q = FrameQueue(2, sticky_errors=sticky)
+    for seq in range(5):
+        q.put(frame(seq))
+    assert q.dropped == 3
+    end = EndOfStream("done")
+    q.put(end)  # full: the oldest frame makes room for the end of the stream
+    assert q.dropped == 4
+    assert q.get(0.1).sequence == 4
+    with pytest.raises(EndOfStream):
+        q.get(0.1)
+    if sticky:
+        with pytest.raises(EndOfStream):
+            q.get(0.1)
+    else:
+        with pytest.raises(queue.Empty):
+            q.get(0.01)
