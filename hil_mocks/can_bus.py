@@ -17,13 +17,23 @@ from __future__ import annotations
 
 import os
 import socket
+from collections.abc import Iterator
 from pathlib import Path
 
 import can
 
 from .errors import SimError
 
-__all__ = ["BusOpenError", "channel_exists", "isolate", "new_multicast_channel", "open_bus", "parse_channel", "resolve"]
+__all__ = [
+    "BusOpenError",
+    "channel_exists",
+    "isolate",
+    "new_multicast_channel",
+    "open_bus",
+    "parse_channel",
+    "resolve",
+    "waiting_frames",
+]
 
 #: Linux's IP_MULTICAST_ALL (not exported by every Python build).
 IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)
@@ -99,3 +109,20 @@ def open_bus(channel: str, **kwargs) -> can.BusABC:
     except (can.CanError, OSError, ValueError, ImportError) as err:
         raise BusOpenError(f"CAN channel {channel}: could not open: {err}") from None
     return isolate(bus)
+
+
+def waiting_frames(bus: can.BusABC, stats: dict[str, int], error_key: str) -> Iterator[can.Message]:
+    """The frames already waiting on ``bus``, without blocking (a twin's tick drains its bus).
+
+    A receive error ends the batch and counts in ``stats[error_key]``: the twin tries again on
+    its next tick, as firmware polling its CAN controller would.
+    """
+    while True:
+        try:
+            msg = bus.recv(0)
+        except (can.CanError, OSError):
+            stats[error_key] += 1
+            return
+        if msg is None:
+            return
+        yield msg

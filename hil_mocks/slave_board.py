@@ -32,6 +32,7 @@ import numpy as np
 from ..firmware_protocol import codec
 from ..firmware_protocol import messages as m
 from ..firmware_protocol.errors import ProtocolError
+from .can_bus import waiting_frames
 
 if TYPE_CHECKING:
     from .faults import FaultSchedule
@@ -184,17 +185,9 @@ class SlaveBoard:
     # -- CAN in ------------------------------------------------------------------------
     def poll(self, t: float) -> None:
         """Handle every frame waiting on this slave's own bus (when it has one)."""
-        bus = self.bus
-        if bus is None:
+        if self.bus is None:
             return
-        while True:
-            try:
-                msg = bus.recv(0)
-            except (can.CanError, OSError):
-                self.stats["rx_errors"] += 1
-                return
-            if msg is None:
-                return
+        for msg in waiting_frames(self.bus, self.stats, "rx_errors"):
             self.handle(t, msg)
 
     def handle(self, t: float, msg: can.Message) -> None:

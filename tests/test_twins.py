@@ -428,3 +428,20 @@ def test_a_stalled_arm_is_not_an_encoder_fault():
     enc = int(m.SlaveFaults.ENCODER_FAULT)
     assert not stalled.faults & enc
     assert dead.faults & enc
+
+
+def test_waiting_frames_drains_without_blocking_and_counts_a_receive_error():
+    channel = f"twins-drain-{time.monotonic_ns()}"
+    tx = can.Bus(interface="virtual", channel=channel)
+    rx = can.Bus(interface="virtual", channel=channel)
+    try:
+        for i in range(3):
+            tx.send(can.Message(arbitration_id=0x200 + i, is_extended_id=False, data=bytes([i])))
+        stats = {"rx_errors": 0}
+        assert [f.arbitration_id for f in can_bus.waiting_frames(rx, stats, "rx_errors")] == [0x200, 0x201, 0x202]
+        assert list(can_bus.waiting_frames(rx, stats, "rx_errors")) == [] and stats["rx_errors"] == 0
+        rx.shutdown()  # a dead controller: recv raises, the batch ends and is counted
+        assert list(can_bus.waiting_frames(rx, stats, "rx_errors")) == [] and stats["rx_errors"] == 1
+    finally:
+        tx.shutdown()
+        rx.shutdown()
