@@ -27,6 +27,10 @@ class FusionConfig:
     depth_max: float = field(default=4.0, metadata={"unit": "m", "gt": 0.1})
     trunc_voxels: float = field(default=4.0, metadata={"gt": 1.0, "le": 32.0, "doc": "truncation in voxels"})
     every: int = field(default=1, metadata={"ge": 1, "le": 1000, "doc": "integrate every n-th frame"})
+    weight_threshold: float = field(
+        default=3.0,
+        metadata={"ge": 0.0, "le": 1000.0, "doc": "surface kept where at least this many frames saw it (open3d's 3)"},
+    )
 
 
 class TSDFFusion:
@@ -83,10 +87,10 @@ class TSDFFusion:
 
     def point_cloud(self):
         """Legacy ``open3d.geometry.PointCloud`` of the surface (colored when fused with color)."""
-        return self.grid.extract_point_cloud().to_legacy()
+        return self.grid.extract_point_cloud(weight_threshold=self.config.weight_threshold).to_legacy()
 
     def mesh(self):
         """Legacy ``open3d.geometry.TriangleMesh`` by marching cubes, with vertex normals."""
-        mesh = self.grid.extract_triangle_mesh().to_legacy()
+        mesh = self.grid.extract_triangle_mesh(weight_threshold=self.config.weight_threshold).to_legacy()
         mesh.compute_vertex_normals()
         return mesh

@@ -43,6 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stride", type=int, default=1, metavar="N", help="use every N-th frame")
     p.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N frames")
     p.add_argument("--no-fusion", action="store_true", help="trajectory and metrics only (no TSDF map/mesh)")
+    p.add_argument("--no-report", action="store_true", help="skip the report (tunnelbot report DIR writes it later)")
     p.set_defaults(func=_run)
 
 
@@ -52,7 +53,7 @@ class _Source:
 
     name: str
     sensor: Sensor
-    frames: Callable[[], Iterable[RGBDFrame]]
+    frames: Callable[..., Iterable[RGBDFrame]]  # frames(fusion=False); fusion=True: undistorted depth, registered color
     count: int
     odometry: Trajectory | None
     odometry_covariances: np.ndarray | None
@@ -87,7 +88,7 @@ def _open_directory(path: Path, stride: int, limit: int | None) -> _Source:
     truth: dict[int, tuple[float, np.ndarray]] = {}
     has_poses = ds.has_poses
 
-    def frames() -> Iterator[RGBDFrame]:
+    def frames(fusion: bool = False) -> Iterator[RGBDFrame]:  # the dataset's depth has no distortion to undo
         for f in ds:
             if has_poses:
                 if f.T_world_camera is None:
@@ -108,7 +109,7 @@ def _open_directory(path: Path, stride: int, limit: int | None) -> _Source:
 
 def _open_recording(path: Path, stride: int, limit: int | None) -> _Source:
     from ..drivers.recording import RecordingReader
-    from ..recon.kinect_geometry import DepthCamera, camera_from, undistort_normalized
+    from ..recon.kinect_geometry import DepthCamera, Registration, camera_from, undistort_normalized
 
     reader = RecordingReader(path)
     ci = reader.camera_info()
@@ -129,8 +130,14 @@ def _open_recording(path: Path, stride: int, limit: int | None) -> _Source:
     odometry = Trajectory.from_lists(odo.t, odo.T) if len(odo) >= 2 else None
     truth_poses: dict[int, tuple[float, np.ndarray]] = {}
 
-    def frames() -> Iterator[RGBDFrame]:
-        for k, (kf, _pose, _cov) in enumerate(reader.frames(every=stride, ir=False)):
+    registration = None
+    if ci.get("color") and ci.get("T_depth_color") is not None:
+        registration = Registration.from_calibration(ci)
+
+    def frames(fusion: bool = False) -> Iterator[RGBDFrame]:
+        """Raw frames for registration (the ray table undoes the lens); for fusion, which uses the
+        pinhole model, the undistorted depth and the color registered onto it (libfreenect2's way)."""
+        for k, (kf, _pose, _cov) in enumerate(reader.frames(every=stride, ir=False, color=fusion)):
             if limit is not None and k >= limit:
                 return
             if kf.depth.shape != (intr.height, intr.width):
@@ -138,10 +145,13 @@ def _open_recording(path: Path, stride: int, limit: int | None) -> _Source:
                     f"{path}: frame {kf.sequence}: expected {intr.width}x{intr.height} depth like the recorded"
                     f" intrinsics, found {kf.depth.shape[1]}x{kf.depth.shape[0]}"
                 )
-            color = kf.color if kf.color is not None and kf.color.shape[:2] == kf.depth.shape else None
             if kf.T_world_base is not None:
                 truth_poses[kf.sequence] = (kf.host_time, np.asarray(kf.T_world_base, dtype=float))
-            yield RGBDFrame(kf.host_time, kf.depth, color, kf.sequence)
+            depth, color = kf.depth, None
+            if fusion and registration is not None:
+                reg = registration.apply(kf.depth, kf.color)
+                depth, color = reg.undistorted, reg.registered
+            yield RGBDFrame(kf.host_time, depth, color, kf.sequence)
 
     def ground_truth() -> Trajectory | None:
         if not truth_poses:
@@ -232,7 +242,7 @@ def _run(args: argparse.Namespace) -> int:
         from ..recon.fusion import TSDFFusion
 
         fusion = TSDFFusion(src.sensor.intrinsics, config.fusion, color=True)
-        it = src.frames()
+        it = src.frames(fusion=True)
         if not args.quiet:
             from tqdm import tqdm
 
@@ -242,6 +252,10 @@ def _run(args: argparse.Namespace) -> int:
                 fusion.integrate(f.depth, result.after.poses[k] @ src.sensor.T_base_camera, f.color)
         result.fusion = fusion
     write_outputs(out, result, odometry=src.odometry, ground_truth=gt, samples=samples, truth=src.truth)
+    if not args.no_report:
+        from ..recon.report import build_report
+
+        build_report(out)
     if not args.quiet:
         m = result.metrics
         line = f"{out}: {m['frames']} frames, prior {m['prior']}, {m['distance_travelled_m']:.2f} m"

@@ -379,6 +379,7 @@ RECON_CONFIG = """\
 prior: odometry
 fusion:
   depth_max: 4.5   # m: walls and roof of the roadway come into the forward view at 3.5-4.5 m
+  weight_threshold: 2.0   # stop-and-scan sees most surfaces from one stop (2 frames); open3d's 3 drops them
 """
 
 
@@ -519,7 +520,8 @@ def run_demo(
     q = ["-q"] if quiet else []
     recon_cfg = out / "reconstruct.yaml"
     recon_cfg.write_text(RECON_CONFIG, encoding="utf-8")
-    if _cli([*q, "reconstruct", str(rec), "--out", str(out), "--prior", "odometry", "--config", str(recon_cfg)]) != 0:
+    recon_args = ["reconstruct", str(rec), "--out", str(out), "--prior", "odometry", "--config", str(recon_cfg)]
+    if _cli([*q, *recon_args, "--no-report"]) != 0:  # the report follows, once the colour samples are in
         raise DemoError(f"reconstruction of {rec} failed (see the message above)")
     timings["reconstruct_s"] = time.monotonic() - t0
     _color_samples(rec, out / "samples")
