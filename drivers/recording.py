@@ -101,6 +101,7 @@ __all__ = [
     "RecordingReader",
     "RecordingWriter",
     "Recovery",
+    "check_recording_path",
     "is_recording",
     "recover",
 ]
@@ -371,6 +372,34 @@ def is_recording(path: str | os.PathLike[str]) -> bool:
 # --------------------------------------------------------------------------- writer
 
 
+def check_recording_path(path: str | os.PathLike[str], *, reserve_bytes: int = 256 * MIB) -> Path:
+    """``path`` as a Path when a recording can be created there, else the one-line reason.
+
+    :meth:`RecordingWriter.open` runs it; a caller runs it first too to refuse a bad output
+    before any device is touched.
+    """
+    p = Path(path)
+    if p.exists():
+        raise RecordingError(f"{p}: already exists; expected a new recording path (not overwriting)")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise RecordingError(f"{p}: cannot create recording: parent directory {parent} does not exist")
+    try:  # a real probe: os.access says yes to root on read-only mounts and pseudo file systems
+        with tempfile.TemporaryFile(dir=parent):
+            pass
+    except OSError as err:
+        raise RecordingError(
+            f"{p}: cannot create recording: directory {parent} is not writable ({err.strerror or err})"
+        ) from None
+    free = shutil.disk_usage(parent).free
+    if free < reserve_bytes + 16 * MIB:
+        raise RecordingFullError(
+            f"{p}: only {free / MIB:.0f} MiB free on {parent}; need more than the reserve of"
+            f" {reserve_bytes / MIB:.0f} MiB to start recording"
+        )
+    return p
+
+
 @dataclass
 class WriterStats:
     """What a writer has put on disk so far."""
@@ -468,24 +497,7 @@ class RecordingWriter:
         from rosbags.rosbag2 import StoragePlugin, Writer
         from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
-        parent = self.path.parent if str(self.path.parent) else Path(".")
-        if self.path.exists():
-            raise RecordingError(f"{self.path}: already exists; expected a new recording path (not overwriting)")
-        if not parent.is_dir():
-            raise RecordingError(f"{self.path}: cannot create recording: parent directory {parent} does not exist")
-        try:  # a real probe: os.access says yes to root on read-only mounts and pseudo file systems
-            with tempfile.TemporaryFile(dir=parent):
-                pass
-        except OSError as err:
-            raise RecordingError(
-                f"{self.path}: cannot create recording: directory {parent} is not writable ({err.strerror or err})"
-            ) from None
-        free = shutil.disk_usage(parent).free
-        if free < self.reserve_bytes + 16 * MIB:
-            raise RecordingFullError(
-                f"{self.path}: only {free / MIB:.0f} MiB free on {parent}; need more than the reserve of"
-                f" {self.reserve_bytes / MIB:.0f} MiB to start recording"
-            )
+        check_recording_path(self.path, reserve_bytes=self.reserve_bytes)
         self._ts = _typestore()
         bag = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
         if self.compression == "zstd":

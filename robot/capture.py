@@ -51,7 +51,6 @@ import dataclasses
 import logging
 import queue
 import shutil
-import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -64,7 +63,7 @@ import yaml
 
 from ..drivers.camera import Camera, EndOfStream, KinectFrame
 from ..drivers.errors import DeviceTimeoutError, DriverError
-from ..drivers.recording import MIB, RecordingError, RecordingFullError, RecordingWriter
+from ..drivers.recording import MIB, RecordingError, RecordingWriter, check_recording_path
 from ..firmware_protocol.schema import to_mapping
 from .drive import RouteFollower
 from .errors import RobotError
@@ -226,30 +225,6 @@ class FrameClock:
             self._clock.reset()  # the device restarted its clock
         self._last_dev = dev
         return self._clock.observe(round(dev * 1e6), int(frame.host_time_ns)) - self.latency_ns
-
-
-def check_recording_path(path: str | Path, *, reserve_bytes: int = 256 * MIB) -> Path:
-    """Refuse, before any device is touched, an output that the writer would refuse later."""
-    p = Path(path)
-    if p.exists():
-        raise RecordingError(f"{p}: already exists; expected a new recording path (not overwriting)")
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise RecordingError(f"{p}: cannot create recording: parent directory {parent} does not exist")
-    try:
-        with tempfile.TemporaryFile(dir=parent):
-            pass
-    except OSError as err:
-        raise RecordingError(
-            f"{p}: cannot create recording: directory {parent} is not writable ({err.strerror or err})"
-        ) from None
-    free = shutil.disk_usage(parent).free
-    if free < reserve_bytes + 16 * MIB:
-        raise RecordingFullError(
-            f"{p}: only {free / MIB:.0f} MiB free on {parent}; need more than the reserve of"
-            f" {reserve_bytes / MIB:.0f} MiB to start recording"
-        )
-    return p
 
 
 def _calibration_of(camera: Camera, config) -> Any:
