@@ -8,10 +8,6 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
-
-from .calibration_import import CalibrationImportError, import_kinect2
-
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``calibration`` command group."""
@@ -34,6 +30,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _import_kinect2(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .calibration_import import CalibrationImportError, import_kinect2
+
     cfg, text, cal = import_kinect2(args.directory, args.config)
     if args.out:
         out = Path(args.out)

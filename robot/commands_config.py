@@ -5,10 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-import yaml
-
-from .config import default_config_path, load_config
-
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``config`` command group."""
@@ -26,6 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _check(args: argparse.Namespace) -> int:
+    from .config import load_config
+
     cfg = load_config(args.file)
     if not args.quiet:
         print(f"{args.file}: ok ({cfg.name}: {len(cfg.slaves)} slaves, {len(cfg.motors)} motors)")
@@ -33,6 +31,10 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def _show(args: argparse.Namespace) -> int:
+    import yaml
+
+    from .config import default_config_path, load_config
+
     path = args.file or default_config_path()
     cfg = load_config(path)
     sys.stdout.write(f"# resolved from {path}\n")

@@ -12,8 +12,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .demo import DemoError, format_summary, run_demo
-
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``demo`` command."""
@@ -39,6 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _demo(args: argparse.Namespace) -> int:
+    from .demo import DemoError, format_summary, run_demo
+
     if args.seed < 0:
         raise DemoError(f"--seed: expected a whole number >= 0, found {args.seed}")
     if not 0.05 <= args.speed <= 0.8:

@@ -16,7 +16,7 @@ import select
 import sys
 import time
 
-from .robot import Robot, add_robot_options, config_from_args
+from .robot_options import add_robot_options, config_from_args
 
 HELP = "keys: w/s faster/slower  a/d left/right  space stop  e e-stop  c clear  q quit"
 ARROWS = {"\x1b[A": "w", "\x1b[B": "s", "\x1b[D": "a", "\x1b[C": "d"}
@@ -71,6 +71,8 @@ def parse_keys(buf: str) -> tuple[list[str], str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from .robot import Robot
+
     cfg = config_from_args(args)
     lim = cfg.limits
     vmax = min(args.max_speed or lim.max_linear_speed, lim.max_linear_speed)

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import argparse
 
-from ..drivers.host_board import HostBoard, param_id
-from ..firmware_protocol import messages as m
-from .robot import add_robot_options, config_from_args
+from .robot_options import add_robot_options, config_from_args
 
-#: Units of the parameters (from the spec's comments) for display.
+#: Units of the parameters (from the spec's comments) for display, in the spec's ``ParamId``
+#: order (a test holds the two together, so the ``get`` help below needs no protocol import).
 UNITS = {
     "track_kp": "V/(m/s)",
     "track_ki": "V/m",
@@ -33,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_robot_options(lst, nested=True)
     lst.set_defaults(func=run)
     g = psub.add_parser("get", help="read one parameter")
-    g.add_argument("name", metavar="NAME", help=", ".join(p.name.lower() for p in m.ParamId))
+    g.add_argument("name", metavar="NAME", help=", ".join(UNITS))
     add_robot_options(g, nested=True)
     g.set_defaults(func=run)
     s = psub.add_parser("set", help="set one parameter (SI units)")
@@ -49,6 +48,8 @@ def _line(name: str, value: float) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..drivers.host_board import HostBoard, param_id
+
     cfg = config_from_args(args)
     geo = cfg.geometry
     action = args.params_command or "list"

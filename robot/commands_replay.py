@@ -19,13 +19,12 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import cv2
-import numpy as np
-from scipy.spatial.transform import Rotation
-
-from ..drivers.recording import RecordingReader
 from .errors import RobotError
+
+if TYPE_CHECKING:
+    from ..drivers.recording import RecordingReader
 
 
 class ReplayError(RobotError):
@@ -79,6 +78,10 @@ def _print_summary(s: dict, out) -> None:
 
 
 def _export(reader: RecordingReader, out_dir: Path, every: int, color_fmt: str, color: bool, ir: bool) -> int:
+    import cv2
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
     cal = reader.camera_info()
     T_base_kinect = reader.T_base_kinect
     depth_model = cal.get("depth")
@@ -116,6 +119,8 @@ def _export(reader: RecordingReader, out_dir: Path, every: int, color_fmt: str, 
 
 
 def _replay(args: argparse.Namespace) -> int:
+    from ..drivers.recording import RecordingReader
+
     if args.every < 1:
         raise ReplayError(f"--every: expected a whole number >= 1, found {args.every}")
     out_dir = None

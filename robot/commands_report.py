@@ -5,8 +5,6 @@ from __future__ import annotations
 import argparse
 
 from ..recon.errors import InputDataError
-from ..recon.measure import MeasureConfig
-from ..recon.report import build_report
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -32,6 +30,9 @@ def _report(args: argparse.Namespace) -> int:
         raise InputDataError(f"--up {args.up!r}: expected three numbers x,y,z, e.g. 0,0,1") from None
     if args.spacing <= 0 or args.corridor <= 0:
         raise InputDataError(f"--spacing {args.spacing} / --corridor {args.corridor}: expected positive metres")
+    from ..recon.measure import MeasureConfig
+    from ..recon.report import build_report
+
     cfg = MeasureConfig(up=up, section_spacing=args.spacing, corridor_width=args.corridor)
     path = build_report(args.recon_dir, out_dir=args.out, config=cfg)
     if not args.quiet:

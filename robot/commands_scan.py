@@ -22,12 +22,8 @@ import sys
 import time
 from pathlib import Path
 
-from ..drivers.camera import open_camera
-from ..drivers.recording import MIB
-from .capture import Capture, CaptureOptions, check_recording_path, format_progress, open_writer
 from .errors import RobotError
-from .robot import Robot, add_robot_options, config_from_args
-from .route import load_route
+from .robot_options import add_robot_options, config_from_args
 
 
 class ScanError(RobotError):
@@ -70,6 +66,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _progress_printer(quiet: bool):
+    from .capture import format_progress
+
     tty = sys.stderr.isatty()
     last = [0.0]
 
@@ -106,6 +104,12 @@ def _world_truth(path: str) -> dict:
 
 
 def _scan(args: argparse.Namespace) -> int:
+    from ..drivers.camera import open_camera
+    from ..drivers.recording import MIB
+    from .capture import Capture, CaptureOptions, check_recording_path, open_writer
+    from .robot import Robot
+    from .route import load_route
+
     route = load_route(args.route)
     route = route.with_options(capture=args.capture, scan_spacing=args.spacing, speed=args.speed, stride=args.stride)
     options = CaptureOptions.from_route(

@@ -20,10 +20,13 @@ import argparse
 import signal
 import sys
 import threading
+from typing import TYPE_CHECKING
 
 from ..firmware_protocol.schema import SchemaError
 from ..hil_mocks.errors import SimError
-from .config import Config, load_config
+
+if TYPE_CHECKING:
+    from .config import Config
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -49,19 +52,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 def sim_config_from(cfg: Config):
     """The twins' build for a robot configuration (lives here: hil_mocks may not import robot)."""
     from ..hil_mocks.simulation import SimConfig
+    from .config import MOTOR_NAMES
 
     g = cfg.geometry
     motors = cfg.motors
     names = [mo.name for mo in motors]
-    order = (
-        "left_track",
-        "right_track",
-        "front_left_flipper",
-        "front_right_flipper",
-        "rear_left_flipper",
-        "rear_right_flipper",
-    )
-    mo = [motors[names.index(n)] for n in order]
+    mo = [motors[names.index(n)] for n in MOTOR_NAMES]  # the twins' motor order
     rng = cfg.sensors.range
     lim = cfg.limits
     try:
@@ -109,6 +105,7 @@ def _run(args: argparse.Namespace) -> int:
     from ..hil_mocks.faults import load_faults
     from ..hil_mocks.simulation import Simulation
     from ..hil_mocks.world import load_world
+    from .config import load_config
 
     # everything that can be wrong with the input fails here, before a port is opened
     cfg = load_config(args.config)

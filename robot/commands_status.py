@@ -12,8 +12,12 @@ import json
 import math
 import sys
 import time
+from typing import TYPE_CHECKING
 
-from .robot import Robot, RobotStatus, add_robot_options, config_from_args
+from .robot_options import add_robot_options, config_from_args
+
+if TYPE_CHECKING:
+    from .robot import RobotStatus
 
 MOTORS = ("left", "right", "fl", "fr", "rl", "rr")
 
@@ -115,6 +119,8 @@ def status_dict(st: RobotStatus, address: str) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    from .robot import Robot
+
     cfg = config_from_args(args)
     address = cfg.devices.host_serial
     tty = sys.stdout.isatty() and not args.json

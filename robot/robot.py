@@ -29,13 +29,15 @@ from ..drivers.errors import DriverError
 from ..drivers.host_board import FaultReport, HostBoard, TelemetrySample
 from ..drivers.serial_link import LinkEvent, LinkStats
 from ..firmware_protocol import messages as m
+from .config import MOTOR_NAMES
 from .drive import DriveCommand, DriveController, RouteFollower
 from .errors import RobotError, SafetyStopError
 from .kinematics import TrackKinematics
 from .odometry import Odometry, OdometryNoise, Pose
+from .robot_options import add_robot_options, config_from_args
 from .safety import SafetyEvent, SafetyInput, StopReason, Supervisor
 
-__all__ = ["Robot", "RobotStatus"]
+__all__ = ["Robot", "RobotStatus", "add_robot_options", "config_from_args"]
 
 log = logging.getLogger(__name__)
 
@@ -81,7 +83,7 @@ class Robot:
             self.address,
             metres_per_tick=geo.metres_per_tick,
             radians_per_flipper_tick=geo.radians_per_flipper_tick,
-            inverted=tuple(config.motor(n).inverted for n in _MOTORS),
+            inverted=tuple(config.motor(n).inverted for n in MOTOR_NAMES),
             baudrate=config.devices.baudrate,
             heartbeat_period=lim.heartbeat_period,
             handshake_timeout=handshake_timeout,
@@ -336,48 +338,3 @@ class Robot:
         """Drive to one point (odometry frame); see :meth:`follow_route` for the options."""
         p = self.wait_for_telemetry()
         return self.follow_route([(p.position[0], p.position[1]), (x, y)], **kw)
-
-
-_MOTORS = (
-    "left_track",
-    "right_track",
-    "front_left_flipper",
-    "front_right_flipper",
-    "rear_left_flipper",
-    "rear_right_flipper",
-)
-
-
-def add_robot_options(p, *, nested: bool = False) -> None:
-    """The options every robot command shares: ``--robot ADDR``, ``--config FILE``.
-
-    ``nested=True`` for a sub-action's parser (``params get``): the options are accepted
-    there too without overwriting what was given before the action.
-    """
-    import argparse
-
-    kw: dict[str, Any] = {"default": argparse.SUPPRESS} if nested else {}
-    p.add_argument(
-        "--robot",
-        metavar="ADDR",
-        help="host board serial port or pyserial URL (default: devices.host_serial of the config)",
-        **kw,
-    )
-    p.add_argument("--config", metavar="FILE", help="robot configuration YAML (default: the shipped one)", **kw)
-    p.add_argument("--baudrate", type=int, help="override devices.baudrate", **kw)
-    p.add_argument(
-        "--timeout", type=float, metavar="S", help="handshake timeout (default 1 s)", **(kw or {"default": 1.0})
-    )
-
-
-def config_from_args(args):
-    """Load the config named by ``--config`` with the ``--robot`` / ``--baudrate`` overrides."""
-    from .config import load_config
-
-    cfg = load_config(args.config)
-    changes: dict[str, Any] = {}
-    if getattr(args, "robot", None):
-        changes["host_serial"] = args.robot
-    if getattr(args, "baudrate", None):
-        changes["baudrate"] = args.baudrate
-    return cfg.with_devices(**changes) if changes else cfg

@@ -57,7 +57,8 @@ DROP_AND_RUN = """
 import os, sys
 from tunnelbot.robot.cli import build_parser, main   # imported as root: the interpreter lives under /root
 build_parser().parse_args(sys.argv[1:])   # every lazy import (commands, metadata) happens now, as root
-import importlib.metadata, email.parser, logging.handlers   # noqa
+import importlib.metadata, importlib.readers, email.parser, logging.handlers   # noqa
+import tunnelbot.drivers.host_board, tunnelbot.robot.robot   # noqa: the handlers import these lazily, so now
 os.setgroups([]); os.setgid(65534); os.setuid(65534)   # then become 'nobody'
 sys.exit(main(sys.argv[1:]))
 """
@@ -144,3 +145,23 @@ def test_drive_keyboard_through_a_pty(twin):
     finally:
         child.close()
     assert child.exitstatus == 0
+
+
+def test_params_units_name_every_parameter_in_spec_order():
+    # `params get`'s help lists UNITS' keys (no protocol import while building the parser)
+    from tunnelbot.firmware_protocol import messages as m
+    from tunnelbot.robot.commands_params import UNITS
+
+    assert list(UNITS) == [p.name.lower() for p in m.ParamId]
+
+
+def test_building_the_parser_imports_no_device_or_simulation_code():
+    code = (
+        "import sys; from tunnelbot.robot.cli import build_parser; build_parser();"
+        " heavy = ('tunnelbot.drivers.host_board', 'tunnelbot.drivers.recording', 'tunnelbot.firmware_protocol.messages',"
+        " 'tunnelbot.hil_mocks.simulation', 'tunnelbot.robot.robot', 'tunnelbot.robot.capture', 'tunnelbot.robot.demo',"
+        " 'rosbags', 'open3d', 'cv2');"
+        " print(' '.join(sorted(n for n in heavy if n in sys.modules)))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "", f"the command-line parser pulls in: {out}"
