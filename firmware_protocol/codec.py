@@ -141,6 +141,33 @@ class _FlagTable(dict):
         return value
 
 
+_SCALE_TABLES: dict[tuple[int, bool, int], list[float]] = {}
+
+
+def _scale_table(bits: int, signed: bool, inv: int) -> list[float]:
+    """value = raw / inv for every raw of a ``bits``-wide field, indexed by the raw's unsigned bit pattern.
+
+    A list index (no float created) is about a third of a division; 16-bit tables are 65536
+    floats (~2 MB), shared by every field with the same width, signedness and scale.
+    """
+    key = (bits, signed, inv)
+    table = _SCALE_TABLES.get(key)
+    if table is None:
+        n = 1 << bits
+        half = n >> 1 if signed else n
+        table = _SCALE_TABLES[key] = [(u if u < half else u - n) / inv for u in range(n)]
+    return table
+
+
+def _full_flag_table(flag_cls: type, mask: int) -> dict[int, Any]:
+    """Every allowed raw -> IntFlag member, as a plain dict (its lookup is specialised; a dict subclass's is not)."""
+    bits = [1 << i for i in range(mask.bit_length()) if mask >> i & 1]
+    raws = [0]
+    for b in bits:
+        raws += [r | b for r in raws]
+    return {r: flag_cls(r) for r in raws}
+
+
 def _decode_str(raw: bytes) -> str:
     text = raw.rstrip(b"\x00")
     if b"\x00" in text:
@@ -167,8 +194,6 @@ def _generate(cls: type, msg: MessageSpec, ms: m.MessageSet, st: struct.Struct) 
         "_Decoded": Decoded,
         "_dtwin": _DecodedTwin,
     }
-    if msg.link == "serial":
-        env["_unpack_frame"] = struct.Struct(_HEADER.format + st.format[1:] + "I").unpack
     enc = ["def encode(msg):"]
     enc_checks: list[str] = []
     pack_args: list[str] = []
@@ -176,6 +201,10 @@ def _generate(cls: type, msg: MessageSpec, ms: m.MessageSet, st: struct.Struct) 
     dec_pre: list[str] = []
     dec_checks: list[str] = []
     dec_sets: list[str] = []
+    # frame(): its own struct codes, checks and values where a lookup table replaces the division
+    frm_codes: list[str] = []
+    frm_checks: list[str] = []
+    frm_sets: list[str] = []
     for f in msg.fields:
         ft = f.ftype
         var = f"v_{f.name}"
@@ -192,18 +221,27 @@ def _generate(cls: type, msg: MessageSpec, ms: m.MessageSet, st: struct.Struct) 
             enc_checks.append(f"len(b_{f.name}) <= {ft.count} and b'\\x00' not in b_{f.name}")
             pack_args.append(f"b_{f.name}")
             value_items = [f"_str({raw_items[0]})"]
+            frm_codes.append(_fmt(f))
+            frm_values = value_items
         elif ft.is_float:
             pack_args.extend(items)
             for x in items:
                 enc_checks.append(f"{-F32_MAX!r} <= {x} <= {F32_MAX!r}")
             for r in raw_items:
                 dec_checks.append(f"{-F32_MAX!r} <= {r} <= {F32_MAX!r}")
+                frm_checks.append(f"{-F32_MAX!r} <= {r} <= {F32_MAX!r}")
             value_items = raw_items
+            frm_codes.append(_fmt(f))
+            frm_values = value_items
         else:
             lo, hi = f.raw_bounds
             tlo, thi = ft.int_bounds
             wide = ft.base in ("u24", "i24")
             signed = ft.base[0] == "i"
+            bits = ft.int_bounds[1].bit_length() + signed
+            inv = _inverse(f.scale) if f.scale is not None else None
+            tabled = inv is not None and bits <= 16 and inv < 2**53
+            frm_values = []
             for x, r in zip(items, raw_items, strict=True):
                 if f.scale is not None:
                     vlo, vhi = f.value_range
@@ -238,10 +276,35 @@ def _generate(cls: type, msg: MessageSpec, ms: m.MessageSet, st: struct.Struct) 
                 if (lo, hi) != (tlo, thi):
                     dec_checks.append(f"{lo} <= {r} <= {hi}")
                 value_items.append(value)
+                if tabled:
+                    # r is the raw's unsigned bit pattern here: a signed [lo, hi] is [0, hi] and [2**bits + lo, ..]
+                    frm_codes.append("B" if bits == 8 else "H")
+                    table = f"_S{bits}{'i' if signed else 'u'}{int(inv)}"
+                    env[table] = _scale_table(bits, signed, int(inv))
+                    frm_values.append(f"{table}[{r}]")
+                    n_all = 1 << bits
+                    if (lo, hi) == (tlo, thi):
+                        pass
+                    elif lo >= 0:
+                        frm_checks.append(f"{lo} <= {r} <= {hi}")
+                    elif hi < 0:
+                        frm_checks.append(f"{n_all + lo} <= {r} <= {n_all + hi}")
+                    else:
+                        frm_checks.append(f"({r} <= {hi} or {r} >= {n_all + lo})")
+                else:
+                    frm_codes.append(_STRUCT_CODES[ft.base])
+                    if (lo, hi) != (tlo, thi):
+                        frm_checks.append(f"{lo} <= {r} <= {hi}")
+                    if f.flags and (mask := ms.spec.flags[f.flags].mask).bit_count() <= 12:
+                        env[f"_FF_{f.flags}"] = _full_flag_table(ms.flags[f.flags], mask)
+                        value = f"_FF_{f.flags}[{r}]"
+                    frm_values.append(value)
         if ft.is_array:  # a tuple display of locals is cheaper than slicing v
             dec_sets.append(f"    o.{f.name} = ({', '.join(value_items)},)")
+            frm_sets.append(f"    o.{f.name} = ({', '.join(frm_values)},)")
         else:
             dec_sets.append(f"    o.{f.name} = {value_items[0]}")
+            frm_sets.append(f"    o.{f.name} = {frm_values[0]}")
     if enc_checks:
         enc.append("    if not (" + "\n            and ".join(enc_checks) + "):")
         enc.append("        raise _InvalidError()")
@@ -263,14 +326,16 @@ def _generate(cls: type, msg: MessageSpec, ms: m.MessageSet, st: struct.Struct) 
         # HELLO keeps its layout across protocol versions, so any version is delivered
         header = [] if msg.name == "HELLO" else [f"h_ver == {ms.protocol_version}"]
         header.append(f"h_len == {st.size}")
+        # the id byte and the CRC (both checked already) as pad bytes: no int objects for them
+        env["_unpack_frame"] = struct.Struct("<BHxB" + "".join(frm_codes) + "4x").unpack
         frm = [
             "def frame(body):",
-            f"    h_ver, h_seq, h_mid, h_len, {''.join(n + ', ' for n in dec_names)}h_crc = _unpack_frame(body)",
+            f"    h_ver, h_seq, h_len, {''.join(n + ', ' for n in dec_names)}= _unpack_frame(body)",
         ]
         frm.extend(dec_pre)
-        frm.append("    if not (" + "\n            and ".join(header + dec_checks) + "):")
+        frm.append("    if not (" + "\n            and ".join(header + frm_checks) + "):")
         frm.append("        raise _InvalidError()")
-        frm.extend(make)
+        frm += ["    o = _twin()", *frm_sets, "    o.__class__ = _cls"]
         frm += ["    d = _dtwin()", "    d.msg = o", "    d.seq = h_seq", "    d.__class__ = _Decoded", "    return d"]
         source += "\n\n" + "\n".join(frm) + "\n"
     code = compile(source, f"<tunnelbot codec {msg.name}>", "exec")
