@@ -158,8 +158,9 @@ def test_params_units_name_every_parameter_in_spec_order():
 def test_building_the_parser_imports_no_device_or_simulation_code():
     code = (
         "import sys; from tunnelbot.robot.cli import build_parser; build_parser();"
-        " heavy = ('tunnelbot.drivers.host_board', 'tunnelbot.drivers.recording', 'tunnelbot.firmware_protocol.messages',"
-        " 'tunnelbot.hil_mocks.simulation', 'tunnelbot.robot.robot', 'tunnelbot.robot.capture', 'tunnelbot.robot.demo',"
+        " heavy = ('tunnelbot.drivers.host_board', 'tunnelbot.drivers.recording',"
+        " 'tunnelbot.firmware_protocol.messages', 'tunnelbot.hil_mocks.simulation', 'tunnelbot.robot.robot',"
+        " 'tunnelbot.robot.capture', 'tunnelbot.robot.demo',"
         " 'rosbags', 'open3d', 'cv2');"
         " print(' '.join(sorted(n for n in heavy if n in sys.modules)))"
     )
