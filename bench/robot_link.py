@@ -71,6 +71,9 @@ class BoardTap:
                 self.heartbeats.append(now)
         return self.inner_rx(data) if self.inner_rx is not None else data
 
+    def largest_heartbeat_gap(self) -> float:
+        return max((b - a for a, b in itertools.pairwise(self.heartbeats)), default=0.0)
+
     def late_heartbeats(self, limit: float) -> int:
         """Gaps longer than ``limit`` between heartbeats reaching the board (the PC or the machine was late)."""
         return sum(1 for a, b in itertools.pairwise(self.heartbeats) if b - a > limit)
@@ -196,6 +199,7 @@ def run_scenario(name: str, *, telemetry_rate: float, duration: float, cmd_rate:
         "max_lag_ms": sim.max_lag * 1e3,
         "watchdog_stops": len(wd_stops),
         "late_heartbeats": tap.late_heartbeats(sim.config.watchdog_timeout),
+        "largest_hb_gap_ms": tap.largest_heartbeat_gap() * 1e3,
     }
 
 
@@ -368,7 +372,7 @@ def main(argv: list[str] | None = None) -> int:
               f"({r['fault_hit']} hit by a fault, {r['lost_not_hit']} lost without a fault, "
               f"{r['hit_not_lost']} hit but delivered); retries {r['retries']}, timeouts {r['timeouts']}, "
               f"command failures {r['cmd_failures']}, watchdog stops {r['watchdog_stops']} (PC heartbeat gaps over "
-              f"the timeout at the board: {r['late_heartbeats']}), twin clock "
+              f"the timeout at the board: {r['late_heartbeats']}, largest {r['largest_hb_gap_ms']:.0f} ms), twin clock "
               f"slipped {r['overruns']}x ({r['slipped_s'] * 1e3:.0f} ms; largest lag caught up "
               f"{r['max_lag_ms']:.1f} ms), "
               f"wall {r['wall_s']:.1f} s"
