@@ -217,8 +217,11 @@ def seven_scenes(args) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-def simulate(args):
-    """Drive the twins' vehicle down the world's roadway; return frames, truth, odometry, sensor."""
+def simulate(args, render: bool = True):
+    """Drive the twins' vehicle down the world's roadway; return frames, truth, telemetry, sensor.
+
+    ``render=False`` replays only the physics (same seeds, same truth) to recover the telemetry of a
+    sequence cached before it was recorded."""
     from tunnelbot.hil_mocks.kinect_sim import KinectSim
     from tunnelbot.hil_mocks.vehicle import TrackedVehicle, VehicleParams
     from tunnelbot.hil_mocks.world import TunnelWorld, WorldConfig
@@ -246,16 +249,11 @@ def simulate(args):
         return undistort_normalized((u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, cam)
 
     sensor = Sensor(intr, sim.T_base_kinect, ray_table(intr, undist))
-    r, B = params.sprocket_radius, params.track_gauge
-    B_eff = B / params.steering_efficiency  # what the robot's odometry uses
+    r = params.sprocket_radius
+    B_eff = params.track_gauge / params.steering_efficiency  # what the robot's controller and odometry use
     dt, frame_dt = 0.002, 1.0 / args.sim_rate
-    # odometry state (planar, from the commanded sprocket speeds)
-    T0 = veh.T_world_base.copy()
-    ox, oy, oyaw = T0[0, 3], T0[1, 3], math.atan2(T0[1, 0], T0[0, 0])
-    oz = T0[2, 3]
-    opitch = oroll = 0.0
-    frames, truth, odo_t, odo_T = [], [], [], []
-    t, next_frame, s_end = 0.0, 0.0, 1.0 + L
+    frames, truth, telemetry = [], [], []
+    t, next_frame, s_end, n_step = 0.0, 0.0, 1.0 + L, 0
     v_cmd = 0.0
     while True:
         T = veh.T_world_base
@@ -275,35 +273,29 @@ def simulate(args):
         wr = (v_cmd + w_cmd * B_eff / 2) / r
         veh.step(dt, wl, wr)
         t += dt
-        # ideal kinematic odometry from the commanded sprocket speeds, tilted by the (biased, noisy) tilt sensor
-        vo = r * (wl + wr) / 2
-        wo = r * (wr - wl) / B_eff
-        pitch, roll = veh.tilt_reading(tilt_rng)
-        cp = math.cos(pitch)
-        ox += vo * cp * math.cos(oyaw) * dt
-        oy += vo * cp * math.sin(oyaw) * dt
-        oz -= vo * math.sin(pitch) * dt  # pitch > 0 is nose down (vehicle convention)
-        oyaw += wo * dt
-        opitch, oroll = pitch, roll
+        n_step += 1
+        pitch, roll = veh.tilt_reading(tilt_rng)  # drawn every step: the RNG stream (and the cache) stays as it was
+        if n_step % 5 == 0:  # 100 Hz telemetry: accumulated sprocket angles (the encoders) and the tilt reading
+            telemetry.append((t, veh.sprocket_angle[0], veh.sprocket_angle[1], pitch, roll))
         if t + 1e-9 >= next_frame:
             next_frame += frame_dt
             Tw = veh.T_world_base.copy()
-            fr = sim.render(Tw, t, color=False)
-            IR[len(frames)] = fr.ir  # RGB-D odometry's intensity image
-            frames.append(RGBDFrame(t, fr.depth, None, len(frames)))
+            if render:
+                fr = sim.render(Tw, t, color=False)
+                IR[len(frames)] = fr.ir  # RGB-D odometry's intensity image
+                frames.append(RGBDFrame(t, fr.depth, None, len(frames)))
+            else:
+                frames.append(RGBDFrame(t, np.zeros((1, 1), np.float32), None, len(frames)))
             truth.append(Tw)
-            To = np.eye(4)
-            To[:3, :3] = Rotation.from_euler("ZYX", [oyaw, opitch, oroll]).as_matrix()
-            To[:3, 3] = (ox, oy, oz)
-            odo_t.append(t)
-            odo_T.append(To)
     gt = Trajectory.from_lists([f.timestamp for f in frames], truth)
-    odo = Trajectory.from_lists(odo_t, odo_T)
-    return frames, gt, odo, sensor, wcfg, veh
+    return frames, gt, np.array(telemetry), sensor, wcfg, veh
 
 
 def cached_simulation(args):
-    """The simulated sequence, cached (rendering dominates: ~0.5 s per Kinect frame here)."""
+    """The simulated sequence, cached (rendering dominates: ~0.5 s per Kinect frame here).
+
+    A sequence cached before the telemetry was recorded gets it from a physics-only replay
+    (same seeds: the truth must come out identical, which is checked)."""
     import pickle
 
     key = f"L{args.sim_length:g}_v{args.sim_speed:g}_r{args.sim_rate:g}_s{SIM_VERSION}"
@@ -313,15 +305,55 @@ def cached_simulation(args):
             data = pickle.load(f)
         IR.update(data.pop("ir"))
         print(f"\n[sim] {path}: cached sequence")
+        if "telemetry" not in data:
+            t0 = time.perf_counter()
+            _, gt, telemetry, *_ = simulate(args, render=False)
+            if len(gt) != len(data["gt"]) or np.abs(gt.poses - data["gt"].poses).max() > 1e-9:
+                raise SystemExit(f"{path}: the physics replay does not reproduce the cached truth; use --no-cache")
+            data["telemetry"] = telemetry
+            with open(path, "wb") as f:
+                pickle.dump({**data, "ir": dict(IR)}, f)
+            print(f"[sim] telemetry recovered by a physics replay in {time.perf_counter() - t0:.0f} s")
         return data
     t0 = time.perf_counter()
-    frames, gt, odo, sensor, wcfg, veh = simulate(args)
-    data = {"frames": frames, "gt": gt, "odo": odo, "sensor": sensor, "wcfg": wcfg, "slip": veh.slip}
+    frames, gt, telemetry, sensor, wcfg, veh = simulate(args)
+    data = {"frames": frames, "gt": gt, "telemetry": telemetry, "sensor": sensor, "wcfg": wcfg, "slip": veh.slip}
     print(f"\n[sim] {len(frames)} frames at {args.sim_rate:g} Hz rendered in {time.perf_counter() - t0:.0f} s")
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "wb") as f:
         pickle.dump({**data, "ir": dict(IR)}, f)
     return data
+
+
+def encoder_odometry(telemetry: np.ndarray, T_start: np.ndarray) -> Trajectory:
+    """The robot's own odometry (``robot.odometry.Odometry``) on the simulated 100 Hz telemetry.
+
+    Encoder counts are the sprocket angles quantised to the configured counts per sprocket turn;
+    the track travel they give exceeds the ground travel by the slip, and the turn is integrated
+    with the configured effective gauge (gauge / steering_efficiency) — so in the curve, where
+    the soft floor lets the tracks skid, the odometry over-turns, as a real skid-steer's does.
+    Pitch/roll come through the odometry's tilt filter (acceleration-compensated)."""
+    from tunnelbot.robot.config import load_config
+    from tunnelbot.robot.kinematics import TrackKinematics
+    from tunnelbot.robot.odometry import Odometry
+
+    g = load_config(ROOT / "configs" / "tunnelbot.yaml").geometry
+    ticks_per_turn = g.encoder_ticks_per_rev * g.track_gear_ratio
+    odo = Odometry(TrackKinematics.from_geometry(g), 2 * math.pi * g.sprocket_radius / ticks_per_turn)
+    odo.set_pose(T_start)
+    times, poses = [], []
+    if telemetry[0, 0] > 0:  # the counts start at 0 when the vehicle does
+        telemetry = np.vstack([[0.0, 0.0, 0.0, *telemetry[0, 3:]], telemetry])
+    for t, al, ar, pitch, roll in telemetry:
+        us = int(t * 1e6 + 0.5)
+        pose = odo.update(
+            board_time_us=us, host_rx_ns=us * 1000, left_ticks=int(al / (2 * math.pi) * ticks_per_turn),
+            right_ticks=int(ar / (2 * math.pi) * ticks_per_turn), pitch=pitch, roll=roll,
+        )  # fmt: skip
+        if pose is not None:
+            times.append(t)
+            poses.append(pose.T_world_base)
+    return Trajectory.from_lists(times, poses)
 
 
 def smooth_tilt(odo: Trajectory, window_s: float) -> Trajectory:
@@ -343,8 +375,8 @@ def sim_bench(args) -> None:
         print(f"(b) skipped: {err}")
         return
     data = cached_simulation(args)
-    frames, gt, odo, sensor, wcfg = data["frames"], data["gt"], data["odo"], data["sensor"], data["wcfg"]
-    odo = smooth_tilt(odo, 1.0)
+    frames, gt, sensor, wcfg = data["frames"], data["gt"], data["sensor"], data["wcfg"]
+    odo = encoder_odometry(data["telemetry"], gt.poses[0])
     print(
         f"[sim] truth distance {gt.distance():.1f} m, featureless span"
         f" {wcfg.featureless_span[0]:.1f}..{wcfg.featureless_span[1]:.1f} m"

@@ -41,6 +41,7 @@ from .priors import (
     OdometryNoise,
     OdometryPrior,
     PriorKind,
+    SlipCalibration,
 )
 from .registration import LocalMap, RegistrationConfig, RegistrationResult, register
 from .trajectory import Trajectory, invert, write_tum
@@ -67,6 +68,7 @@ class ReconConfig:
     cloud: CloudConfig = field(default_factory=CloudConfig)
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
     odometry_noise: OdometryNoise = field(default_factory=OdometryNoise)
+    slip_calibration: SlipCalibration = field(default_factory=SlipCalibration)
     constant_velocity: ConstantVelocityConfig = field(default_factory=ConstantVelocityConfig)
     pose_graph: PoseGraphConfig = field(default_factory=PoseGraphConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
@@ -111,7 +113,7 @@ def make_prior(
                 f"{source}: --prior odometry needs timestamped odometry poses, found none"
                 " (use --prior constant-velocity or --prior none)"
             )
-        return OdometryPrior(odometry, config.odometry_noise, covariances)
+        return OdometryPrior(odometry, config.odometry_noise, covariances, config.slip_calibration)
     if kind == "constant-velocity":
         return ConstantVelocityPrior(config.constant_velocity)
     if kind == "none":
@@ -203,6 +205,9 @@ class FrameRegistrar:
             t3 = time.perf_counter()
             result = register(source, self.map, self.poses[-1], inc, reg)
             T = result.T_world_base
+            observe = getattr(self.prior, "observe", None)
+            if observe is not None and not result.gated:  # the prior calibrates itself where ICP sees the motion
+                observe(self.times[-1], frame.timestamp, invert(self.poses[-1]) @ T, result.information_icp)
             t4 = time.perf_counter()
             self.informations.append(np.linalg.inv(result.covariance))
             st.gated = result.gated

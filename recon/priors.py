@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from .errors import InputDataError
 from .trajectory import Trajectory, invert, se3_exp, se3_log
@@ -25,6 +26,7 @@ __all__ = [
     "OdometryPrior",
     "PriorIncrement",
     "PriorKind",
+    "SlipCalibration",
 ]
 
 PriorKind = Literal["odometry", "constant-velocity", "none"]
@@ -95,17 +97,82 @@ class OdometryNoise:
         return np.diag(std**2)
 
 
+@dataclass(frozen=True, kw_only=True)
+class SlipCalibration:
+    """Online calibration of the odometry against ICP where the geometry constrains the motion.
+
+    Tracks slip, so the encoders' travel exceeds the ground travel by a few percent, and a
+    skid-steer on a soft floor turns at a fraction of the rate its effective gauge predicts.
+    Two scalar Kalman states learn the ratios ``scale = true travel / odometry travel`` and
+    ``yaw_scale = true turn / odometry turn`` from frames whose ICP information pins them down.
+    """
+
+    enabled: bool = True
+    scale_sigma: float = field(default=0.10, metadata={"ge": 0.0, "le": 1.0, "doc": "initial std of the scale"})
+    scale_walk: float = field(
+        default=0.003, metadata={"unit": "1/sqrt(m)", "ge": 0.0, "le": 1.0, "doc": "scale random walk per metre"}
+    )
+    yaw_scale_sigma: float = field(default=0.5, metadata={"ge": 0.0, "le": 2.0, "doc": "initial std of the yaw scale"})
+    yaw_scale_walk: float = field(
+        default=0.05, metadata={"unit": "1/sqrt(rad)", "ge": 0.0, "le": 2.0, "doc": "per radian the odometry turns"}
+    )
+    gate_sigma: float = field(
+        default=4.0, metadata={"gt": 0.0, "doc": "an innovation beyond this inflates the state instead of pulling it"}
+    )
+    min_scale: float = field(default=0.5, metadata={"gt": 0.0, "le": 1.0})
+    max_scale: float = field(default=1.5, metadata={"ge": 1.0})
+
+
+class _ScalarKalman:
+    """``z = x h + noise``: a ratio between two measured increments, with a random walk."""
+
+    def __init__(self, sigma: float, lo: float, hi: float, gate: float):
+        self.x, self.P, self.lo, self.hi, self.gate = 1.0, sigma**2, lo, hi, gate
+        self.updates = 0
+
+    def update(self, z: float, h: float, R: float) -> None:
+        S = h * h * self.P + R
+        y = z - self.x * h
+        if y * y > self.gate**2 * S:  # inconsistent: this state is wrong (or the frame is) - widen, do not follow
+            self.P = max(self.P, (y / h) ** 2)
+            S = h * h * self.P + R
+        K = self.P * h / S
+        self.x = min(self.hi, max(self.lo, self.x + K * y))
+        self.P *= 1.0 - K * h
+        self.updates += 1
+
+
 class OdometryPrior:
     """Increments of a timestamped odometry trajectory ``T_odom_base``, interpolated at frame times.
 
     ``covariances`` (N, 6, 6), when the source recorded them, are cumulative pose
     covariances; the increment's covariance is then their growth between the two times
     (clipped to the model's floor). Without them the :class:`OdometryNoise` model is used.
+
+    Slip calibration (:class:`SlipCalibration`, on by default). After each registration the
+    pipeline calls :meth:`observe` with the estimated increment and the ICP's own information.
+    In a frame whose geometry constrains the along-track direction, the ICP marginal variance
+    of ``v_x`` is small and the ratio estimated-travel / odometry-travel is a good measurement
+    of the slip; in a featureless frame that variance is huge and the state does not move (an
+    information-weighted update, not a switch). The prior then hands out the odometry
+    increment with its translation multiplied by ``scale`` and its body-z rotation by
+    ``yaw_scale``, and its covariance grows by what the two states do not know:
+    ``(d * sigma_scale)^2`` along track and ``(theta_z * sigma_yaw_scale)^2`` in yaw. So in the
+    featureless span the along-axis motion is slip-corrected odometry; the yaw of an odometry
+    that over-turns on a soft floor is trusted only once ICP has confirmed its scale, and a
+    yaw innovation beyond ``gate_sigma`` (a prior inconsistent with ICP in a constrained frame)
+    widens the state instead of being followed.
     """
 
     kind = "odometry"
 
-    def __init__(self, odometry: Trajectory, noise: OdometryNoise = OdometryNoise(), covariances=None):
+    def __init__(
+        self,
+        odometry: Trajectory,
+        noise: OdometryNoise = OdometryNoise(),
+        covariances=None,
+        calibration: SlipCalibration | None = SlipCalibration(),
+    ):
         if len(odometry) < 2:
             raise InputDataError(f"odometry prior: expected at least 2 timestamped poses, found {len(odometry)}")
         self.odometry = odometry
@@ -115,10 +182,19 @@ class OdometryPrior:
             raise InputDataError(
                 f"odometry prior: expected {len(odometry)} 6x6 covariances, found shape {self.covariances.shape}"
             )
+        c = calibration if calibration is not None and calibration.enabled else None
+        self.calibration = c
+        self.scale = None if c is None else _ScalarKalman(c.scale_sigma, c.min_scale, c.max_scale, c.gate_sigma)
+        self.yaw_scale = None if c is None else _ScalarKalman(c.yaw_scale_sigma, 0.0, 2.0, c.gate_sigma)
+        self._raw: dict[tuple[float, float], np.ndarray] = {}
+
+    def raw_increment(self, t_prev: float, t_cur: float) -> np.ndarray:
+        """The odometry's own ``T_prev_cur`` (uncalibrated)."""
+        Ta, Tb = self.odometry.interpolate(t_prev), self.odometry.interpolate(t_cur)
+        return invert(Ta) @ Tb
 
     def increment(self, t_prev, t_cur, last_increment=None, last_dt=None) -> PriorIncrement:
-        Ta, Tb = self.odometry.interpolate(t_prev), self.odometry.interpolate(t_cur)
-        T = invert(Ta) @ Tb
+        T = self.raw_increment(t_prev, t_cur)
         cov = self.noise.covariance(T)
         if self.covariances is not None:
             flat = self.covariances.reshape(len(self.odometry), -1).T
@@ -126,8 +202,45 @@ class OdometryPrior:
             cb = np.array([np.interp(t_cur, self.odometry.times, c) for c in flat])
             grow = np.diag((cb - ca).reshape(6, 6))
             cov = np.diag(np.maximum(grow, np.diag(self.noise.covariance(np.eye(4)))))
+        if self.scale is not None and self.yaw_scale is not None:
+            self._raw = {(t_prev, t_cur): T}
+            xi = se3_log(T)
+            d, th = float(np.linalg.norm(xi[:3])), float(xi[5])
+            rot = Rotation.from_matrix(T[:3, :3]).as_rotvec()
+            rot[2] *= self.yaw_scale.x
+            Tc = np.eye(4)
+            Tc[:3, :3] = Rotation.from_rotvec(rot).as_matrix()
+            Tc[:3, 3] = T[:3, 3] * self.scale.x
+            # the odometry's own noise is on its (scaled) travel; add what the states do not know
+            cov = cov.copy()
+            cov[0, 0] = cov[0, 0] * self.scale.x**2 + d**2 * self.scale.P
+            cov[5, 5] = cov[5, 5] * max(self.yaw_scale.x, 0.1) ** 2 + th**2 * self.yaw_scale.P
+            T = Tc
         tilt = self.noise.tilt_sigma or None
+        Tb = self.odometry.interpolate(t_cur)
         return PriorIncrement(T, cov, T_world_abs=Tb if tilt else None, tilt_sigma=tilt)
+
+    def observe(self, t_prev: float, t_cur: float, T_estimated: np.ndarray, information_icp: np.ndarray) -> None:
+        """Learn the slip from one registered increment (body frame) and the ICP information at it."""
+        if self.scale is None or self.yaw_scale is None or self.calibration is None:
+            return
+        T_raw = self._raw.get((t_prev, t_cur))
+        if T_raw is None:
+            T_raw = self.raw_increment(t_prev, t_cur)
+        L = np.asarray(information_icp, dtype=float)
+        if not np.any(L):
+            return
+        cov = np.linalg.inv(L + 1e-9 * max(np.trace(L), 1e-9) * np.eye(6) + np.eye(6) * 1e-6)
+        c = self.calibration
+        d_raw = float(T_raw[0, 3])
+        if abs(d_raw) > 1e-4:
+            self.scale.P += c.scale_walk**2 * abs(d_raw)
+            self.scale.update(float(T_estimated[0, 3]), d_raw, float(cov[0, 0]))
+        th_raw = float(Rotation.from_matrix(T_raw[:3, :3]).as_rotvec()[2])
+        if abs(th_raw) > 1e-4:
+            self.yaw_scale.P += c.yaw_scale_walk**2 * abs(th_raw)
+            self.yaw_scale.update(float(Rotation.from_matrix(T_estimated[:3, :3]).as_rotvec()[2]), th_raw,
+                                  float(cov[5, 5]))  # fmt: skip
 
 
 @dataclass(frozen=True, kw_only=True)
