@@ -141,24 +141,6 @@ class _FlagTable(dict):
         return value
 
 
-_SCALE_TABLES: dict[tuple[int, bool, int], list[float]] = {}
-
-
-def _scale_table(bits: int, signed: bool, inv: int) -> list[float]:
-    """value = raw / inv for every raw of a ``bits``-wide field, indexed by the raw's unsigned bit pattern.
-
-    A list index (no float created) is about a third of a division; 16-bit tables are 65536
-    floats (~2 MB), shared by every field with the same width, signedness and scale.
-    """
-    key = (bits, signed, inv)
-    table = _SCALE_TABLES.get(key)
-    if table is None:
-        n = 1 << bits
-        half = n >> 1 if signed else n
-        table = _SCALE_TABLES[key] = [(u if u < half else u - n) / inv for u in range(n)]
-    return table
-
-
 def _full_flag_table(flag_cls: type, mask: int) -> dict[int, Any]:
     """Every allowed raw -> IntFlag member, as a plain dict (its lookup is specialised; a dict subclass's is not)."""
     bits = [1 << i for i in range(mask.bit_length()) if mask >> i & 1]
@@ -201,7 +183,7 @@ def _generate(cls: type, msg: MessageSpec, ms: m.MessageSet, st: struct.Struct) 
     dec_pre: list[str] = []
     dec_checks: list[str] = []
     dec_sets: list[str] = []
-    # frame(): its own struct codes, checks and values where a lookup table replaces the division
+    # frame(): its own struct codes and values (flags through a plain dict)
     frm_codes: list[str] = []
     frm_checks: list[str] = []
     frm_sets: list[str] = []
@@ -238,9 +220,6 @@ def _generate(cls: type, msg: MessageSpec, ms: m.MessageSet, st: struct.Struct) 
             tlo, thi = ft.int_bounds
             wide = ft.base in ("u24", "i24")
             signed = ft.base[0] == "i"
-            bits = ft.int_bounds[1].bit_length() + signed
-            inv = _inverse(f.scale) if f.scale is not None else None
-            tabled = inv is not None and bits <= 16 and inv < 2**53
             frm_values = []
             for x, r in zip(items, raw_items, strict=True):
                 if f.scale is not None:
@@ -276,29 +255,13 @@ def _generate(cls: type, msg: MessageSpec, ms: m.MessageSet, st: struct.Struct) 
                 if (lo, hi) != (tlo, thi):
                     dec_checks.append(f"{lo} <= {r} <= {hi}")
                 value_items.append(value)
-                if tabled:
-                    # r is the raw's unsigned bit pattern here: a signed [lo, hi] is [0, hi] and [2**bits + lo, ..]
-                    frm_codes.append("B" if bits == 8 else "H")
-                    table = f"_S{bits}{'i' if signed else 'u'}{int(inv)}"
-                    env[table] = _scale_table(bits, signed, int(inv))
-                    frm_values.append(f"{table}[{r}]")
-                    n_all = 1 << bits
-                    if (lo, hi) == (tlo, thi):
-                        pass
-                    elif lo >= 0:
-                        frm_checks.append(f"{lo} <= {r} <= {hi}")
-                    elif hi < 0:
-                        frm_checks.append(f"{n_all + lo} <= {r} <= {n_all + hi}")
-                    else:
-                        frm_checks.append(f"({r} <= {hi} or {r} >= {n_all + lo})")
-                else:
-                    frm_codes.append(_STRUCT_CODES[ft.base])
-                    if (lo, hi) != (tlo, thi):
-                        frm_checks.append(f"{lo} <= {r} <= {hi}")
-                    if f.flags and (mask := ms.spec.flags[f.flags].mask).bit_count() <= 12:
-                        env[f"_FF_{f.flags}"] = _full_flag_table(ms.flags[f.flags], mask)
-                        value = f"_FF_{f.flags}[{r}]"
-                    frm_values.append(value)
+                frm_codes.append(_STRUCT_CODES[ft.base])
+                if (lo, hi) != (tlo, thi):
+                    frm_checks.append(f"{lo} <= {r} <= {hi}")
+                if f.flags and (mask := ms.spec.flags[f.flags].mask).bit_count() <= 12:
+                    env[f"_FF_{f.flags}"] = _full_flag_table(ms.flags[f.flags], mask)
+                    value = f"_FF_{f.flags}[{r}]"
+                frm_values.append(value)
         if ft.is_array:  # a tuple display of locals is cheaper than slicing v
             dec_sets.append(f"    o.{f.name} = ({', '.join(value_items)},)")
             frm_sets.append(f"    o.{f.name} = ({', '.join(frm_values)},)")
