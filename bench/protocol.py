@@ -6,7 +6,9 @@ Everything runs on one core in this process. Encode = build the message object a
 it (both libraries); decode = feed the byte stream in 64-byte chunks, as a serial read
 delivers it, and get typed message objects back. pymavlink parses MAVLink 2 GPS_RAW_INT
 (52-byte payload, like TELEMETRY's 52) with ``parse_buffer`` on the same chunking. Medians
-of R repeats are printed (the machine is shared; ratios from the same run are what count).
+of R repeats are printed (the machine is shared; ratios from the same run are what count:
+the repeats of the two libraries are interleaved, and each ratio is the median of the
+per-repeat ratios, so a burst of load elsewhere hits both sides of one ratio alike).
 """
 
 from __future__ import annotations
@@ -27,17 +29,23 @@ def chunks(stream: bytes, size: int = CHUNK) -> list[bytes]:
     return [stream[i : i + size] for i in range(0, len(stream), size)]
 
 
-def timed(fn, repeats: int) -> float:
-    """Median seconds of ``fn()`` over ``repeats`` runs."""
-    times = []
+def interleaved(fns: list, repeats: int) -> list[list[float]]:
+    """Seconds per run of each of ``fns``, run in turn ``repeats`` times (one list per fn)."""
+    times: list[list[float]] = [[] for _ in fns]
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+        for fn, t in zip(fns, times, strict=True):
+            t0 = time.perf_counter()
+            fn()
+            t.append(time.perf_counter() - t0)
+    return times
 
 
-def ours(cls: type, n: int, repeats: int) -> tuple[float, float, int]:
+def paired_ratio(slow: list[float], fast: list[float]) -> float:
+    """Median over repeats of slow/fast, each pair measured back to back."""
+    return statistics.median(a / b for a, b in zip(slow, fast, strict=True))
+
+
+def ours(cls: type, n: int) -> tuple:
     rng = random.Random(1)
     template = fault_injection.random_message(rng, cls)
     kwargs = {f.name: getattr(template, f.name) for f in cls.SPEC.fields}
@@ -57,10 +65,10 @@ def ours(cls: type, n: int, repeats: int) -> tuple[float, float, int]:
             got += len(decoder.feed(piece))
         assert got == n, (got, n)
 
-    return timed(encode, repeats) / n, timed(decode, repeats) / n, len(frames[0])
+    return encode, decode, len(frames[0])
 
 
-def mavlink(n: int, repeats: int) -> tuple[float, float, int] | None:
+def mavlink(n: int) -> tuple | None:
     try:
         from pymavlink.dialects.v20 import common as mav
     except ImportError:
@@ -85,7 +93,7 @@ def mavlink(n: int, repeats: int) -> tuple[float, float, int] | None:
         assert got == n, (got, n)
 
     frame_len = len(stream) // n
-    return timed(encode, repeats) / n, timed(decode, repeats) / n, frame_len
+    return encode, decode, frame_len
 
 
 def can_frame_bits(dlc: int) -> int:
@@ -102,14 +110,20 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"# tunnelbot protocol bench (spec {m.SPEC_HASH:08x}, Python {sys.version.split()[0]}, one core)")
     print(f"# {args.frames} frames per run, median of {args.repeats}, decode fed in {CHUNK}-byte chunks\n")
+    n = args.frames
+    sides = [ours(m.Telemetry, n), ours(m.MotorTargets, n)]
+    names = [("tunnelbot TELEMETRY", 52), ("tunnelbot MOTOR_TARGETS", 18)]
+    peer = mavlink(n)
+    if peer:
+        sides.append(peer)
+        names.append(("pymavlink GPS_RAW_INT (MAVLink 2)", 52))
+    enc_t = interleaved([s[0] for s in sides], args.repeats)
+    dec_t = interleaved([s[1] for s in sides], args.repeats)
     rows = []
-    tel = ours(m.Telemetry, args.frames, args.repeats)
-    mot = ours(m.MotorTargets, args.frames, args.repeats)
-    mav = mavlink(args.frames, args.repeats)
-    rows.append(("tunnelbot TELEMETRY", 52, *tel))
-    rows.append(("tunnelbot MOTOR_TARGETS", 18, *mot))
-    if mav:
-        rows.append(("pymavlink GPS_RAW_INT (MAVLink 2)", 52, *mav))
+    for (name, payload), side, et, dt in zip(names, sides, enc_t, dec_t, strict=True):
+        rows.append((name, payload, statistics.median(et) / n, statistics.median(dt) / n, side[2]))
+    tel = rows[0][2:]
+    mav = rows[2][2:] if peer else None
     print(
         f"| {'codec / message':34} | payload B | frame B | encode frames/s | encode µs | decode frames/s | decode µs |"
     )
@@ -120,8 +134,12 @@ def main(argv: list[str] | None = None) -> int:
             f"{1 / dec:15,.0f} | {dec * 1e6:9.2f} |"
         )
     if mav:
-        print(f"\nTELEMETRY decode / pymavlink parse_buffer: {mav[1] / tel[1]:.2f}x (target >= 4x)")
-        print(f"TELEMETRY encode / pymavlink encode:       {mav[0] / tel[0]:.2f}x")
+        dec_ratios = [a / b for a, b in zip(dec_t[2], dec_t[0], strict=True)]
+        print(
+            f"\nTELEMETRY decode / pymavlink parse_buffer: {paired_ratio(dec_t[2], dec_t[0]):.2f}x (target >= 4x; "
+            f"per repeat {min(dec_ratios):.2f}..{max(dec_ratios):.2f})"
+        )
+        print(f"TELEMETRY encode / pymavlink encode:       {paired_ratio(enc_t[2], enc_t[0]):.2f}x")
 
     # ---- link capacity
     spec = m.SPEC
