@@ -87,3 +87,49 @@ def test_corridor_fused_beats_odometry_and_icp_alone():
     # ... along it the fused estimate has only the odometry to go on, and ICP alone slides
     assert e_fused <= e_odo
     assert e_fused < 0.2 * e_cv
+
+
+def _blind_middle_corridor():
+    """A box corridor with features for its first 4.5 m and its last 2 m only: blind in between."""
+    mesh = corridor(length=17.0)
+    for x in (0.5, 1.7, 3.0, 4.2, 15.5):
+        mesh += o3d.geometry.TriangleMesh.create_box(0.3, 0.35, 1.2).translate((x, 0.65, 0.0))
+        mesh += o3d.geometry.TriangleMesh.create_box(0.2, 0.25, 1.6).translate((x + 0.4, -1.0, 0.0))
+    return mesh
+
+
+@pytest.mark.slow
+def test_slip_learned_where_the_walls_see_it_corrects_the_odometry_in_the_featureless_part():
+    """Odometry over-reports the distance by 5 %; the fused estimate learns that in the featured start
+    and, in the blind middle (ICP has no along-axis information there), drives on corrected odometry."""
+    from tunnelbot.recon.priors import SlipCalibration
+
+    rng = np.random.default_rng(3)
+    r = Renderer(_blind_middle_corridor())
+    n, step = 60, 0.15
+    x = np.arange(n) * step  # 0 .. 8.85 m; the features leave the view at about 3.5 m
+    t = np.arange(n) * 0.2
+    truth = [pose_x(xi) for xi in x]
+    odo = Trajectory.from_lists(t, [pose_x(1.05 * xi) for xi in x])
+    depths = [r.depth(T, 1.0, rng) for T in truth]
+    frames = [RGBDFrame(float(ti), d, None, k) for k, (ti, d) in enumerate(zip(t, depths, strict=True))]
+    sensor = Sensor(INTR, T_BASE_CAMERA)
+    cloud = CloudConfig(pixel_stride=1, source_stride=2)
+
+    def along_error(enabled: bool):
+        cfg = ReconConfig(prior="odometry", cloud=cloud, slip_calibration=SlipCalibration(enabled=enabled))
+        res = reconstruct(lambda: iter(frames), sensor, cfg, odometry=odo, fuse=False)
+        degenerate = [s.degenerate for s in res.stats]
+        return res.before.positions[:, 0] - x, degenerate
+
+    err, degenerate = along_error(True)
+    err_uncal, _ = along_error(False)
+    blind = x > 4.5
+    assert np.mean(np.array(degenerate)[blind]) > 0.8  # the middle really is blind along the axis
+    odo_err = 0.05 * x
+    # the drift accumulated across the blind part: raw odometry 5 % of ~4.4 m = 22 cm
+    growth = abs(err[-1] - err[blind][0])
+    growth_uncal = abs(err_uncal[-1] - err_uncal[blind][0])
+    assert growth_uncal > 0.6 * (odo_err[-1] - odo_err[blind][0])  # without calibration it follows the odometry
+    assert growth < 0.3 * (odo_err[-1] - odo_err[blind][0])
+    assert np.abs(err[blind]).max() < 0.5 * odo_err[blind].min()
