@@ -128,17 +128,22 @@ class _ScalarKalman:
 
     def __init__(self, sigma: float, lo: float, hi: float, gate: float):
         self.x, self.P, self.lo, self.hi, self.gate = 1.0, sigma**2, lo, hi, gate
+        self.P0 = sigma**2
         self.updates = 0
 
     def update(self, z: float, h: float, R: float) -> None:
         S = h * h * self.P + R
         y = z - self.x * h
-        if y * y > self.gate**2 * S:  # inconsistent: this state is wrong (or the frame is) - widen, do not follow
-            self.P = max(self.P, (y / h) ** 2)
+        widen = 0.0
+        if y * y > self.gate**2 * S:
+            # inconsistent: the state is wrong or the frame is. Weight this frame down (Huber: it moves the
+            # state by at most ~gate sigma) and widen the state after it, so consistent frames re-converge fast
+            R = max(R, 1e-30) * y * y / (self.gate**2 * S)
             S = h * h * self.P + R
+            widen = min((y / h) ** 2 / self.gate**2, self.P0)
         K = self.P * h / S
         self.x = min(self.hi, max(self.lo, self.x + K * y))
-        self.P *= 1.0 - K * h
+        self.P = self.P * (1.0 - K * h) + widen
         self.updates += 1
 
 

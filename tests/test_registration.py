@@ -99,3 +99,50 @@ def test_constant_velocity_prior_repeats_the_last_increment_scaled_to_the_step()
     inc = ConstantVelocityPrior().increment(1.0, 1.2, last, 0.1)
     assert inc.T[0, 3] == pytest.approx(0.2, rel=0.01)
     assert np.arctan2(inc.T[1, 0], inc.T[0, 0]) == pytest.approx(0.04, rel=1e-6)
+
+
+def _arc(n: int, step: np.ndarray) -> list[np.ndarray]:
+    poses = [np.eye(4)]
+    for _ in range(n - 1):
+        poses.append(poses[-1] @ step)
+    return poses
+
+
+def test_odometry_prior_learns_slip_and_yaw_scale_where_icp_constrains_them_and_not_where_it_does_not():
+    """A skid-steer on a soft floor: encoders say 1.05x the travel and 10x the turn ICP sees."""
+    t = np.arange(41) * 0.2
+    odo = Trajectory.from_lists(t, _arc(41, pose_x(0.105, 0.0, 0.02)))
+    prior = OdometryPrior(odo)
+    first = prior.increment(t[0], t[1])
+    assert first.covariance[5, 5] > (0.4 * 0.02) ** 2  # an untested yaw scale: the turn is barely trusted
+    strong = np.diag([1e6, 1e6, 1e6, 1e7, 1e7, 1e7])  # walls in view: ICP pins every direction
+    for k in range(20):
+        prior.increment(t[k], t[k + 1])
+        prior.observe(t[k], t[k + 1], pose_x(0.1, 0.0, 0.002), strong)
+    assert prior.scale.x == pytest.approx(1 / 1.05, abs=2e-3)
+    assert prior.yaw_scale.x == pytest.approx(0.1, abs=0.01)
+    inc = prior.increment(t[20], t[21])
+    assert inc.T[0, 3] == pytest.approx(0.1, abs=2e-3)
+    assert np.arctan2(inc.T[1, 0], inc.T[0, 0]) == pytest.approx(0.002, abs=3e-4)
+    # a blind frame (no along-axis information) teaches nothing about the scale, whatever it reports
+    blind = strong.copy()
+    blind[0, 0] = 1e-6
+    before = prior.scale.x
+    prior.observe(t[20], t[21], pose_x(0.3, 0.0, 0.002), blind)
+    assert prior.scale.x == pytest.approx(before, abs=1e-4)
+    # a wildly inconsistent constrained frame widens the state instead of being followed all the way
+    k_before, p_before = prior.yaw_scale.x, prior.yaw_scale.P
+    prior.increment(t[21], t[22])
+    prior.observe(t[21], t[22], pose_x(0.1, 0.0, 0.04), strong)  # says yaw scale 2.0
+    assert k_before < prior.yaw_scale.x < k_before + 0.5 * (2.0 - k_before)
+    assert prior.yaw_scale.P > p_before
+
+
+def test_calibration_off_gives_the_raw_odometry_increment():
+    from tunnelbot.recon.priors import SlipCalibration
+
+    t = np.arange(3) * 0.2
+    odo = Trajectory.from_lists(t, _arc(3, pose_x(0.105, 0.0, 0.02)))
+    prior = OdometryPrior(odo, calibration=SlipCalibration(enabled=False))
+    prior.observe(t[0], t[1], pose_x(0.1), np.eye(6) * 1e6)
+    np.testing.assert_allclose(prior.increment(t[1], t[2]).T, pose_x(0.105, 0.0, 0.02), atol=1e-9)
