@@ -297,6 +297,17 @@ class HostBoard:
         self._now = now
         self.port.on_receive = self._uart_rx
 
+    def clock_slipped(self, dt: float) -> None:
+        """The simulation let its clock fall ``dt`` s behind the wall clock (the machine stalled).
+
+        Heartbeat arrivals were stamped on the wall clock; their image on the simulation clock
+        moves back with it, so the watchdog keeps timing them as the PC sent them: a stall
+        neither fires it early (the PC was on time) nor holds it off (the PC really stopped).
+        Call under :attr:`lock`, together with the change of the mapping.
+        """
+        if self.last_hb is not None:
+            self.last_hb -= dt
+
     def stop_serving(self) -> None:
         """Back to polling the UART from :meth:`poll` (a hand-stepped simulation)."""
         if self.port.on_receive == self._uart_rx:
@@ -578,7 +589,12 @@ class HostBoard:
         if self.hello_due is not None and t >= self.hello_due:
             self.hello_due = None
             self._on_booted(t)
-        if self.targets_valid and not self.watchdog_stop and not self.heartbeat_alive(t):
+        if (
+            self.targets_valid
+            and not self.watchdog_stop
+            and not self.heartbeat_alive(t)
+            and not (self._now is not None and self.port.rx_pending())  # the UART interrupt runs first
+        ):
             self.watchdog_stop = True
             self.stop_all(t)
             self.fault(t, F.WATCHDOG_STOP, 0, round(self.params[P.WATCHDOG_TIMEOUT] * 1000))

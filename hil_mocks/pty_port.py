@@ -197,10 +197,15 @@ class PtyPort:
         held off by the Python GIL for a whole switch interval (5 ms) behind the physics.
         """
         with self._lock:
-            poller = self._poller
             due = self._tx[0][0] if self._tx else None
         if due is not None and due <= time.monotonic():
             return True
+        return self.rx_pending()
+
+    def rx_pending(self) -> bool:
+        """True when the PC has sent bytes the port's thread has not read yet."""
+        with self._lock:
+            poller = self._poller
         if poller is None:
             return False
         try:

@@ -24,7 +24,9 @@ compares heartbeat arrival and its own steps on the same clock. When the machine
 run back to back to catch up by at most ``realtime_max_lag`` (default 20 ms, well below the
 100 ms watchdog); beyond that the simulation lets its time slip behind the wall clock
 (:attr:`Simulation.overruns` counts the slips, :attr:`Simulation.slipped` the seconds lost),
-rather than replaying 100 ms of physics in a burst against a PC that was on time.
+rather than replaying 100 ms of physics in a burst against a PC that was on time. A slip moves
+the heartbeat arrivals with the mapping, and the watchdog never fires while PC bytes wait unread
+in the pty, so a stall neither trips it spuriously nor holds it off.
 
 Ground truth is written with ``groundtruth.GroundTruthWriter`` (``tunnelbot-groundtruth/1``)
 at ``ground_truth_rate``; :meth:`Simulation.truth` is the latest sample as a dict.
@@ -260,7 +262,7 @@ class Simulation:
         self._serving = False  # the host answers the serial line from the pty's thread
         self._replug_at: float | None = None
         self._slave_bus: Any = None
-        self._clock_ref: tuple[float, float, float, float] | None = None  # wall0, sim0, speed, max ahead
+        self._clock_ref: tuple[float, float, float] | None = None  # wall0, sim0, speed
         self._gt_period = 1.0 / cfg.ground_truth_rate
         self._gt_next = 0.0
         self._build_drivetrain()
@@ -580,8 +582,8 @@ class Simulation:
         ref = self._clock_ref
         if ref is None:
             return self.time
-        wall0, sim0, speed, ahead = ref
-        return max(0.0, min(self.time + ahead, sim0 + (mono - wall0) * speed))
+        wall0, sim0, speed = ref
+        return max(0.0, sim0 + (mono - wall0) * speed)
 
     def _run(self) -> None:
         period = self.tick_steps * self.dt
@@ -598,7 +600,7 @@ class Simulation:
             speed = self.speed
             max_lag = max(self.config.realtime_max_lag, period)  # sim seconds of catch-up allowed
             wall0, sim0 = time.monotonic(), self.time
-            self._clock_ref = (wall0, sim0, speed, max_lag + period)
+            self._clock_ref = (wall0, sim0, speed)
             while not self._stop.is_set():
                 self.tick()
                 lag = time.monotonic() - (wall0 + (self.time - sim0) / speed)  # wall s behind schedule
@@ -609,7 +611,12 @@ class Simulation:
                     self.overruns += 1
                     self.slipped += lag * speed
                     wall0 += lag
-                    self._clock_ref = (wall0, sim0, speed, max_lag + period)
+                    if host is not None:
+                        with host.lock:  # heartbeat arrivals move with the mapping they were stamped in
+                            self._clock_ref = (wall0, sim0, speed)
+                            host.clock_slipped(lag * speed)
+                    else:
+                        self._clock_ref = (wall0, sim0, speed)
                 else:
                     self.max_lag = max(self.max_lag, lag * speed)
         except BaseException as err:  # record it for the owner, then stop

@@ -409,7 +409,8 @@ def test_a_stalled_twin_slips_instead_of_bursting_and_keeps_the_watchdog_quiet(m
         slipped = s.slipped - slipped0
         assert s.overruns - slips0 >= 4 and slipped >= 4 * 0.04
         # paced on one clock: the simulation never runs ahead of the wall clock minus what it gave up
-        assert s.time - sim0 <= wall - slipped + 2 * s.tick_steps * s.dt
+        # (give or take the lag it may have had at the start and the tick it computes ahead)
+        assert s.time - sim0 <= wall - slipped + s.config.realtime_max_lag + 2 * s.tick_steps * s.dt
 
 
 def test_a_stalled_arm_is_not_an_encoder_fault():
