@@ -193,10 +193,18 @@ class OdometryPrior:
         self.yaw_scale = None if c is None else _ScalarKalman(c.yaw_scale_sigma, 0.0, 2.0, c.gate_sigma)
         self._raw: dict[tuple[float, float], np.ndarray] = {}
 
+    def _at(self, t: float) -> np.ndarray:
+        """The odometry pose at ``t`` from its two bracketing samples (100 Hz odometry holds tens of
+        thousands of poses: interpolating over all of them costs ~50 ms a call)."""
+        times = self.odometry.times
+        i = int(np.clip(np.searchsorted(times, t), 1, len(times) - 1))
+        if times[0] - 1e-6 <= t <= times[-1] + 1e-6:
+            return Trajectory(times[i - 1 : i + 1], self.odometry.poses[i - 1 : i + 1]).interpolate(t)
+        return self.odometry.interpolate(t)  # outside the span: its one-line error
+
     def raw_increment(self, t_prev: float, t_cur: float) -> np.ndarray:
         """The odometry's own ``T_prev_cur`` (uncalibrated)."""
-        Ta, Tb = self.odometry.interpolate(t_prev), self.odometry.interpolate(t_cur)
-        return invert(Ta) @ Tb
+        return invert(self._at(t_prev)) @ self._at(t_cur)
 
     def increment(self, t_prev, t_cur, last_increment=None, last_dt=None) -> PriorIncrement:
         T = self.raw_increment(t_prev, t_cur)
@@ -222,8 +230,8 @@ class OdometryPrior:
             cov[5, 5] = cov[5, 5] * max(self.yaw_scale.x, 0.1) ** 2 + th**2 * self.yaw_scale.P
             T = Tc
         tilt = self.noise.tilt_sigma or None
-        Tb = self.odometry.interpolate(t_cur)
-        return PriorIncrement(T, cov, T_world_abs=Tb if tilt else None, tilt_sigma=tilt)
+        Tb = self._at(t_cur) if tilt else None
+        return PriorIncrement(T, cov, T_world_abs=Tb, tilt_sigma=tilt)
 
     def observe(self, t_prev: float, t_cur: float, T_estimated: np.ndarray, information_icp: np.ndarray) -> None:
         """Learn the slip from one registered increment (body frame) and the ICP information at it."""
