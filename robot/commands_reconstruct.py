@@ -15,14 +15,16 @@ import sys
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from ..firmware_protocol.schema import load_yaml
 from ..recon.errors import InputDataError, ReconError
-from ..recon.pipeline import ReconConfig, RGBDFrame, Sensor, reconstruct, write_outputs
-from ..recon.pointcloud import CameraIntrinsics, ray_table
-from ..recon.trajectory import Trajectory
+
+if TYPE_CHECKING:  # the reconstruction (numpy, scipy, open3d) loads when the command runs, not with the parser
+    import numpy as np
+
+    from ..recon.pipeline import RGBDFrame, Sensor
+    from ..recon.trajectory import Trajectory
 
 log = logging.getLogger(__name__)
 
@@ -72,7 +74,12 @@ def _check_out(path: Path) -> None:
 
 
 def _open_directory(path: Path, stride: int, limit: int | None) -> _Source:
+    import numpy as np
+
     from ..drivers.rgbd_dataset import FrameDirectory
+    from ..recon.pipeline import RGBDFrame, Sensor
+    from ..recon.pointcloud import CameraIntrinsics
+    from ..recon.trajectory import Trajectory
 
     ds = FrameDirectory(path, stride=stride, limit=limit)
     full = FrameDirectory(path)
@@ -108,8 +115,13 @@ def _open_directory(path: Path, stride: int, limit: int | None) -> _Source:
 
 
 def _open_recording(path: Path, stride: int, limit: int | None) -> _Source:
+    import numpy as np
+
     from ..drivers.recording import RecordingReader
     from ..recon.kinect_geometry import DepthCamera, Registration, camera_from, undistort_normalized
+    from ..recon.pipeline import RGBDFrame, Sensor
+    from ..recon.pointcloud import CameraIntrinsics, ray_table
+    from ..recon.trajectory import Trajectory
 
     reader = RecordingReader(path)
     ci = reader.camera_info()
@@ -182,6 +194,10 @@ def open_input(path: str, stride: int = 1, limit: int | None = None) -> _Source:
 
 
 def _run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from ..recon.pipeline import ReconConfig, reconstruct, write_outputs
+
     if args.stride < 1:
         raise InputDataError(f"--stride: expected an integer >= 1, found {args.stride}")
     if args.max_frames is not None and args.max_frames < 1:
