@@ -4,9 +4,11 @@ Two data sets, every method on the same frames and the same depth-derived clouds
 
 (a) ../shared/data/7scenes-kitchen-a (real Kinect v1, 300 frames, poses = reference).
 (b) a simulated roadway from the twins' world (hil_mocks.world + vehicle + kinect_sim): the
-    vehicle drives the centreline with track slip and stops, through a featureless span;
-    wheel odometry integrates the commanded sprocket speeds with the ideal kinematic model
-    (so it drifts with slip), ground truth is the vehicle's true pose.
+    vehicle drives the centreline with track slip and stops, through a featureless span and a
+    curve; the wheel odometry is the robot's own (robot.odometry.Odometry) on 100 Hz encoder
+    counts (sprocket angles: track travel, which exceeds the ground travel by the slip) and tilt
+    readings, with the configured effective gauge — on this soft floor the tracks skid in the
+    curve and the odometry over-turns ~12x; ground truth is the vehicle's true pose.
 
 Printed per method: ATE RMSE after rigid (Umeyama, no scale) alignment, RPE (per frame),
 and median / p90 time per frame for everything after the depth frame arrives (cloud,
@@ -26,7 +28,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
@@ -354,18 +355,6 @@ def encoder_odometry(telemetry: np.ndarray, T_start: np.ndarray) -> Trajectory:
             times.append(t)
             poses.append(pose.T_world_base)
     return Trajectory.from_lists(times, poses)
-
-
-def smooth_tilt(odo: Trajectory, window_s: float) -> Trajectory:
-    """Roll/pitch of the odometry averaged over ``window_s``: the tilt sensor is an accelerometer, and
-    stop-and-go driving tilts its reading by a/g (0.08 rad at 0.8 m/s^2); the robot's odometry filters it."""
-    eul = Rotation.from_matrix(odo.poses[:, :3, :3]).as_euler("ZYX")
-    out = odo.poses.copy()
-    for k in range(len(odo)):
-        sel = np.abs(odo.times - odo.times[k]) <= window_s / 2
-        pr = eul[sel, 1:].mean(axis=0)
-        out[k, :3, :3] = Rotation.from_euler("ZYX", [eul[k, 0], pr[0], pr[1]]).as_matrix()
-    return Trajectory(odo.times.copy(), out)
 
 
 def sim_bench(args) -> None:
