@@ -188,9 +188,20 @@ class SerialLink:
         self.heartbeats_enabled = True  # a test or the supervisor can silence them to prove the watchdog
         self.hello: Any = None
         self._hello_host_ns = 0
+        self._last_rx_seq: int | None = None  # sequence number of the last frame received
         self._last_board_hb_time = 0
         self._c = dict(
-            frames_tx=0, bytes_tx=0, reconnects=0, board_resets=0, acks=0, nacks=0, retries=0, timeouts=0, hb_rx=0
+            frames_tx=0,
+            bytes_tx=0,
+            reconnects=0,
+            board_resets=0,
+            acks=0,
+            nacks=0,
+            retries=0,
+            timeouts=0,
+            hb_rx=0,
+            seq_gaps_away=0,
+            lost_away=0,
         )
         self._rtts: deque[float] = deque(maxlen=2000)
         self._ack_lat: deque[float] = deque(maxlen=20000)
@@ -328,9 +339,25 @@ class SerialLink:
                             pc=err.pc,
                             board=err.board,
                         ) from None
+                    self._count_lost_while_away(d.msg, d.seq, rx_ns)
                     self.hello = d.msg
                     self._hello_host_ns = rx_ns
                     return [(f.msg, f.seq, rx_ns) for f in frames[i + 1 :]]
+
+    def _count_lost_while_away(self, hello: Any, seq: int, rx_ns: int) -> None:
+        """A board that kept running while the link was down kept sending: the frames between the
+        last one we saw and its HELLO were lost on the line, and the fresh decoder cannot see that
+        gap, so it is counted here. (A board that restarted began a new sequence: nothing to count;
+        an outage longer than 65536 frames aliases.)"""
+        prev, prev_ns, last = self.hello, self._hello_host_ns, self._last_rx_seq
+        if prev is None or last is None:
+            return
+        if hello.uptime + 0.5 < prev.uptime + (rx_ns - prev_ns) * 1e-9:
+            return  # restarted: its own reset detection reports it
+        gap = (seq - last - 1) & 0xFFFF
+        if gap:
+            self._c["seq_gaps_away"] += 1
+            self._c["lost_away"] += gap
 
     def _fresh_decoder(self) -> codec.FrameDecoder:
         old = self._decoder.stats
@@ -490,6 +517,7 @@ class SerialLink:
         return True
 
     def _dispatch(self, msg: Any, seq: int, rx_ns: int) -> None:
+        self._last_rx_seq = seq
         for fn in self._frame_listeners:
             try:
                 fn(msg, seq, rx_ns)
@@ -606,8 +634,8 @@ class SerialLink:
             bytes_tx=c["bytes_tx"],
             crc_errors=d.crc_errors,
             dropped=d.dropped,
-            seq_gaps=d.seq_gaps,
-            lost_frames=d.lost_frames,
+            seq_gaps=d.seq_gaps + c["seq_gaps_away"],
+            lost_frames=d.lost_frames + c["lost_away"],
             reconnects=c["reconnects"],
             board_resets=c["board_resets"],
             acks=c["acks"],

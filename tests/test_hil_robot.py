@@ -145,6 +145,8 @@ def test_unplug_replug_and_board_reset_recover(make_hil_sim):
         assert wait_for(lambda: robot.link.connected, 8.0)
         assert wait_for(lambda: robot.supervisor.ok, 3.0), robot.supervisor.describe()
         assert robot.link.stats().reconnects == 1
+        # the board kept sending while the cable was out (~0.5 s at 100 Hz): those frames are counted lost
+        assert robot.link.stats().lost_frames >= 25, robot.link.stats()
         assert robot.controller.requested == (0.0, 0.0)  # no drive-off by itself after the stop
         before = robot.pose()
         sim.inject(Fault(kind="board_reset", duration=0.2))
