@@ -135,11 +135,18 @@ class Trajectory:
         if len(self) == 1:
             out = np.repeat(self.poses[:1], len(ts), axis=0)
         else:
-            slerp = Slerp(self.times, Rotation.from_matrix(self.poses[:, :3, :3]))
+            # only the samples around the queries: a 100 Hz odometry track asked for one camera
+            # frame's pose must not build a Slerp over its whole history on every call
+            idx = np.searchsorted(self.times, ts)
+            a, b = max(0, int(idx.min()) - 1), min(len(self), int(idx.max()) + 1)
+            if b - a < 2:
+                a, b = max(0, b - 2), max(2, b)
+            times, poses = self.times[a:b], self.poses[a:b]
+            slerp = Slerp(times, Rotation.from_matrix(poses[:, :3, :3]))
             out = np.tile(np.eye(4), (len(ts), 1, 1))
             out[:, :3, :3] = slerp(ts).as_matrix()
             for k in range(3):
-                out[:, k, 3] = np.interp(ts, self.times, self.poses[:, k, 3])
+                out[:, k, 3] = np.interp(ts, times, poses[:, k, 3])
         return out[0] if np.ndim(t) == 0 else out
 
     def transformed(self, T_left: np.ndarray | None = None, T_right: np.ndarray | None = None) -> Trajectory:
