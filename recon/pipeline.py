@@ -302,12 +302,22 @@ def reconstruct(
     it = frames()
     if progress is not None:
         it = progress(it)
+    outside_odometry = 0
     for frame in it:
         if registrar.poses and frame.timestamp <= registrar.times[-1]:
             raise InputDataError(
                 f"{source}: frame {frame.index}: expected timestamps increasing, found {frame.timestamp:.6f} s"
                 f" after {registrar.times[-1]:.6f} s"
             )
+        if (
+            odometry is not None
+            and prior.kind == "odometry"
+            and not (odometry.times[0] - 1e-6 <= frame.timestamp <= odometry.times[-1] + 1e-6)
+        ):
+            # a frame taken before the first (or after the last) odometry sample has no prior:
+            # leave it out rather than extrapolate the wheels (said in the metrics and the log)
+            outside_odometry += 1
+            continue
         if odometry is not None and prior.kind == "odometry" and not registrar.poses:
             registrar.T_start = odometry.interpolate(frame.timestamp)
         registrar.register_frame(frame)
@@ -326,6 +336,7 @@ def reconstruct(
         "loop_closures": len(loops),
         "degenerate_frames": int(sum(s.degenerate for s in stats)),
         "gated_frames": int(sum(s.gated for s in stats)),
+        "frames_outside_odometry": outside_odometry,
         "timing": _timing(stats),
     }
     if ground_truth is not None:
@@ -343,13 +354,25 @@ def reconstruct(
     fusion = None
     if fuse:
         fusion = TSDFFusion(sensor.intrinsics, config.fusion, color=True)
-        for k, frame in enumerate(frames()):
-            if k >= len(after) or k % config.fusion.every:
+        for k, (frame, T_world_base) in enumerate(registered_frames(frames(), after)):
+            if k % config.fusion.every:
                 continue
             depth = preprocess(frame.depth, frame.color) if preprocess is not None else frame.depth
             color = frame.color if frame.color is not None and frame.color.shape[:2] == depth.shape else None
-            fusion.integrate(depth, after.poses[k] @ sensor.T_base_camera, color)
+            fusion.integrate(depth, T_world_base @ sensor.T_base_camera, color)
     return ReconResult(before=before, after=after, loops=loops, stats=stats, metrics=metrics, fusion=fusion)
+
+
+def registered_frames(frames: Iterable[RGBDFrame], trajectory: Trajectory) -> Iterable[tuple[RGBDFrame, np.ndarray]]:
+    """The frames that have a pose in ``trajectory`` (matched by timestamp), with that pose.
+
+    Registration may leave frames out (no odometry at their time), so a second pass over
+    the input pairs frames and poses by time, not by position."""
+    by_time = {float(t): P for t, P in zip(trajectory.times, trajectory.poses, strict=True)}
+    for frame in frames:
+        pose = by_time.get(float(frame.timestamp))
+        if pose is not None:
+            yield frame, pose
 
 
 def write_outputs(

@@ -196,7 +196,7 @@ def open_input(path: str, stride: int = 1, limit: int | None = None) -> _Source:
 def _run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from ..recon.pipeline import ReconConfig, reconstruct, write_outputs
+    from ..recon.pipeline import ReconConfig, reconstruct, registered_frames, write_outputs
 
     if args.stride < 1:
         raise InputDataError(f"--stride: expected an integer >= 1, found {args.stride}")
@@ -263,9 +263,9 @@ def _run(args: argparse.Namespace) -> int:
             from tqdm import tqdm
 
             it = tqdm(it, total=src.count, desc="fusing", unit="frame", file=sys.stderr, dynamic_ncols=True)
-        for k, f in enumerate(it):
-            if k < len(result.after) and k % config.fusion.every == 0:
-                fusion.integrate(f.depth, result.after.poses[k] @ src.sensor.T_base_camera, f.color)
+        for k, (f, T_world_base) in enumerate(registered_frames(it, result.after)):
+            if k % config.fusion.every == 0:
+                fusion.integrate(f.depth, T_world_base @ src.sensor.T_base_camera, f.color)
         result.fusion = fusion
     write_outputs(out, result, odometry=src.odometry, ground_truth=gt, samples=samples, truth=src.truth)
     if not args.no_report:
@@ -281,4 +281,10 @@ def _run(args: argparse.Namespace) -> int:
         line += f", registration {t['registration_median_ms']:.1f} ms/frame (median)"
         line += f", {m['degenerate_frames']} degenerate, {m['loop_closures']} loop closures"
         print(line)
+    if result.metrics.get("frames_outside_odometry"):
+        log.warning(
+            "%s: %d frame(s) outside the odometry's time span were left out (no prior to register them with)",
+            src.name,
+            result.metrics["frames_outside_odometry"],
+        )
     return 0

@@ -133,3 +133,23 @@ def test_slip_learned_where_the_walls_see_it_corrects_the_odometry_in_the_featur
     assert growth_uncal > 0.6 * (odo_err[-1] - odo_err[blind][0])  # without calibration it follows the odometry
     assert growth < 0.3 * (odo_err[-1] - odo_err[blind][0])
     assert np.abs(err[blind]).max() < 0.5 * odo_err[blind].min()
+
+
+def test_frames_outside_the_odometry_span_are_left_out_and_counted():
+    """A capture's first frame can precede the first recorded odometry sample by a telemetry
+    period: it has no prior, so it is left out (and said), and fusion pairs frames by time."""
+    rng = np.random.default_rng(1)
+    r = Renderer(corridor(length=20.0, features=True))
+    n = 8
+    t = np.arange(n) * 0.1
+    truth = [pose_x(0.05 * k) for k in range(n)]
+    frames = [
+        RGBDFrame(float(ti), r.depth(T, 1.0, rng), None, k) for k, (ti, T) in enumerate(zip(t, truth, strict=True))
+    ]
+    odo = Trajectory.from_lists(t[2:-1], truth[2:-1])  # starts after two frames, ends before the last
+    cfg = ReconConfig(prior="odometry", cloud=CloudConfig(pixel_stride=2, source_stride=2))
+    res = reconstruct(lambda: iter(frames), Sensor(INTR, T_BASE_CAMERA), cfg, odometry=odo, fuse=True)
+    assert res.metrics["frames_outside_odometry"] == 3
+    assert res.metrics["frames"] == n - 3
+    np.testing.assert_allclose(res.after.times, t[2:-1])
+    assert res.fusion is not None and res.fusion.frames == n - 3
