@@ -36,7 +36,7 @@ def pixel_rays_cv(intr=DI) -> np.ndarray:
     v, u = np.mgrid[0 : intr.height, 0 : intr.width].astype(np.float64)
     pts = np.stack([u.ravel(), v.ravel()], axis=1)[:, None, :]
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
-    und = cv2.undistortPoints(pts, intr.matrix(), np.array(intr.distortion), None, None, None, crit)
+    und = cv2.undistortPoints(pts, intr.matrix(), np.array(intr.distortion), criteria=crit)
     xy = und[:, 0, :]
     return np.column_stack([xy, np.ones(len(xy))])
 
