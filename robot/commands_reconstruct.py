@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 
 from ..firmware_protocol.schema import load_yaml
 from ..recon.errors import InputDataError, ReconError
+from .robot_options import make_writable_dir
 
 if TYPE_CHECKING:  # the reconstruction (numpy, scipy, open3d) loads when the command runs, not with the parser
     import numpy as np
@@ -61,16 +62,6 @@ class _Source:
     odometry_covariances: np.ndarray | None
     ground_truth: Callable[[], Trajectory | None]
     truth: dict | None
-
-
-def _check_out(path: Path) -> None:
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = path / ".write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as err:
-        raise ReconError(f"{path}: expected a writable output directory (--out), found {err.strerror or err}") from None
 
 
 def _open_directory(path: Path, stride: int, limit: int | None) -> _Source:
@@ -206,7 +197,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.prior:
         config = replace(config, prior=args.prior)
     out = Path(args.out)
-    _check_out(out)
+    make_writable_dir(out, ReconError)
     src = open_input(args.input, args.stride, args.max_frames)
     if config.prior == "odometry" and src.odometry is None:
         raise InputDataError(

@@ -50,6 +50,7 @@ import yaml
 
 from ..firmware_protocol.schema import from_mapping
 from .errors import RobotError
+from .robot_options import make_writable_dir
 
 __all__ = ["DemoError", "DemoResult", "Twins", "demo_world", "run_demo"]
 
@@ -424,13 +425,7 @@ def _check_out(out: Path) -> None:
         raise DemoError(f"--out {out}: exists and is not a directory")
     if (out / "recording").exists():
         raise DemoError(f"--out {out}: already holds a demo run (recording/); choose another directory or remove it")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as err:
-        raise DemoError(f"--out {out}: expected a writable directory, found {err.strerror or err}") from None
+    make_writable_dir(out, DemoError)
 
 
 def run_demo(

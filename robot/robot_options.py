@@ -8,9 +8,21 @@ and must not pull in the drivers to do it.
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
-__all__ = ["add_robot_options", "config_from_args"]
+__all__ = ["add_robot_options", "config_from_args", "make_writable_dir"]
+
+
+def make_writable_dir(path: Path, error: type[Exception], option: str = "--out") -> None:
+    """Create ``path`` and prove it writable now, so a bad --out fails before any work starts."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise error(f"{option} {path}: expected a writable output directory, found {err.strerror or err}") from None
 
 
 def add_robot_options(p, *, nested: bool = False) -> None:
