@@ -126,7 +126,7 @@ class ProtocolClient:
             deadline = time.monotonic() + 1.0
             while self.last_heartbeat == before and time.monotonic() < deadline:
                 time.sleep(0.002)
-            time.sleep(0.03)  # the board handles serial input once per 10 ms tick
+            time.sleep(0.03)  # a hand-stepped simulation reads serial input only in tick(); a running one as it arrives
         else:
             self._beating.clear()
             time.sleep(0.001)
