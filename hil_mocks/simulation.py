@@ -51,7 +51,7 @@ from ..firmware_protocol import messages as m
 from ..firmware_protocol.schema import from_mapping, param, to_mapping
 from . import can_bus
 from .errors import SimError
-from .faults import Fault, FaultPlan, FaultSchedule
+from .faults import MOTOR_NAMES, Fault, FaultPlan, FaultSchedule
 from .host_board import HostBoard, HostSettings
 from .motor import MotorBank, flipper_motor, track_motor
 from .pty_port import PtyPort
@@ -61,14 +61,6 @@ __all__ = ["MOTOR_NAMES", "SimConfig", "Simulation"]
 
 log = logging.getLogger(__name__)
 
-MOTOR_NAMES = (
-    "left_track",
-    "right_track",
-    "front_left_flipper",
-    "front_right_flipper",
-    "rear_left_flipper",
-    "rear_right_flipper",
-)
 _TRACK = (True, True, False, False, False, False)
 #: s the loop thread sleeps between physics steps while the serial port has I/O waiting: long
 #: enough for the port's thread to take the GIL, short against the 1 ms step
