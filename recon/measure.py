@@ -8,9 +8,12 @@ map, a dense sample of a mesh and a single back-projected depth frame all work.
 * axis: a smoothed centreline polyline — from the robot path when given, otherwise from the
   centroids of the map cut along its principal horizontal direction.
 * cross-sections every ``spacing`` metres: a thin slab across the axis; local floor line
-  (cross slope), roof profile as the highest point per lateral bin, area = ∫ roof dl,
-  width at mid height, height at the middle between the walls — the definitions the
-  simulated world's truth uses.
+  (cross slope, grade), roof profile as the highest surface per lateral bin, the boundary seen
+  from the middle of the section as the outer surface per angle (props, beams and what lies on
+  the floor stand in front of it), holes of the slab bridged from the map up to ``window``
+  along the axis; area above the floor line (excavated, and clear of debris), width at mid
+  height, height at the middle between the walls — the definitions the simulated world's
+  truth uses — and the coverage: how much of the boundary the slab saw itself.
 * debris: a height map over the floor plane (the 001 source's depth-map volume idea: Σ height
   × cell area), objects found against a coarse floor, each integrated over its footprint
   against the floor under it predicted by kriging from the visible floor around it (the
@@ -262,9 +265,11 @@ class Section:
     s: float
     width_m: float
     height_m: float
-    area_m2: float
+    area_m2: float  # excavated: to the rock, above the floor line, through debris on the floor
+    clear_area_m2: float  # free: what the debris and blocks on the floor leave
     centre_offset_m: float  # lateral offset of the middle between the walls from the axis
-    n_points: int
+    n_points: int  # map points in the slab itself
+    coverage: float = 1.0  # share of the rock boundary (by angle) seen in the slab; the rest bridged from ±window
     centre: tuple[float, float, float] = (0.0, 0.0, 0.0)  # world point on the axis at the floor
     lateral: np.ndarray = field(repr=False)  # bin centres (m)
     roof: np.ndarray = field(repr=False)  # highest point per bin above the local floor line (m)
@@ -277,64 +282,98 @@ class Section:
         return d
 
 
-def _section(s0: float, s: np.ndarray, lat: np.ndarray, h: np.ndarray, bin_width: float) -> Section | None:
-    if len(lat) < 50:
+def _local_outer(
+    idx: np.ndarray, val: np.ndarray, ds: np.ndarray, nb: int, *, thickness: float, window: float, reach: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per bin, the outer surface at the station: (value, seen within the slab).
+
+    WHY not the outermost point of a thin slab: a fused map has holes (the roof above a support
+    beam, a wall behind a prop, a patch seen from one stop only), and where the slab has a hole
+    the outermost point it holds is the obstruction, not the rock. So the points of a wider
+    ``window`` along the axis take part: per bin and per ``thickness``-long piece of the window,
+    the points within 5 cm of that piece's outermost one (the slab's surface, not what stands in
+    front of it), among them those within ``reach`` of the window's outermost (the rock, not a
+    beam 0.7 m in front of it); their mean weighted by a Gaussian in the distance to the station
+    (σ = thickness/2). A slab with data decides alone; a hole is bridged by its nearest pieces.
+    """
+    npc = max(1, int(np.ceil(2 * window / thickness)))
+    piece = np.clip(((ds + window) / (2 * window) * npc).astype(np.int64), 0, npc - 1)
+    key = idx * npc + piece
+    top_piece = np.full(nb * npc, -np.inf)
+    np.maximum.at(top_piece, key, val)
+    top = top_piece.reshape(nb, npc).max(axis=1)
+    cand = (val > top_piece[key] - 0.05) & (val > top[idx] - reach)
+    sig = 0.5 * thickness
+    w = np.exp(-0.5 * (ds[cand] / sig) ** 2) + 1e-300
+    num = np.bincount(idx[cand], weights=w * val[cand], minlength=nb)
+    den = np.bincount(idx[cand], weights=w, minlength=nb)
+    near = np.bincount(idx[cand & (np.abs(ds) <= thickness / 2)], minlength=nb) > 0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(den > 0, num / den, np.nan)
+    return out, near
+
+
+def _section(
+    s0: float, ds: np.ndarray, lat: np.ndarray, h: np.ndarray, *, bin_width: float, thickness: float, window: float
+) -> Section | None:
+    """One station from the points within ``window`` of it (``ds``: their distance along the axis)."""
+    slab = np.abs(ds) <= thickness / 2
+    if slab.sum() < 50 and len(ds) < 200:
         return None
-    # local floor line h = a + b lat (cross slope, floor waves): low points, positive outliers dropped
-    # (the middle 80 % of the width only: walls reach below the floor in meshes and fused maps)
+    # local floor h = a + b lat + c ds (cross slope, grade, floor waves): low points, positive
+    # outliers dropped (the middle 80 % of the width only: walls reach below the floor in fused maps)
     l10, l90 = np.quantile(lat, [0.1, 0.9])
     h5 = np.quantile(h, 0.05)
     sel = (h < h5 + 0.15) & (lat > l10) & (lat < l90)
     if sel.sum() < 10:
         return None
-    A = np.column_stack([np.ones(sel.sum()), lat[sel]])
+    A = np.column_stack([np.ones(sel.sum()), lat[sel], ds[sel]])
     hh = h[sel]
     coef = np.linalg.lstsq(A, hh, rcond=None)[0]
-    keep = np.ones(len(hh), bool)
     for _ in range(5):
         r = hh - A @ coef
-        keep = np.abs(r) < max(0.01, 2.0 * np.std(r[keep]))
+        keep = np.abs(r) < max(0.01, 2.0 * np.std(r))
         if keep.sum() < 10:
             break
-        coef = np.linalg.lstsq(A[keep], hh[keep], rcond=None)[0]
-    hf = h - (coef[0] + coef[1] * lat)
-    top = np.quantile(hf, 0.999)
-    if top <= 0.2:
+        A, hh = A[keep], hh[keep]
+        coef = np.linalg.lstsq(A, hh, rcond=None)[0]
+    hf = h - (coef[0] + coef[1] * lat + coef[2] * ds)
+    if np.quantile(hf, 0.999) <= 0.2:
         return None
-    # the profile spans the walls (points above the floor band); floor beyond the walls, as
-    # meshes and fused maps have, is not part of the section
+    # roof profile: per lateral bin, the highest surface at the station (walls: the points above
+    # the floor band; the floor beyond the walls, as fused maps have, is not part of the section)
     up = hf > 0.1
     if up.sum() < 20:
         return None
-    lat_all, hf_all = lat, hf
-    lat, hf = lat[up], hf[up]
-    lo, hi = float(lat.min()), float(lat.max())
+    lo, hi = float(lat[up].min()), float(lat[up].max())
     nb = max(2, int(np.ceil((hi - lo) / bin_width)))
     edges = np.linspace(lo, hi, nb + 1)
-    idx = np.clip(np.digitize(lat, edges) - 1, 0, nb - 1)
-    # roof per bin: the median of the points within 8 cm of the bin's highest one, i.e. the roof
-    # surface at the middle of the slab (the maximum would pick the roughest bump inside the slab)
-    roof = _near_max_median(idx, hf, nb, 0.08)
+    idx = np.clip(np.digitize(lat[up], edges) - 1, 0, nb - 1)
+    roof, _ = _local_outer(idx, hf[up], ds[up], nb, thickness=thickness, window=window, reach=0.25)
     ok = np.isfinite(roof)
     centres = 0.5 * (edges[:-1] + edges[1:])
     roof = np.interp(centres, centres[ok], roof[ok])
     roof = np.maximum(ndimage.median_filter(roof, size=7, mode="nearest"), 0.0)
     H = float(roof.max())
-    band = np.abs(hf - H / 2) < max(0.05, 0.02 * H)
-    if band.sum() >= 2:
-        wl, wr = float(lat[band].min()), float(lat[band].max())
-    else:
-        wl, wr = lo, hi
+    # the walls at mid height give the centre to look around from
+    band = up & (np.abs(hf - H / 2) < max(0.05, 0.02 * H))
+    lc = 0.5 * (float(lat[band].min()) + float(lat[band].max())) if band.sum() >= 2 else 0.5 * (lo + hi)
+    area, clear, boundary, coverage = _polar_area(lat, hf, ds, lc, 0.5 * H, thickness=thickness, window=window)
+    if boundary is None:
+        return None
+    wd = _crossings_at(boundary, 1, 0.5 * H)
+    wl, wr = (float(wd.min()), float(wd.max())) if len(wd) >= 2 else (lo, hi)
     mid = 0.5 * (wl + wr)
-    height = float(np.interp(mid, centres, roof))
-    area, boundary = _polar_area(lat_all, hf_all, mid, 0.5 * H)
+    ht = _crossings_at(boundary, 0, mid)
     return Section(
         s=float(s0),
         width_m=wr - wl,
-        height_m=height,
+        height_m=float(ht.max()) if len(ht) else H,
         area_m2=area,
+        clear_area_m2=clear,
         centre_offset_m=mid,
-        n_points=len(lat),
+        n_points=int(slab.sum()),
+        coverage=coverage,
         lateral=centres,
         roof=roof,
         floor_line=(float(coef[0]), float(coef[1])),
@@ -342,54 +381,73 @@ def _section(s0: float, s: np.ndarray, lat: np.ndarray, h: np.ndarray, bin_width
     )
 
 
-def _near_max_median(idx: np.ndarray, r: np.ndarray, nb: int, band: float) -> np.ndarray:
-    """Per bin, the median of the values within ``band`` of the bin's largest one (nan: empty bin)."""
-    top = np.full(nb, -np.inf)
-    np.maximum.at(top, idx, r)
-    near = r > top[idx] - band
-    order = np.lexsort((r[near], idx[near]))
-    bi, rv = idx[near][order], r[near][order]
-    starts = np.searchsorted(bi, np.arange(nb))
-    cnt = np.searchsorted(bi, np.arange(nb), side="right") - starts
-    out = np.full(nb, np.nan)
-    has = cnt > 0
-    out[has] = 0.5 * (rv[starts[has] + (cnt[has] - 1) // 2] + rv[starts[has] + cnt[has] // 2])
-    return out
+def _crossings_at(poly: np.ndarray, axis: int, value: float) -> np.ndarray:
+    """Where the closed polygon ``poly`` (K, 2) crosses ``poly[:, axis] == value``: the other coordinate."""
+    a = poly[:, axis] - value
+    b = np.roll(a, -1)
+    k = np.nonzero((a <= 0) != (b <= 0))[0]
+    o = 1 - axis
+    p, q = poly[k, o], np.roll(poly[:, o], -1)[k]
+    t = a[k] / (a[k] - b[k])
+    return p + t * (q - p)
 
 
 def _polar_area(
-    lat: np.ndarray, hf: np.ndarray, lc: float, hc: float, nbins: int = 360
-) -> tuple[float, np.ndarray | None]:
-    """Area above the floor line (hf = 0) inside the section boundary, seen from (lc, hc).
+    lat: np.ndarray,
+    hf: np.ndarray,
+    ds: np.ndarray,
+    lc: float,
+    hc: float,
+    *,
+    thickness: float,
+    window: float,
+    nbins: int = 360,
+) -> tuple[float, float, np.ndarray | None, float]:
+    """Areas above the floor line (hf = 0) inside the section boundary seen from (lc, hc):
+    excavated (to the rock, through what lies on the floor) and clear (what is free), the
+    clear boundary polygon, and the share of the rock boundary (by angle) the slab itself saw.
 
-    The boundary radius per angular bin is the median of the outermost points (within 5 cm of
-    the farthest, so props in front of the wall and the slab's thickness do not bias it); rays
-    pointing down end on the floor line. A rough wall is followed, not enveloped, which a
-    column-by-column integral would do.
+    The boundary radius per angular bin is the outer surface at the station (:func:`_local_outer`,
+    so props in front of the wall, a beam under the roof and the holes of a fused map do not
+    pull it in); rays pointing down end on the floor line. A rough wall is followed, not
+    enveloped, which a column-by-column integral would do.
     """
     dl, dh = lat - lc, hf - hc
     th = np.arctan2(dh, dl)
     r = np.hypot(dl, dh)
     idx = np.clip(((th + np.pi) / (2 * np.pi) * nbins).astype(np.int64), 0, nbins - 1)
-    # floor points count only between the walls (meshes and fused maps run the floor under them);
-    # with them, props in front of the lower corners do not cut the corners off
+    # floor points count only between the walls (fused maps run the floor under them); with
+    # them, props in front of the lower corners do not cut the corners off
     low = (hf > 0.05) & (hf < 0.3)
     wl, wr = (lat[low].min(), lat[low].max()) if low.sum() >= 2 else (-np.inf, np.inf)
     above = (hf > 0.03) | ((hf > -0.03) & (lat > wl) & (lat < wr))
-    rb = _near_max_median(idx[above], r[above], nbins, 0.05)
+    rb, near = _local_outer(idx[above], r[above], ds[above], nbins, thickness=thickness, window=window, reach=0.25)
     tc = -np.pi + (np.arange(nbins) + 0.5) * 2 * np.pi / nbins
     with np.errstate(divide="ignore", invalid="ignore"):
         r_floor = np.where(np.sin(tc) < 0, hc / -np.sin(tc), np.inf)
     r_all = np.where(np.isfinite(rb), np.minimum(rb, r_floor), np.nan)
     ok = np.isfinite(r_all)
     if ok.sum() < 8:
-        return float("nan"), None
+        return float("nan"), float("nan"), None, 0.0
     r_all = np.interp(tc, tc[ok], r_all[ok], period=2 * np.pi)
-    # an isolated short bin is a support beam seen where the roof behind it has no points: drop it
+    # an isolated short bin is a support seen where the rock behind it has no points: drop it
     r_all = ndimage.median_filter(r_all, size=7, mode="wrap")
+    on_floor = r_all >= r_floor - 0.02
     r_all = np.minimum(r_all, r_floor)
-    area = float(0.5 * np.sum(r_all * np.roll(r_all, -1)) * np.sin(2 * np.pi / nbins))
-    return area, np.column_stack([lc + r_all * np.cos(tc), hc + r_all * np.sin(tc)])
+    # the excavated section ignores what lies on the floor between the walls (debris, blocks):
+    # rays that meet the floor line inside the walls' feet end there
+    bh = hc + r_all * np.sin(tc)
+    bl = lc + r_all * np.cos(tc)
+    feet = (bh > 0.05) & (bh < 0.5)
+    r_rock = r_all
+    if feet.sum() >= 2:
+        xf = lc + r_floor * np.cos(tc)
+        inside = (np.sin(tc) < 0) & (xf > bl[feet].min()) & (xf < bl[feet].max())
+        r_rock = np.where(inside, r_floor, r_all)
+    ring = lambda r: 0.5 * np.sum(r * np.roll(r, -1)) * np.sin(2 * np.pi / nbins)  # noqa: E731
+    rock = ~on_floor
+    coverage = float(np.mean(near[rock])) if rock.any() else 0.0
+    return float(ring(r_rock)), float(ring(r_all)), np.column_stack([bl, bh]), coverage
 
 
 def cross_sections(
@@ -399,22 +457,31 @@ def cross_sections(
     *,
     spacing: float = 1.0,
     thickness: float = 0.05,
+    window: float = 0.5,
     bin_width: float = 0.02,
     start: float = 0.0,
     coords: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> list[Section]:
-    """Sections every ``spacing`` m from ``start`` along the axis (stations with too few points are skipped)."""
-    if spacing <= 0 or thickness <= 0:
-        raise InputDataError(f"cross_sections: expected spacing > 0 and thickness > 0, got {spacing}, {thickness}")
+    """Sections every ``spacing`` m from ``start`` along the axis (stations with too few points are skipped).
+
+    Each is the slab ``thickness`` thick at its station; points up to ``window`` away along the
+    axis bridge the slab's holes (see :func:`_local_outer`), and ``Section.coverage`` says how
+    much of the boundary the slab saw itself.
+    """
+    if spacing <= 0 or thickness <= 0 or window < thickness / 2:
+        raise InputDataError(
+            f"cross_sections: expected spacing > 0, thickness > 0 and window >= thickness/2, "
+            f"got {spacing}, {thickness}, {window}"
+        )
     p = _points(points)
     s, lat, h = coords if coords is not None else _frame_coords(p, floor, line)
     out = []
     order = np.argsort(s)
     ss = s[order]
     for s0 in np.arange(start, line.length + 1e-9, spacing):
-        i0, i1 = np.searchsorted(ss, [s0 - thickness / 2, s0 + thickness / 2])
+        i0, i1 = np.searchsorted(ss, [s0 - window, s0 + window])
         k = order[i0:i1]
-        sec = _section(float(s0), s[k], lat[k], h[k], bin_width)
+        sec = _section(float(s0), s[k] - s0, lat[k], h[k], bin_width=bin_width, thickness=thickness, window=window)
         if sec is not None:
             c, _ = line.at(float(s0))
             out.append(replace(sec, centre=(float(c[0]), float(c[1]), float(c[2]))))
@@ -646,6 +713,8 @@ def debris_piles(
         floor_cells = valid & ~ndimage.binary_dilation(cand, iterations=grow)
         base, sigma = _floor_under(H, floor_cells, comp, region, cell, method=floor_method)
         rel = Hf - base
+        if rel[comp].max() < min_height:  # a floor bump the coarse floor did not follow, not an object
+            continue
         vol = float(np.sum(rel[region]) * cell * cell)
         w = np.clip(rel[comp], 0, None)
         ci = float(np.sum(ii[comp] * w) / max(w.sum(), 1e-12))
@@ -770,6 +839,7 @@ class MeasureConfig:
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)
     section_spacing: float = 1.0
     section_thickness: float = 0.05
+    section_window: float = 0.5  # m along the axis that may bridge a slab's holes
     cell: float = 0.05
     corridor_width: float = 1.0
     body_height: float = 1.2
@@ -810,7 +880,15 @@ def measure_tunnel(
     floor = fit_floor(p, cfg.up)
     line = centerline(p, floor, path=path)
     coords = _frame_coords(p, floor, line)
-    secs = cross_sections(p, floor, line, spacing=cfg.section_spacing, thickness=cfg.section_thickness, coords=coords)
+    secs = cross_sections(
+        p,
+        floor,
+        line,
+        spacing=cfg.section_spacing,
+        thickness=cfg.section_thickness,
+        window=cfg.section_window,
+        coords=coords,
+    )
     objs = debris_piles(p, floor, line=line, cell=cfg.cell)
     clr = clearance(p, floor, line, corridor_width=cfg.corridor_width, body_height=cfg.body_height, coords=coords)
     return TunnelMeasurements(floor=floor, line=line, sections=secs, objects=objs, clearance=clr)

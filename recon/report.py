@@ -240,7 +240,8 @@ def _fig_sections(ins: ReportInputs, m: me.TunnelMeasurements, path: Path, coord
             ax.plot(bd[:, 0], bd[:, 1], "r-", lw=1.3, label="section boundary (area)")
         ax.axhline(0, color="saddlebrown", lw=1, label="local floor line")
         ax.set_aspect("equal")
-        t = f"s = {sec.s:.1f} m   W {sec.width_m:.2f} m   H {sec.height_m:.2f} m   A {sec.area_m2:.2f} m²"
+        t = (f"s = {sec.s:.1f} m   W {sec.width_m:.2f} m   H {sec.height_m:.2f} m   A {sec.area_m2:.2f} m²"
+             f"   seen {100 * sec.coverage:.0f} %")  # fmt: skip
         tr = _truth_section(ins.truth, sec.centre)
         if tr is not None:
             t += f"\n(true A {tr['area_m2']:.2f} m², W {tr['width_m']:.2f}, H {tr['height_m']:.2f})"
@@ -471,17 +472,21 @@ def build_report(
         rows = []
         for s in m.sections:
             tr = _truth_section(ins.truth, s.centre)
-            row = [f"{s.s:.1f}", f"{s.width_m:.3f}", f"{s.height_m:.3f}", f"{s.area_m2:.3f}"]
+            row = [f"{s.s:.1f}", f"{s.width_m:.3f}", f"{s.height_m:.3f}", f"{s.area_m2:.3f}", f"{s.clear_area_m2:.3f}",
+                   f"{100 * s.coverage:.0f} %" + (" (bridged)" if s.coverage < 0.5 else "")]  # fmt: skip
             if tr is not None:
                 row += [f"{tr['area_m2']:.3f}", f"{100 * (s.area_m2 / tr['area_m2'] - 1):+.1f} %"]
             rows.append(row)
-        hdr = ["s (m)", "width (m)", "height (m)", "area (m²)"] + (
+        hdr = ["s (m)", "width (m)", "height (m)", "area (m²)", "clear area (m²)", "seen in slab"] + (
             ["true area (m²)", "area error"] if ins.truth and ins.truth.get("stations") else []
         )
         parts.append(
             "<h2>Cross-sections</h2><p>Every "
             f"{cfg.section_spacing:g} m along the axis; width at mid height, height at the middle between "
-            "the walls, area above the local floor line.</p>"
+            "the walls, area above the local floor line to the rock (debris on the floor included) and clear "
+            f"of it. <i>Seen in slab</i>: the share of the boundary the ±{100 * cfg.section_thickness / 2:g} cm "
+            f"slab saw itself; the rest is bridged from the map up to ±{cfg.section_window:g} m along the axis "
+            "(holes behind supports, patches seen from no stop).</p>"
             + img(_fig_sections(ins, m, figdir / "sections.png", coords), "cross-sections")
             + _table(rows, hdr)
         )

@@ -144,3 +144,44 @@ def test_pile_on_a_bumpy_floor_is_measured_against_the_floor_under_it():
     assert abs(obj.volume_m3 - true) < 3 * obj.volume_sigma_m3
     plane = me.debris_piles(pts, m.floor, floor_method="plane")[0]
     assert plane.volume_sigma_m3 is not None and plane.volume_sigma_m3 > obj.volume_sigma_m3  # kriging is tighter
+
+
+def _station_near(m, x):
+    return min(m.sections, key=lambda s: abs(s.centre[0] - x))
+
+
+def test_a_hole_in_the_slab_is_bridged_not_measured_as_the_beam_in_front_of_it():
+    """A fused map misses the roof right behind a support beam: the area still reaches the rock."""
+    pts = arch_tunnel(density=2500, rng=np.random.default_rng(21))
+    hole = (np.abs(pts[:, 0] - 5.0) < 0.2) & (pts[:, 2] > 2.3)  # no roof seen over 0.4 m
+    rng = np.random.default_rng(22)
+    beam = np.column_stack([rng.uniform(4.9, 5.1, 6000), rng.uniform(-2, 2, 6000), rng.uniform(2.1, 2.3, 6000)])
+    pts = np.vstack([pts[~hole], beam])
+    m = me.measure_tunnel(pts)
+    sec = _station_near(m, 5.0)
+    assert abs(sec.centre[0] - 5.0) < 0.35
+    assert sec.area_m2 == pytest.approx(AREA, rel=0.02)
+    assert sec.height_m == pytest.approx(WALL_H + RISE, abs=0.05)
+    assert sec.coverage < 0.9  # and it says the slab did not see all of it
+    full = [s for s in m.sections if abs(s.centre[0] - 5.0) > 0.8 and 1.0 <= s.s <= m.line.length - 1.0]
+    assert min(s.coverage for s in full) > 0.95
+    # without the window along the axis the slab alone cannot tell the rock
+    thin = me.cross_sections(pts, m.floor, m.line, thickness=0.05, window=0.025)
+    assert abs(min(thin, key=lambda s: abs(s.centre[0] - 5.0)).area_m2 / AREA - 1) > 0.05
+
+
+def test_excavated_and_clear_area_of_a_section_through_a_pile():
+    r, h = 0.6, 0.4
+    pts = arch_tunnel(cone=(5.0, 0.5, r, h), density=4000, rng=np.random.default_rng(23))
+    m = me.measure_tunnel(pts)
+    sec = _station_near(m, 5.0)
+    d = abs(sec.centre[0] - 5.0)  # the station's plane misses the apex by d: the cut is a hyperbola
+    y = np.linspace(-r, r, 20001)
+    cut = float(np.trapezoid(np.clip(h * (1 - np.hypot(d, y) / r), 0, None), y))
+    assert sec.area_m2 == pytest.approx(AREA, rel=0.02)
+    assert AREA - sec.clear_area_m2 == pytest.approx(cut, rel=0.2)
+
+
+def test_a_floor_bump_is_not_an_object():
+    pts = arch_tunnel(cone=(5.0, 0.5, 0.5, 0.04), density=3000, rng=np.random.default_rng(24))
+    assert me.measure_tunnel(pts).objects == []
