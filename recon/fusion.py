@@ -6,6 +6,7 @@ grid is the maintained path and runs on the CPU device.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,8 +30,14 @@ class FusionConfig:
     every: int = field(default=1, metadata={"ge": 1, "le": 1000, "doc": "integrate every n-th frame"})
     weight_threshold: float = field(
         default=3.0,
-        metadata={"ge": 0.0, "le": 1000.0, "doc": "surface kept where at least this many frames saw it (open3d's 3)"},
+        metadata={"ge": 1.0, "le": 1000.0, "doc": "surface kept where at least this many frames saw it"},
     )
+
+    @property
+    def open3d_weight_threshold(self) -> float:
+        """open3d keeps voxels whose weight (one per frame that saw them) is strictly above its
+        threshold, so "at least N frames" is N - 0.5 there."""
+        return math.ceil(self.weight_threshold) - 0.5
 
 
 class TSDFFusion:
@@ -87,10 +94,10 @@ class TSDFFusion:
 
     def point_cloud(self):
         """Legacy ``open3d.geometry.PointCloud`` of the surface (colored when fused with color)."""
-        return self.grid.extract_point_cloud(weight_threshold=self.config.weight_threshold).to_legacy()
+        return self.grid.extract_point_cloud(weight_threshold=self.config.open3d_weight_threshold).to_legacy()
 
     def mesh(self):
         """Legacy ``open3d.geometry.TriangleMesh`` by marching cubes, with vertex normals."""
-        mesh = self.grid.extract_triangle_mesh(weight_threshold=self.config.weight_threshold).to_legacy()
+        mesh = self.grid.extract_triangle_mesh(weight_threshold=self.config.open3d_weight_threshold).to_legacy()
         mesh.compute_vertex_normals()
         return mesh
