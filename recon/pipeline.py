@@ -340,17 +340,7 @@ def reconstruct(
         "timing": _timing(stats),
     }
     if ground_truth is not None:
-        err_before = compare(before, ground_truth)
-        err_after = compare(after, ground_truth)
-        metrics.update(err_after.as_dict())
-        metrics["distance_travelled_m"] = err_after.distance_m
-        metrics["before_pose_graph"] = err_before.as_dict()
-    if odometry is not None:
-        try:
-            if ground_truth is not None:
-                metrics["odometry"] = compare(odometry, ground_truth).as_dict()
-        except InputDataError:
-            pass
+        metrics.update(truth_metrics(before, after, ground_truth, odometry))
     fusion = None
     if fuse:
         fusion = TSDFFusion(sensor.intrinsics, config.fusion, color=True)
@@ -361,6 +351,29 @@ def reconstruct(
             color = frame.color if frame.color is not None and frame.color.shape[:2] == depth.shape else None
             fusion.integrate(depth, T_world_base @ sensor.T_base_camera, color)
     return ReconResult(before=before, after=after, loops=loops, stats=stats, metrics=metrics, fusion=fusion)
+
+
+def truth_metrics(
+    before: Trajectory, after: Trajectory, ground_truth: Trajectory, odometry: Trajectory | None = None
+) -> dict:
+    """ATE/RPE of the trajectory before and after the pose graph (and of the wheels alone)
+    against the ground truth. A run too short to compare is still a map: the reason goes into
+    ``ground_truth_not_compared`` instead of failing the reconstruction."""
+    out: dict = {}
+    try:
+        err_before = compare(before, ground_truth)
+        err_after = compare(after, ground_truth)
+    except InputDataError as err:
+        return {"ground_truth_not_compared": str(err)}
+    out.update(err_after.as_dict())
+    out["distance_travelled_m"] = err_after.distance_m
+    out["before_pose_graph"] = err_before.as_dict()
+    if odometry is not None:
+        try:
+            out["odometry"] = compare(odometry, ground_truth).as_dict()
+        except InputDataError as err:
+            out["odometry_not_compared"] = str(err)
+    return out
 
 
 def registered_frames(frames: Iterable[RGBDFrame], trajectory: Trajectory) -> Iterable[tuple[RGBDFrame, np.ndarray]]:

@@ -187,7 +187,7 @@ def open_input(path: str, stride: int = 1, limit: int | None = None) -> _Source:
 def _run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from ..recon.pipeline import ReconConfig, reconstruct, registered_frames, write_outputs
+    from ..recon.pipeline import ReconConfig, reconstruct, registered_frames, truth_metrics, write_outputs
 
     if args.stride < 1:
         raise InputDataError(f"--stride: expected an integer >= 1, found {args.stride}")
@@ -234,17 +234,10 @@ def _run(args: argparse.Namespace) -> int:
     )
     gt = src.ground_truth()
     if gt is not None:
-        from ..recon.metrics import compare
-
-        err = compare(result.after, gt)
-        result.metrics.update(err.as_dict())
-        result.metrics["distance_travelled_m"] = err.distance_m
-        result.metrics["before_pose_graph"] = compare(result.before, gt).as_dict()
-        if src.odometry is not None:
-            try:
-                result.metrics["odometry"] = compare(src.odometry, gt).as_dict()
-            except InputDataError:
-                log.info("odometry not comparable with the ground truth (no matching timestamps)")
+        result.metrics.update(truth_metrics(result.before, result.after, gt, src.odometry))
+        if "ground_truth_not_compared" in result.metrics:
+            why = result.metrics["ground_truth_not_compared"]
+            log.warning("%s: not compared with the ground truth: %s", src.name, why)
     if not args.no_fusion:
         from ..recon.fusion import TSDFFusion
 

@@ -9,6 +9,7 @@ import open3d as o3d
 import pytest
 from conftest import shared_data
 from test_recon_scenes import INTR, T_BASE_CAMERA, Renderer, corridor, pose_x
+from tunnelbot.recon.fusion import FusionConfig
 from tunnelbot.recon.pipeline import ReconConfig, RGBDFrame, Sensor, reconstruct, write_outputs
 from tunnelbot.recon.pointcloud import CameraIntrinsics, CloudConfig
 from tunnelbot.recon.trajectory import Trajectory, read_tum
@@ -153,3 +154,23 @@ def test_frames_outside_the_odometry_span_are_left_out_and_counted():
     assert res.metrics["frames"] == n - 3
     np.testing.assert_allclose(res.after.times, t[2:-1])
     assert res.fusion is not None and res.fusion.frames == n - 3
+
+
+def test_a_run_too_short_to_compare_with_the_ground_truth_is_still_a_map():
+    """Two stops of stop-and-scan: ATE needs three matched poses; the map is fused and the reason said."""
+    rng = np.random.default_rng(2)
+    r = Renderer(corridor(length=20.0, features=True))
+    t = np.array([0.0, 3.0])
+    truth = [pose_x(0.0), pose_x(1.0)]
+    frames = [
+        RGBDFrame(float(ti), r.depth(T, 1.0, rng), None, k) for k, (ti, T) in enumerate(zip(t, truth, strict=True))
+    ]
+    gt = Trajectory.from_lists(t, truth)
+    cfg = ReconConfig(
+        prior="odometry", cloud=CloudConfig(pixel_stride=2, source_stride=2), fusion=FusionConfig(weight_threshold=1.0)
+    )
+    res = reconstruct(lambda: iter(frames), Sensor(INTR, T_BASE_CAMERA), cfg, odometry=gt, ground_truth=gt, fuse=True)
+    assert "ate_rmse_m" not in res.metrics
+    assert "expected at least 3" in res.metrics["ground_truth_not_compared"]
+    assert res.metrics["distance_travelled_m"] == pytest.approx(1.0, abs=0.05)
+    assert len(res.fusion.point_cloud().points) > 1000
