@@ -55,13 +55,13 @@ class MeasurementError(ReconError):
     """The map does not contain what a measurement needs (no floor, too few points, ...)."""
 
 
-def _points(points: np.ndarray, name: str = "points") -> np.ndarray:
+def _points(points: np.ndarray, name: str = "points", minimum: int = 10) -> np.ndarray:
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
         raise InputDataError(f"{name}: expected an (N, 3) array of map points in metres, got shape {p.shape}")
     p = p[np.isfinite(p).all(axis=1)]
-    if len(p) < 10:
-        raise MeasurementError(f"{name}: expected at least 10 finite points, got {len(p)}")
+    if len(p) < minimum:
+        raise MeasurementError(f"{name}: expected at least {minimum} finite points, got {len(p)}")
     return p
 
 
@@ -207,16 +207,40 @@ def _resample(poly: np.ndarray, floor: Plane, step: float, smooth: float) -> Cen
     return Centerline(s=s2, xyz=xyz, tangent=t)
 
 
+def _extend(line: Centerline, points: np.ndarray, step: float, most: float = 4.0, reach: float = 3.0) -> Centerline:
+    """The path's axis carried straight on past either end over the map seen from there (the
+    camera looks up to ~4.5 m ahead of the last stop): up to ``most`` m, counting only points
+    within ``reach`` m of the carried-on line, so another leg of the roadway does not pull it."""
+    ends = []
+    for xyz, t in ((line.xyz[0], -line.tangent[0]), (line.xyz[-1], line.tangent[-1])):
+        d = points - xyz
+        along = d @ t
+        side = np.linalg.norm(d - np.outer(along, t), axis=1)
+        ahead = along[(along > 0) & (side < reach)]
+        n = int(np.ceil(min(float(ahead.max()) if len(ahead) else 0.0, most) / step))
+        ends.append(xyz + np.outer(np.arange(1, n + 1) * step, t))
+    if not len(ends[0]) and not len(ends[1]):
+        return line
+    xyz = np.vstack([ends[0][::-1], line.xyz, ends[1]])
+    tangent = np.vstack(
+        [np.repeat(line.tangent[:1], len(ends[0]), 0), line.tangent, np.repeat(line.tangent[-1:], len(ends[1]), 0)]
+    )
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xyz, axis=0), axis=1))])
+    return Centerline(s=s, xyz=xyz, tangent=tangent)
+
+
 def centerline(
     points: np.ndarray, floor: Plane, *, path: np.ndarray | None = None, step: float = 0.25, smooth: float = 1.0
 ) -> Centerline:
     """The tunnel axis on the floor. With ``path`` (the robot's positions, (M, 3)) it is the smoothed
-    path; otherwise the map is cut every ``step`` along its principal horizontal direction and the
-    cut centroids (midway between the walls of a closed section) are joined. Without a path, a
+    path, carried straight on over the map seen past its ends; otherwise the map is cut every
+    ``step`` along its principal horizontal direction and the cut centroids (midway between the
+    walls of a closed section) are joined. Without a path, a
     tunnel that turns more than ~60° over its length is not followed well."""
-    if path is not None:
-        return _resample(_points(path, "path"), floor, step, smooth)
     p = _points(points)
+    if path is not None:
+        # a stop-and-scan run has one pose per stop: two are enough to lay the axis along
+        return _extend(_resample(_points(path, "path", minimum=2), floor, step, smooth), p, step)
     e1, e2 = floor.basis()
     uv = np.column_stack([p @ e1, p @ e2])
     c = uv.mean(axis=0)
@@ -458,6 +482,7 @@ def cross_sections(
     spacing: float = 1.0,
     thickness: float = 0.05,
     window: float = 0.5,
+    min_coverage: float = 0.25,
     bin_width: float = 0.02,
     start: float = 0.0,
     coords: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
@@ -466,7 +491,9 @@ def cross_sections(
 
     Each is the slab ``thickness`` thick at its station; points up to ``window`` away along the
     axis bridge the slab's holes (see :func:`_local_outer`), and ``Section.coverage`` says how
-    much of the boundary the slab saw itself.
+    much of the boundary the slab saw itself; a station whose slab saw less than
+    ``min_coverage`` of it (behind the first view, past the last), or where the map ends within
+    half a window (the face, the far end of the scans), is not measured.
     """
     if spacing <= 0 or thickness <= 0 or window < thickness / 2:
         raise InputDataError(
@@ -480,9 +507,11 @@ def cross_sections(
     ss = s[order]
     for s0 in np.arange(start, line.length + 1e-9, spacing):
         i0, i1 = np.searchsorted(ss, [s0 - window, s0 + window])
+        if i1 - i0 < 10 or ss[i0] > s0 - window / 2 or ss[i1 - 1] < s0 + window / 2:
+            continue  # the map ends inside this station's window (e.g. at the face): no section
         k = order[i0:i1]
         sec = _section(float(s0), s[k] - s0, lat[k], h[k], bin_width=bin_width, thickness=thickness, window=window)
-        if sec is not None:
+        if sec is not None and sec.coverage >= min_coverage:
             c, _ = line.at(float(s0))
             out.append(replace(sec, centre=(float(c[0]), float(c[1]), float(c[2]))))
     return out
@@ -501,6 +530,7 @@ class FloorObject:
     footprint_m2: float  # where it stands > 2 cm above the estimated floor
     max_height_m: float
     volume_sigma_m3: float | None = None  # 1σ from the floor hidden under it (None: plane fallback)
+    unseen_fraction: float = 0.0  # of its area the map never saw (a pile's back): filled from the nearest seen cell
     s: float | None = None  # along the axis, when an axis is known
     offset: float | None = None
 
@@ -734,6 +764,7 @@ def debris_piles(
                 volume_sigma_m3=sigma,
                 footprint_m2=float(np.count_nonzero(region & (rel > 0.02)) * cell * cell),
                 max_height_m=float(rel[comp].max()),
+                unseen_fraction=float(np.count_nonzero(region & ~valid) / max(1, np.count_nonzero(region))),
                 s=s_ax,
                 offset=off,
             )

@@ -212,13 +212,18 @@ def _fig_trajectory(ins: ReportInputs, path: Path) -> Path:
     return _save(fig, path)
 
 
-def _truth_section(truth: dict | None, centre) -> dict | None:
+def truth_section(truth: dict | None, centre, *, max_offset: float = 0.15) -> dict | None:
+    """The world truth's station nearest to a measured section's ``centre``.
+
+    None without truth, or when no true station lies within ``max_offset`` m (the rough walls
+    of two stations 0.5 m apart differ by more than the error being measured)."""
     if not truth or not truth.get("stations"):
         return None
     st = truth["stations"]
     c = np.array([s["centre"][:2] for s in st])
-    k = int(np.argmin(np.linalg.norm(c - np.asarray(centre[:2]), axis=1)))
-    return st[k]
+    dist = np.linalg.norm(c - np.asarray(centre[:2]), axis=1)
+    k = int(np.argmin(dist))
+    return st[k] if dist[k] <= max_offset else None
 
 
 def _fig_sections(ins: ReportInputs, m: me.TunnelMeasurements, path: Path, coords) -> Path:
@@ -242,7 +247,7 @@ def _fig_sections(ins: ReportInputs, m: me.TunnelMeasurements, path: Path, coord
         ax.set_aspect("equal")
         t = (f"s = {sec.s:.1f} m   W {sec.width_m:.2f} m   H {sec.height_m:.2f} m   A {sec.area_m2:.2f} m²"
              f"   seen {100 * sec.coverage:.0f} %")  # fmt: skip
-        tr = _truth_section(ins.truth, sec.centre)
+        tr = truth_section(ins.truth, sec.centre)
         if tr is not None:
             t += f"\n(true A {tr['area_m2']:.2f} m², W {tr['width_m']:.2f}, H {tr['height_m']:.2f})"
         ax.set_title(t, fontsize=9)
@@ -260,8 +265,10 @@ def _fig_sections(ins: ReportInputs, m: me.TunnelMeasurements, path: Path, coord
     ax2.plot(ss, [x.height_m for x in secs], "^--", color="tab:orange", ms=3, label="height (m)")
     ax2.set_ylabel("width, height (m)")
     if ins.truth and ins.truth.get("stations"):
-        tr = [_truth_section(ins.truth, x.centre) for x in secs]
-        ax.plot(ss, [t["area_m2"] for t in tr], "k:", label="true area")
+        tr = [(x.s, truth_section(ins.truth, x.centre)) for x in secs]
+        tr = [(s, t["area_m2"]) for s, t in tr if t is not None]
+        if tr:
+            ax.plot(*zip(*tr, strict=True), "k:", label="true area")
     ax.legend(loc="lower left", fontsize=8)
     ax2.legend(loc="lower right", fontsize=8)
     ax.grid(alpha=0.3)
@@ -378,7 +385,9 @@ def _match_debris(objs: list[me.FloorObject], truth: dict | None) -> list[list]:
             if dist < bd:
                 best, bd = i, dist
         row = [o.index, f"{o.centre[0]:.2f}, {o.centre[1]:.2f}", "" if o.s is None else f"{o.s:.2f}",
-               f"{o.footprint_m2:.2f}", f"{o.max_height_m:.2f}", f"{o.volume_m3:.4f}"]  # fmt: skip
+               f"{o.footprint_m2:.2f}", f"{o.max_height_m:.2f}", f"{o.volume_m3:.4f}",
+               "" if o.volume_sigma_m3 is None else f"{o.volume_sigma_m3:.4f}",
+               f"{100 * o.unseen_fraction:.0f} %"]  # fmt: skip
         if best is not None:
             used.add(best)
             kind, t = true[best]
@@ -391,7 +400,19 @@ def _match_debris(objs: list[me.FloorObject], truth: dict | None) -> list[list]:
         if i not in used:
             c = t.get("centre") or t.get("position") or [float("nan")] * 2
             rows.append(
-                ["—", f"{c[0]:.2f}, {c[1]:.2f}", "", "", "", "not found", kind, f"{t.get('volume_m3', 0):.4f}", ""]
+                [
+                    "—",
+                    f"{c[0]:.2f}, {c[1]:.2f}",
+                    "",
+                    "",
+                    "",
+                    "not found",
+                    "",
+                    "",
+                    kind,
+                    f"{t.get('volume_m3', 0):.4f}",
+                    "",
+                ]
             )
     return rows
 
@@ -471,7 +492,7 @@ def build_report(
     if m is not None and m.sections:
         rows = []
         for s in m.sections:
-            tr = _truth_section(ins.truth, s.centre)
+            tr = truth_section(ins.truth, s.centre)
             row = [f"{s.s:.1f}", f"{s.width_m:.3f}", f"{s.height_m:.3f}", f"{s.area_m2:.3f}", f"{s.clear_area_m2:.3f}",
                    f"{100 * s.coverage:.0f} %" + (" (bridged)" if s.coverage < 0.5 else "")]  # fmt: skip
             if tr is not None:
@@ -494,13 +515,17 @@ def build_report(
                      + _table([[k, _fmt(v["min_m"]), _fmt(v["at_s_m"])] for k, v in m.clearance.summary().items()],
                               ["side", "minimum (m)", "at s (m)"]))  # fmt: skip
     if m is not None:
-        hdr = ["#", "centre x, y (m)", "s (m)", "footprint (m²)", "max height (m)", "volume (m³)"]
+        hdr = ["#", "centre x, y (m)", "s (m)", "footprint (m²)", "max height (m)", "volume (m³)", "±1σ floor (m³)",
+               "unseen"]  # fmt: skip
         if ins.truth:
             hdr += ["truth", "true volume (m³)", "error"]
         rows = _match_debris(m.objects, ins.truth)
         parts.append(
             "<h2>Debris and objects on the floor</h2><p>Volume above the fitted floor: Σ height × cell area over "
-            f"a {cfg.cell * 100:g} cm height map of the fused map.</p>"
+            f"a {cfg.cell * 100:g} cm height map of the fused map. ±1σ is the uncertainty of the floor hidden under "
+            "the object (kriged from the floor around it); <em>unseen</em> is the part of its area no frame saw "
+            "(a forward-looking camera never sees the back of a pile), filled from the nearest seen cell: "
+            "the more of it, the less the volume is measured and the more it is guessed.</p>"
             + (_table(rows, hdr) if rows else "<p>No objects found on the floor.</p>")
         )
     if ins.color_samples:

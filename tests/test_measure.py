@@ -185,3 +185,35 @@ def test_excavated_and_clear_area_of_a_section_through_a_pile():
 def test_a_floor_bump_is_not_an_object():
     pts = arch_tunnel(cone=(5.0, 0.5, 0.5, 0.04), density=3000, rng=np.random.default_rng(24))
     assert me.measure_tunnel(pts).objects == []
+
+
+def test_a_stop_and_scan_path_of_few_poses_is_carried_on_over_the_map_ahead_but_not_into_the_face():
+    """Three stops at x = 1, 2, 3 m looking ahead at a map that reaches x = 7 m and ends at a face."""
+    pts = arch_tunnel(length=7.0, density=2500, rng=np.random.default_rng(5))
+    yy, zz = np.meshgrid(np.linspace(-W / 2, W / 2, 80), np.linspace(0, WALL_H, 40))
+    face = np.column_stack([np.full(yy.size, 7.0), yy.ravel(), zz.ravel()])  # the heading's face
+    path = np.array([[1.0, 0.0, 0.5], [2.0, 0.0, 0.5], [3.0, 0.0, 0.5]])
+    m = me.measure_tunnel(np.vstack([pts, face]), path=path)
+    xs = [s.centre[0] for s in m.sections]
+    assert m.line.xyz[0][0] == pytest.approx(0.0, abs=0.3) and m.line.xyz[-1][0] == pytest.approx(7.0, abs=0.3)
+    assert min(xs) < 1.0 and max(xs) > 5.5  # sections over all the map, not only where it drove
+    assert all(x <= 7.0 - 0.25 for x in xs)  # none in the face
+    for s in m.sections:
+        assert s.area_m2 == pytest.approx(AREA, rel=0.02), s.centre
+
+
+def test_a_path_of_one_pose_is_refused_clearly():
+    with pytest.raises(ReconError, match="path: expected at least 2 finite points, got 1"):
+        me.measure_tunnel(arch_tunnel(length=3.0, density=500), path=np.array([[1.0, 0.0, 0.5]]))
+
+
+def test_the_unseen_back_of_a_pile_is_reported_not_hidden():
+    r, h = 0.6, 0.4
+    pts = arch_tunnel(cone=(5.0, 0.5, r, h), density=6000, rng=np.random.default_rng(3))
+    seen_all = me.measure_tunnel(pts).objects[0]
+    # the far side (x > 5.15) of the pile and the floor just behind it, as a forward-looking camera leaves it
+    back = (pts[:, 0] > 5.15) & (pts[:, 0] < 5.8) & (np.hypot(pts[:, 0] - 5.0, pts[:, 1] - 0.5) < r + 0.15)
+    front_only = me.measure_tunnel(pts[~back]).objects[0]
+    assert seen_all.unseen_fraction < 0.02
+    assert 0.15 < front_only.unseen_fraction < 0.6
+    assert front_only.to_dict()["unseen_fraction"] == front_only.unseen_fraction
