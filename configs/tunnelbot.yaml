@@ -37,9 +37,13 @@ motors:
 sensors:
   # T_base_kinect: the depth (IR) camera's optical frame in the body frame. rpy (-pi/2, 0, -pi/2)
   # turns optical (z forward, x right, y down) into base (x forward, y left, z up): level, looking ahead.
+  # Mounted pitched up 12 deg (roll -pi/2 + 0.2094): level, the 60 deg vertical field of view and the
+  # 4.5 m depth range never reach the roof of a 3 m roadway (it would need 4.4 m ahead, 5.1 m away),
+  # so the map has no roof and no cross-section; 12 deg up sees the crown from 2.8 m ahead and keeps
+  # the floor in view from 1.4 m, where its incidence is still below the 75 deg of depth dropout.
   kinect:
     xyz: [0.30, 0.0, 0.45]
-    rpy: [-1.5708, 0.0, -1.5708]
+    rpy: [-1.3614, 0.0, -1.5708]
   tilt:
     mount: {xyz: [0.0, 0.0, 0.10], rpy: [0.0, 0.0, 0.0]}
     noise_std: 0.002           # rad

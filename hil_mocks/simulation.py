@@ -122,7 +122,8 @@ class SimConfig:
     range_max: float = param(default=8.0, unit="m", gt=0.0, le=100.0)
     range_noise_std: float = param(default=0.01, unit="m", ge=0.0, le=1.0)
     kinect_xyz: tuple[float, float, float] = param(default=(0.30, 0.0, 0.45), unit="m", ge=-5.0, le=5.0)
-    kinect_rpy: tuple[float, float, float] = param(default=(-1.5708, 0.0, -1.5708), unit="rad", ge=-7.0, le=7.0)
+    # the same mount as configs/tunnelbot.yaml's sensors.kinect (pitched up 12°), which `tunnelbot sim` passes
+    kinect_rpy: tuple[float, float, float] = param(default=(-1.3614, 0.0, -1.5708), unit="rad", ge=-7.0, le=7.0)
     # simulation
     physics_rate: float = param(default=1000.0, unit="Hz", ge=100.0, le=10000.0)
     steps_per_tick: int = param(default=10, ge=1, le=100, doc="physics steps per I/O tick")
@@ -239,6 +240,7 @@ class Simulation:
         self.kinect_address: str | None = None
         self._kinect_server: Any = None
         self._gt_path = Path(ground_truth_path) if ground_truth_path is not None else None
+        self._gt_is_temp = False  # a file of our own making is removed on stop; a given path is kept
         self._gt_writer: Any = None
         self._buses: list[Any] = []
         self._thread: threading.Thread | None = None
@@ -441,6 +443,8 @@ class Simulation:
         if self._gt_writer is not None:
             self._gt_writer.close()
             self._gt_writer = None
+        if self._gt_is_temp and self._gt_path is not None:
+            self._gt_path.unlink(missing_ok=True)
 
     def __enter__(self) -> Simulation:
         return self.start()
@@ -461,6 +465,7 @@ class Simulation:
 
     @property
     def ground_truth_path(self) -> Path | None:
+        """Where the ground truth is written: the path given, else a temp file removed on stop."""
         return self._gt_path
 
     @property
@@ -535,6 +540,7 @@ class Simulation:
 
             os.close(fd)
             self._gt_path = Path(name)
+            self._gt_is_temp = True
         meta = {
             "seed": self.seed,
             "sim_config": to_mapping(self.config),

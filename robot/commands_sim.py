@@ -17,8 +17,10 @@ fault file fails before anything starts, with one line naming the file and the k
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
+import tempfile
 import threading
 from typing import TYPE_CHECKING
 
@@ -121,6 +123,10 @@ def _run(args: argparse.Namespace) -> int:
         stop.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    gt_path = args.ground_truth
+    if gt_path is None:  # the user's to keep after the sim stops (the Simulation removes its own)
+        fd, gt_path = tempfile.mkstemp(prefix="tunnelbot-sim-", suffix=".gt.csv")
+        os.close(fd)
     sim = Simulation(
         sim_cfg,
         world=world,
@@ -129,7 +135,7 @@ def _run(args: argparse.Namespace) -> int:
         realtime=not args.faster,
         speed=args.speed,
         kinect=args.kinect,
-        ground_truth_path=args.ground_truth,
+        ground_truth_path=gt_path,
         can_channel=args.can,
     )
     try:

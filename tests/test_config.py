@@ -28,13 +28,21 @@ def test_default_loads_into_frozen_typed_objects():
     assert isinstance(cfg.motors, tuple) and len(cfg.motors) == 6
     with pytest.raises(AttributeError):
         cfg.geometry.track_gauge = 1.0  # type: ignore[misc]
-    # the Kinect looks forward: optical z is base x
+    # the Kinect looks forward, pitched up 12° (to see the roof), image x to the robot's right
     T = cfg.sensors.kinect.matrix()
-    assert np.allclose(T[:3, :3] @ [0, 0, 1], [1, 0, 0], atol=1e-4)
+    p = math.radians(12.0)
+    assert np.allclose(T[:3, :3] @ [0, 0, 1], [math.cos(p), 0, math.sin(p)], atol=1e-4)
     assert np.allclose(T[:3, :3] @ [1, 0, 0], [0, -1, 0], atol=1e-4)
     # re-orthonormalized Table 1 rotation
     R = np.asarray(cfg.kinect_calibration.R_depth_color).reshape(3, 3)
     assert np.allclose(R @ R.T, np.eye(3), atol=1e-6)
+
+
+def test_the_twins_mount_the_kinect_where_the_config_says():
+    from tunnelbot.hil_mocks.simulation import SimConfig
+
+    k = load_config(DEFAULT_CONFIG).sensors.kinect
+    assert SimConfig().kinect_rpy == pytest.approx(k.rpy) and SimConfig().kinect_xyz == pytest.approx(k.xyz)
 
 
 def test_derived_geometry():

@@ -446,3 +446,19 @@ def test_waiting_frames_drains_without_blocking_and_counts_a_receive_error():
     finally:
         tx.shutdown()
         rx.shutdown()
+
+
+def test_the_ground_truth_temp_file_is_removed_on_stop_and_a_given_path_kept(tmp_path):
+    from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
+
+    own = Simulation(SimConfig(), seed=1, realtime=False)
+    own.open()
+    temp = own.ground_truth_path
+    assert temp is not None and temp.is_file()
+    own.stop()
+    assert not temp.exists()  # no tunnelbot-sim-*.gt.csv left behind in the temp dir
+    given = tmp_path / "kept.gt.csv"
+    sim = Simulation(SimConfig(), seed=1, realtime=False, ground_truth_path=given)
+    sim.open()
+    sim.stop()
+    assert given.is_file() and given.read_text().startswith("#")
