@@ -92,6 +92,7 @@ def demo_world(length: float = 24.0, seed: int = 1) -> dict:
         "support_start": 1.5,
         "featureless_start": round(0.42 * L, 2),
         "featureless_length": round(0.18 * L, 2),
+        "station_spacing": 0.25,  # truth sections close to wherever the measured ones fall
         "debris": [
             {"s": round(0.28 * L, 2), "offset": 0.95, "length": 1.4, "width": 1.0, "height": 0.35, "roughness": 0.25},
             {"s": round(0.72 * L, 2), "offset": -0.95, "length": 1.2, "width": 0.9, "height": 0.30, "roughness": 0.2},
@@ -372,15 +373,20 @@ class Twins:
 
 # ---------------------------------------------------------------------------------- the mission
 
-#: The reconstruction settings of the demo (``tunnelbot reconstruct --config``): fuse depth out to the
-#: Kinect's 4.5 m, because the level, forward-looking camera sees the walls and roof of a 4 m wide
-#: roadway only from about 3.5 m ahead.
-RECON_CONFIG = """\
+
+def recon_config(frames_per_scan: int) -> str:
+    """The reconstruction settings of the demo (``tunnelbot reconstruct --config``). Depth is
+    fused out to the Kinect's 4.5 m, because the walls and roof of a 4 m wide roadway come into
+    the forward view only from about 3.5 m ahead; a surface is kept where one stop's frames saw
+    it, since stop-and-scan sees much of the roadway from a single stop (open3d's default of 3
+    observations drops it)."""
+    keep = min(2, max(1, int(frames_per_scan)))
+    return f"""\
 # tunnelbot reconstruct --config: keys of recon.pipeline.ReconConfig
 prior: odometry
 fusion:
   depth_max: 4.5   # m: walls and roof of the roadway come into the forward view at 3.5-4.5 m
-  weight_threshold: 2.0   # stop-and-scan sees most surfaces from one stop (2 frames); open3d's 3 drops them
+  weight_threshold: {keep:.1f}   # frames of one stop ({frames_per_scan} per scan); open3d's 3 drops what one stop saw
 """
 
 
@@ -409,9 +415,33 @@ def _match_debris(found: list[dict], truth: list[dict], radius: float = 0.8) -> 
         if best is not None:
             used.add(best)
             v = float(found[best]["volume_m3"])
+            o = found[best]
             row.update(measured_volume_m3=v, error_percent=100.0 * (v / t["volume_m3"] - 1.0), offset_m=bd)
+            row.update(sigma_m3=o.get("volume_sigma_m3"), unseen_fraction=o.get("unseen_fraction"))
         rows.append(row)
     return rows
+
+
+def _section_errors(sections: list[dict], truth: dict) -> dict:
+    """Measured cross-section areas against the world's truth at the same stations."""
+    from ..recon.report import truth_section
+
+    rows = []
+    for sec in sections:
+        t = truth_section(truth, sec["centre"])
+        if t is not None and t.get("area_m2"):
+            rows.append((sec["s"], 100.0 * (sec["area_m2"] / t["area_m2"] - 1.0), sec.get("coverage")))
+    if not rows:
+        return {"stations": 0, "median_abs_error_percent": None, "worst_error_percent": None, "worst_at_s_m": None}
+    err = np.array([r[1] for r in rows])
+    k = int(np.argmax(np.abs(err)))
+    return {
+        "stations": len(rows),
+        "median_abs_error_percent": float(np.median(np.abs(err))),
+        "worst_error_percent": float(err[k]),
+        "worst_at_s_m": float(rows[k][0]),
+        "per_station": [{"s_m": s, "area_error_percent": e, "coverage": c} for s, e, c in rows],
+    }
 
 
 def _cli(argv: list[str]) -> int:
@@ -449,6 +479,7 @@ def run_demo(
     from .route import dump_route
 
     out = Path(out)
+    world_map = demo_world(length, seed)  # bad input fails before anything is written
     _check_out(out)
     t_start = time.monotonic()
     timings: dict[str, float] = {}
@@ -459,7 +490,6 @@ def run_demo(
         elif not quiet:
             print(text, file=stream, flush=True)
 
-    world_map = demo_world(length, seed)
     (out / "world.yaml").write_text(
         "# tunnelbot world file of this demo run (load with hil_mocks.world.load_world)\n"
         + yaml.safe_dump(world_map, sort_keys=False),
@@ -514,7 +544,7 @@ def run_demo(
     say("demo: reconstructing with the wheel-odometry prior")
     q = ["-q"] if quiet else []
     recon_cfg = out / "reconstruct.yaml"
-    recon_cfg.write_text(RECON_CONFIG, encoding="utf-8")
+    recon_cfg.write_text(recon_config(frames_per_scan), encoding="utf-8")
     recon_args = ["reconstruct", str(rec), "--out", str(out), "--prior", "odometry", "--config", str(recon_cfg)]
     if _cli([*q, *recon_args, "--no-report"]) != 0:  # the report follows, once the colour samples are in
         raise DemoError(f"reconstruction of {rec} failed (see the message above)")
@@ -555,6 +585,7 @@ def _summarise(out: Path, result, truth: dict, timings: dict) -> dict:
     meas = json.loads(meas_path.read_text()) if meas_path.exists() else {}
     found = meas.get("floor_objects") or []
     debris = _match_debris(found, truth.get("debris", []))
+    sections = _section_errors(meas.get("sections") or [], truth)
     odo = metrics.get("odometry") or {}
     return {
         "mission": {
@@ -579,6 +610,7 @@ def _summarise(out: Path, result, truth: dict, timings: dict) -> dict:
             "distance_m": metrics.get("distance_travelled_m"),
         },
         "debris": debris,
+        "sections": sections,
         "timings_s": timings,
         "files": sorted(p.name for p in out.iterdir()),
     }
@@ -617,6 +649,14 @@ def format_summary(summary: dict, out: Path) -> str:
             lines.append(
                 f"  debris {i + 1}    measured {d['measured_volume_m3']:.3f} m³, true {d['true_volume_m3']:.3f} m³"
                 f" ({d['error_percent']:+.1f} %) at s={d['s_m']:.1f} m"
+                + (f", {100 * d['unseen_fraction']:.0f} % of it unseen" if d.get("unseen_fraction") else "")
             )
+    sec = summary.get("sections") or {}
+    if sec.get("stations"):
+        lines.append(
+            f"  sections    {sec['stations']} stations against the truth: area error median"
+            f" {sec['median_abs_error_percent']:.1f} %, worst {sec['worst_error_percent']:+.1f} %"
+            f" at s={sec['worst_at_s_m']:.1f} m"
+        )
     lines.append(f"  report      {out / 'report.html'}")
     return "\n".join(lines)

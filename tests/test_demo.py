@@ -32,9 +32,10 @@ def test_demo_world_has_every_feature_and_validates():
         (("--out", "/sys/tunnelbot-demo"), "/sys/tunnelbot-demo"),
     ],
 )
-def test_demo_bad_input_is_one_line(args, fragment):
-    res = run_cli("demo", *args, timeout=60)
+def test_demo_bad_input_is_one_line(args, fragment, tmp_path):
+    res = run_cli("demo", *args, timeout=60, cwd=tmp_path)
     assert res.returncode == 2, res.stderr
+    assert list(tmp_path.iterdir()) == []  # nothing written (no ./tunnelbot-demo left behind)
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("tunnelbot demo: error: ") and fragment in lines[0], res.stderr
 
@@ -62,6 +63,8 @@ def test_demo_end_to_end_on_a_short_roadway(tmp_path):
     a = s["accuracy"]
     assert a["ate_rmse_m"] is not None and a["ate_rmse_m"] < 0.10  # cm-level on a few metres
     assert a["odometry_ate_rmse_m"] is not None
+    sec = s["sections"]  # cross-sections of the fused map against the world's truth, where the camera saw them
+    assert sec["stations"] >= 2 and abs(sec["worst_error_percent"]) < 5.0, sec
     truth = json.loads((out / "truth.json").read_text())
     assert [d["true_volume_m3"] for d in s["debris"]] == [d["volume_m3"] for d in truth["debris"]]
     rec = run_cli("replay", str(out / "recording"), "--json", timeout=60)
