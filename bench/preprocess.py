@@ -1,7 +1,7 @@
 """Bench: depth filters (time, error to a reference surface, edges), image enhancement measures,
 and the accuracy of the tunnel measurements. Single thread. Prints tables.
 
-  .venv/bin/python bench/preprocess.py [--frames N] [--skip-measure]
+  .venv/bin/python bench/preprocess.py [--frames N] [--skip-measure] [--demo DIR ...]
 
 Depth references:
 * simulated walls: hil_mocks.kinect_sim with its default Kinect v2 noise (Fankhauser σz, lateral
@@ -280,15 +280,62 @@ def measure_table():
               f"{(o.volume_m3 - tv) / sg:+.2f} | {op.volume_m3:.4f} | {ep:+.2f} |")  # fmt: skip
 
 
+def fused_table(demo_dirs: list[str]) -> None:
+    """The same measurements on fused maps: the output directories of ``tunnelbot demo`` runs."""
+    import json
+
+    import open3d as o3d
+    from tunnelbot.recon.report import truth_section
+
+    print("\n## Measurements on the fused map of `tunnelbot demo` runs (odometry-seeded ICP + TSDF)")
+    hdr = ("run", "quantity", "n", "median |error|", "worst error", "worst at")
+    print("| " + " | ".join(hdr) + " |")
+    print("|" + "---|" * len(hdr))
+    for d in map(Path, demo_dirs):
+        P = np.asarray(o3d.io.read_point_cloud(str(d / "map.ply")).points)
+        truth = json.loads((d / "truth.json").read_text())
+        path = np.loadtxt(d / "trajectory.tum", ndmin=2)[:, 1:4]
+        m = me.measure_tunnel(P, path=path)
+        rows = {"section area": [], "section clear area": [], "section width": [], "section height": []}
+        for sec in m.sections:
+            t = truth_section(truth, sec.centre)
+            if t is None:
+                continue
+            rows["section area"].append((sec.s, 100 * (sec.area_m2 / t["area_m2"] - 1), "%"))
+            rows["section clear area"].append((sec.s, 100 * (sec.clear_area_m2 / t["clear_area_m2"] - 1), "%"))
+            rows["section width"].append((sec.s, 100 * (sec.width_m - t["width_m"]), "cm"))
+            rows["section height"].append((sec.s, 100 * (sec.height_m - t["height_m"]), "cm"))
+        rows["debris volume"] = []
+        for t in truth["debris"]:
+            c = np.asarray(t["centre"][:2])
+            o = min(m.objects, key=lambda ob, c=c: float(np.hypot(*(np.asarray(ob.centre[:2]) - c))))
+            rows["debris volume"].append((t["s"], 100 * (o.volume_m3 / t["volume_m3"] - 1), "%"))
+        rows["spurious floor objects"] = [(0.0, float(len(m.objects) - len(truth["debris"])), "")]
+        for q, r in rows.items():
+            if not r:
+                continue
+            e = np.array([x[1] for x in r])
+            k = int(np.argmax(np.abs(e)))
+            u = r[0][2]
+            at = f"s={r[k][0]:.1f} m" if q != "spurious floor objects" else ""
+            print(f"| {d.name} | {q} | {len(e)} | {np.median(np.abs(e)):.2f} {u} | {e[k]:+.2f} {u} | {at} |")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=6)
     ap.add_argument("--skip-measure", action="store_true")
+    ap.add_argument("--demo", metavar="DIR", nargs="*", default=[], help="also measure these `tunnelbot demo` outputs")
     args = ap.parse_args(argv)
+    for d in args.demo:
+        if not (Path(d) / "map.ply").is_file() or not (Path(d) / "truth.json").is_file():
+            ap.error(f"--demo {d}: expected a `tunnelbot demo --out` directory (map.ply, truth.json)")
     sims, kitchen, _ = depth_table(args.frames)
     enhance_table(sims, kitchen)
     if not args.skip_measure:
         measure_table()
+        if args.demo:
+            fused_table(args.demo)
     return 0
 
 
