@@ -530,7 +530,7 @@ class FloorObject:
     footprint_m2: float  # where it stands > 2 cm above the estimated floor
     max_height_m: float
     volume_sigma_m3: float | None = None  # 1σ from the floor hidden under it (None: plane fallback)
-    unseen_fraction: float = 0.0  # of its area the map never saw (a pile's back): filled from the nearest seen cell
+    unseen_fraction: float = 0.0  # of its footprint grown by 0.2 m, what no frame saw (a pile's back): filled
     s: float | None = None  # along the axis, when an axis is known
     offset: float | None = None
 
@@ -682,7 +682,10 @@ def debris_piles(
     over 2.5 m so piles vanish from it). Each object's volume is Σ (height − local floor) ×
     cell² over its footprint grown by 0.2 m (so the thin rim under the threshold counts),
     with the local floor under it kriged from the visible floor around it (:func:`_floor_under`;
-    its 1σ is ``volume_sigma_m3``); empty cells inside take their nearest neighbour's height.
+    its 1σ is ``volume_sigma_m3``); empty cells inside take their nearest neighbour's height
+    (``unseen_fraction`` says how much of the grown footprint that is). An object must stand
+    ``min_height`` above that local floor over at least ``min_footprint``: a broad floor bump
+    that only rises above the coarse floor is not one.
     """
     p = _points(points)
     h = floor.height(p)
@@ -743,8 +746,8 @@ def debris_piles(
         floor_cells = valid & ~ndimage.binary_dilation(cand, iterations=grow)
         base, sigma = _floor_under(H, floor_cells, comp, region, cell, method=floor_method)
         rel = Hf - base
-        if rel[comp].max() < min_height:  # a floor bump the coarse floor did not follow, not an object
-            continue
+        if np.count_nonzero(rel[comp] >= min_height) * cell * cell < min_footprint:
+            continue  # a floor bump the coarse floor did not follow: not min_height above the floor around it
         vol = float(np.sum(rel[region]) * cell * cell)
         w = np.clip(rel[comp], 0, None)
         ci = float(np.sum(ii[comp] * w) / max(w.sum(), 1e-12))
@@ -834,6 +837,7 @@ def clearance(
     spacing: float = 0.25,
     corridor_width: float = 1.0,
     body_height: float = 1.2,
+    end_margin: float = 0.25,
     coords: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> Clearance:
     """Clearance to the roof supports, props and walls along the axis.
@@ -841,6 +845,8 @@ def clearance(
     Overhead: the lowest point higher than ``body_height`` within ±corridor/2 of the axis
     (roof, arch sets, hanging cables). Left/right: the nearest point between 0.1 m and
     ``body_height`` above the floor, measured laterally from the axis (props, walls, blocks).
+    Stations within ``end_margin`` of either end of the map along the axis are NaN: there the
+    map ends across the axis (the face, the far end of the scans), which is not a clearance.
     """
     p = _points(points)
     s, lat, h = coords if coords is not None else _frame_coords(p, floor, line)
@@ -856,7 +862,8 @@ def clearance(
     np.minimum.at(lm, k[side & (lat > 0)], lat[side & (lat > 0)])
     rm = np.full(n, np.inf)
     np.minimum.at(rm, k[side & (lat < 0)], -lat[side & (lat < 0)])
-    fix = lambda a: np.where(np.isfinite(a), a, np.nan)  # noqa: E731
+    ends = (stations < s.min() + end_margin) | (stations > s.max() - end_margin)
+    fix = lambda a: np.where(np.isfinite(a) & ~ends, a, np.nan)  # noqa: E731
     return Clearance(s=stations, overhead_m=fix(oh), left_m=fix(lm), right_m=fix(rm))
 
 

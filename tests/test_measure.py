@@ -187,19 +187,25 @@ def test_a_floor_bump_is_not_an_object():
     assert me.measure_tunnel(pts).objects == []
 
 
-def test_a_stop_and_scan_path_of_few_poses_is_carried_on_over_the_map_ahead_but_not_into_the_face():
-    """Three stops at x = 1, 2, 3 m looking ahead at a map that reaches x = 7 m and ends at a face."""
-    pts = arch_tunnel(length=7.0, density=2500, rng=np.random.default_rng(5))
+@pytest.mark.parametrize("face_x", [6.3, 7.0])
+def test_a_stop_and_scan_path_of_few_poses_is_carried_on_over_the_map_ahead_but_not_into_the_face(face_x):
+    """Three stops at x = 1, 2, 3 m looking ahead at a map that ends at a face."""
+    pts = arch_tunnel(length=face_x, density=2500, rng=np.random.default_rng(5))
     yy, zz = np.meshgrid(np.linspace(-W / 2, W / 2, 80), np.linspace(0, WALL_H, 40))
-    face = np.column_stack([np.full(yy.size, 7.0), yy.ravel(), zz.ravel()])  # the heading's face
+    face = np.column_stack([np.full(yy.size, face_x), yy.ravel(), zz.ravel()])  # the heading's face
     path = np.array([[1.0, 0.0, 0.5], [2.0, 0.0, 0.5], [3.0, 0.0, 0.5]])
     m = me.measure_tunnel(np.vstack([pts, face]), path=path)
     xs = [s.centre[0] for s in m.sections]
-    assert m.line.xyz[0][0] == pytest.approx(0.0, abs=0.3) and m.line.xyz[-1][0] == pytest.approx(7.0, abs=0.3)
-    assert min(xs) < 1.0 and max(xs) > 5.5  # sections over all the map, not only where it drove
-    assert all(x <= 7.0 - 0.25 for x in xs)  # none in the face
+    assert m.line.xyz[0][0] == pytest.approx(0.0, abs=0.3) and m.line.xyz[-1][0] == pytest.approx(face_x, abs=0.3)
+    assert min(xs) < 1.0 and max(xs) > face_x - 1.5  # sections over all the map, not only where it drove
+    assert all(x <= face_x - 0.25 for x in xs)  # none in the face
     for s in m.sections:
         assert s.area_m2 == pytest.approx(AREA, rel=0.02), s.centre
+    summ = m.clearance.summary()  # the face across the axis is not a wall beside the robot
+    assert summ["left"]["min_m"] == pytest.approx(2.0, abs=0.05) and summ["right"]["min_m"] == pytest.approx(
+        2.0, abs=0.05
+    )
+    assert summ["overhead"]["min_m"] > 2.5
 
 
 def test_a_path_of_one_pose_is_refused_clearly():
