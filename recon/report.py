@@ -453,7 +453,7 @@ def build_report(
         path_xyz = None
         for key in ("final", "ground truth"):
             t = ins.trajectories.get(key)
-            if t is not None and len(t) > 2 and np.ptp(t[:, 1:4], axis=0).max() > 1.0:
+            if t is not None and len(t) >= 2 and np.ptp(t[:, 1:4], axis=0).max() > 1.0:
                 path_xyz = t[:, 1:4]
                 break
         try:
@@ -497,6 +497,8 @@ def build_report(
                    f"{100 * s.coverage:.0f} %" + (" (bridged)" if s.coverage < 0.5 else "")]  # fmt: skip
             if tr is not None:
                 row += [f"{tr['area_m2']:.3f}", f"{100 * (s.area_m2 / tr['area_m2'] - 1):+.1f} %"]
+            elif ins.truth and ins.truth.get("stations"):
+                row += ["—", "no true station within 0.15 m"]
             rows.append(row)
         hdr = ["s (m)", "width (m)", "height (m)", "area (m²)", "clear area (m²)", "seen in slab"] + (
             ["true area (m²)", "area error"] if ins.truth and ins.truth.get("stations") else []
@@ -523,8 +525,9 @@ def build_report(
         parts.append(
             "<h2>Debris and objects on the floor</h2><p>Volume above the fitted floor: Σ height × cell area over "
             f"a {cfg.cell * 100:g} cm height map of the fused map. ±1σ is the uncertainty of the floor hidden under "
-            "the object (kriged from the floor around it); <em>unseen</em> is the part of its area no frame saw "
-            "(a forward-looking camera never sees the back of a pile), filled from the nearest seen cell: "
+            "the object (kriged from the floor around it); <em>unseen</em> is the part of its area (grown by "
+            "0.2 m) no frame saw (a forward-looking camera never sees the back of a pile), filled from the "
+            "nearest seen cell: "
             "the more of it, the less the volume is measured and the more it is guessed.</p>"
             + (_table(rows, hdr) if rows else "<p>No objects found on the floor.</p>")
         )

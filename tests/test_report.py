@@ -30,8 +30,13 @@ def write_recon(d, *, full=True):
         gt[:, 2] += 0.02 * np.sin(t)
         np.savetxt(d / "groundtruth.tum", gt)
         (d / "metrics.json").write_text(json.dumps({"frames": 70, "ate_rmse_m": 0.014, "timing": {"icp_ms": 9.5}}))
+        from test_measure import AREA
+
+        stations = [{"s": x, "centre": [x, 0.0, 0.0], "area_m2": AREA} for x in (1.0, 3.0, 5.0)]  # not every one
         (d / "truth.json").write_text(
-            json.dumps({"debris": [{"centre": [4.0, 0.6, 0.0], "volume_m3": math.pi * r * r * h / 3}]})
+            json.dumps(
+                {"debris": [{"centre": [4.0, 0.6, 0.0], "volume_m3": math.pi * r * r * h / 3}], "stations": stations}
+            )
         )
         (d / "samples").mkdir()
         cv2.imwrite(str(d / "samples" / "frame-000000.color.png"), mine_lit())
@@ -51,6 +56,10 @@ def check_figures(html_path):
         assert img.std() > 10, f"{f} is blank"
         # more than background and text: at least a few distinct colours
         assert len(np.unique(img.reshape(-1, 3)[::37], axis=0)) > 20
+    for table in re.findall(r"<table>(.*?)</table>", html, flags=re.S):
+        rows = re.findall(r"<tr>(.*?)</tr>", table, flags=re.S)
+        widths = {len(re.findall(r"<t[hd]>", row)) for row in rows}
+        assert len(widths) == 1, f"a table's rows differ in width {widths}: {table[:300]}"
     return html, figs
 
 
