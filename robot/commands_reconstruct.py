@@ -238,6 +238,8 @@ def _run(args: argparse.Namespace) -> int:
         if "ground_truth_not_compared" in result.metrics:
             why = result.metrics["ground_truth_not_compared"]
             log.warning("%s: not compared with the ground truth: %s", src.name, why)
+        if "odometry_not_compared" in result.metrics:
+            log.info("odometry not comparable with the ground truth: %s", result.metrics["odometry_not_compared"])
     if not args.no_fusion:
         from ..recon.fusion import TSDFFusion
 

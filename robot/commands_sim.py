@@ -122,24 +122,28 @@ def _run(args: argparse.Namespace) -> int:
     def on_signal(signum: int, _frame: object) -> None:
         stop.set()
 
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    gt_path = args.ground_truth
+    gt_path, made = args.ground_truth, False
     if gt_path is None:  # the user's to keep after the sim stops (the Simulation removes its own)
         fd, gt_path = tempfile.mkstemp(prefix="tunnelbot-sim-", suffix=".gt.csv")
         os.close(fd)
-    sim = Simulation(
-        sim_cfg,
-        world=world,
-        faults=faults,
-        seed=args.seed,
-        realtime=not args.faster,
-        speed=args.speed,
-        kinect=args.kinect,
-        ground_truth_path=gt_path,
-        can_channel=args.can,
-    )
+        made = True
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    sim = None
+    started = False
     try:
+        sim = Simulation(
+            sim_cfg,
+            world=world,
+            faults=faults,
+            seed=args.seed,
+            realtime=not args.faster,
+            speed=args.speed,
+            kinect=args.kinect,
+            ground_truth_path=gt_path,
+            can_channel=args.can,
+        )
         sim.start()
+        started = True
         out = sys.stdout
         out.write(f"serial={sim.serial_port}\n")
         out.write(f"serial_device={sim.serial_device}\n")
@@ -155,9 +159,12 @@ def _run(args: argparse.Namespace) -> int:
                 err = sim.error
                 raise SimError(f"simulation stopped: {type(err).__name__}: {err}" if err else "simulation stopped")
     finally:
-        sim.stop()
+        if sim is not None:
+            sim.stop()
         for s, h in previous.items():
             signal.signal(s, h)
+        if made and not started:  # nothing was recorded into it: do not leave an empty temp file behind
+            os.unlink(gt_path)
     if not args.quiet:
         print(f"tunnelbot sim: stopped after {sim.time:.1f} s of simulated time", file=sys.stderr)
     return 0
