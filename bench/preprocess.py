@@ -286,9 +286,10 @@ def fused_table(demo_dirs: list[str]) -> None:
 
     import open3d as o3d
     from tunnelbot.recon.report import truth_section
+    from tunnelbot.robot.demo import _match_debris
 
     print("\n## Measurements on the fused map of `tunnelbot demo` runs (odometry-seeded ICP + TSDF)")
-    hdr = ("run", "quantity", "n", "median |error|", "worst error", "worst at")
+    hdr = ("run", "quantity", "n", "median |error|", "worst error", "worst at (world s)")
     print("| " + " | ".join(hdr) + " |")
     print("|" + "---|" * len(hdr))
     for d in map(Path, demo_dirs):
@@ -301,23 +302,24 @@ def fused_table(demo_dirs: list[str]) -> None:
             t = truth_section(truth, sec.centre)
             if t is None:
                 continue
-            rows["section area"].append((sec.s, 100 * (sec.area_m2 / t["area_m2"] - 1), "%"))
-            rows["section clear area"].append((sec.s, 100 * (sec.clear_area_m2 / t["clear_area_m2"] - 1), "%"))
-            rows["section width"].append((sec.s, 100 * (sec.width_m - t["width_m"]), "cm"))
-            rows["section height"].append((sec.s, 100 * (sec.height_m - t["height_m"]), "cm"))
-        rows["debris volume"] = []
-        for t in truth["debris"]:
-            c = np.asarray(t["centre"][:2])
-            o = min(m.objects, key=lambda ob, c=c: float(np.hypot(*(np.asarray(ob.centre[:2]) - c))))
-            rows["debris volume"].append((t["s"], 100 * (o.volume_m3 / t["volume_m3"] - 1), "%"))
-        rows["spurious floor objects"] = [(0.0, float(len(m.objects) - len(truth["debris"])), "")]
+            rows["section area"].append((t["s"], 100 * (sec.area_m2 / t["area_m2"] - 1), "%"))
+            rows["section clear area"].append((t["s"], 100 * (sec.clear_area_m2 / t["clear_area_m2"] - 1), "%"))
+            rows["section width"].append((t["s"], 100 * (sec.width_m - t["width_m"]), "cm"))
+            rows["section height"].append((t["s"], 100 * (sec.height_m - t["height_m"]), "cm"))
+        found = [o.to_dict() for o in m.objects]
+        matched = _match_debris(found, truth["debris"])
+        rows["debris volume"] = [(r["s_m"], r["error_percent"], "%") for r in matched if r["error_percent"] is not None]
+        rows["debris not found"] = [(0.0, float(sum(r["error_percent"] is None for r in matched)), "")]
+        known = [np.asarray(t["centre"][:2]) for t in truth["debris"] + truth.get("obstacles", [])]
+        spurious = [o for o in m.objects if all(np.hypot(*(np.asarray(o.centre[:2]) - c)) > 0.8 for c in known)]
+        rows["spurious floor objects"] = [(0.0, float(len(spurious)), "")]
         for q, r in rows.items():
             if not r:
                 continue
             e = np.array([x[1] for x in r])
             k = int(np.argmax(np.abs(e)))
             u = r[0][2]
-            at = f"s={r[k][0]:.1f} m" if q != "spurious floor objects" else ""
+            at = f"s={r[k][0]:.1f} m" if q.startswith(("section", "debris volume")) else ""
             print(f"| {d.name} | {q} | {len(e)} | {np.median(np.abs(e)):.2f} {u} | {e[k]:+.2f} {u} | {at} |")
 
 

@@ -749,7 +749,8 @@ def _check_T(T: Any, name: str) -> np.ndarray:
 
 
 def _default_T_base_kinect() -> np.ndarray:
-    """The shipped config's mount: xyz (0.30, 0, 0.45), rpy (-pi/2, 0, -pi/2) — level, looking ahead."""
+    """A level mount looking ahead: xyz (0.30, 0, 0.45), rpy (-pi/2, 0, -pi/2). The shipped config
+    pitches it up 12° (roll -1.3614); :class:`~.simulation.Simulation` passes that mount in."""
     T = np.eye(4)
     T[:3, :3] = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
     T[:3, 3] = [0.30, 0.0, 0.45]

@@ -430,7 +430,7 @@ def _section_errors(sections: list[dict], truth: dict) -> dict:
     for sec in sections:
         t = truth_section(truth, sec["centre"])
         if t is not None and t.get("area_m2"):
-            rows.append((sec["s"], 100.0 * (sec["area_m2"] / t["area_m2"] - 1.0), sec.get("coverage")))
+            rows.append((t["s"], 100.0 * (sec["area_m2"] / t["area_m2"] - 1.0), sec.get("coverage")))  # world s
     if not rows:
         return {"stations": 0, "median_abs_error_percent": None, "worst_error_percent": None, "worst_at_s_m": None}
     err = np.array([r[1] for r in rows])
