@@ -195,7 +195,8 @@ def depth_table(nframes):
     print("| " + " | ".join(hdr) + " |")
     print("|" + "---|" * len(hdr))
     for r in rows:
-        print(f"| {r[0]} | " + " | ".join(f"{x:.2f}" for x in r[1:]) + " |")
+        print(f"| {r[0]} | " + " | ".join(f"{x:.2f}" if np.isfinite(x) else "—" for x in r[1:]) + " |")
+    print("(—: the simulated colour is a 1080p image not registered to the 512x424 depth)")
     return sims, kitchen, world
 
 
