@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import can
 import pytest
@@ -89,11 +90,16 @@ def test_sim_prints_its_ports_serves_them_and_stops_on_sigint(tmp_path):
     assert gt.read_text().startswith("# format: tunnelbot-groundtruth/1")
 
 
-def test_sim_stops_cleanly_on_sigterm():
-    proc, _ = _start("--faster")
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=15)
-    assert proc.returncode == 0, err
+def test_sim_stops_cleanly_on_sigterm_and_keeps_the_ground_truth_it_printed():
+    proc, info = _start("--faster")
+    gt = Path(info["ground_truth"])  # no --ground-truth: a temp file, the user's to read afterwards
+    try:
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=15)
+        assert proc.returncode == 0, err
+        assert gt.read_text().startswith("# format: tunnelbot-groundtruth/1")
+    finally:
+        gt.unlink(missing_ok=True)
 
 
 @pytest.mark.parametrize(
