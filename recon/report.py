@@ -212,7 +212,11 @@ def _fig_trajectory(ins: ReportInputs, path: Path) -> Path:
     return _save(fig, path)
 
 
-def truth_section(truth: dict | None, centre, *, max_offset: float = 0.15) -> dict | None:
+#: m: a measured section is compared with a true station only this close to it
+TRUTH_STATION_RADIUS = 0.15
+
+
+def truth_section(truth: dict | None, centre, *, max_offset: float = TRUTH_STATION_RADIUS) -> dict | None:
     """The world truth's station nearest to a measured section's ``centre``.
 
     None without truth, or when no true station lies within ``max_offset`` m (the rough walls
@@ -498,7 +502,7 @@ def build_report(
             if tr is not None:
                 row += [f"{tr['area_m2']:.3f}", f"{100 * (s.area_m2 / tr['area_m2'] - 1):+.1f} %"]
             elif ins.truth and ins.truth.get("stations"):
-                row += ["—", "no true station within 0.15 m"]
+                row += ["—", f"no true station within {TRUTH_STATION_RADIUS:g} m"]
             rows.append(row)
         hdr = ["s (m)", "width (m)", "height (m)", "area (m²)", "clear area (m²)", "seen in slab"] + (
             ["true area (m²)", "area error"] if ins.truth and ins.truth.get("stations") else []

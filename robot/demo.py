@@ -414,8 +414,8 @@ def _match_debris(found: list[dict], truth: list[dict], radius: float = 0.8) -> 
         row = {"s_m": t.get("s"), "true_volume_m3": t["volume_m3"], "measured_volume_m3": None, "error_percent": None}
         if best is not None:
             used.add(best)
-            v = float(found[best]["volume_m3"])
             o = found[best]
+            v = float(o["volume_m3"])
             row.update(measured_volume_m3=v, error_percent=100.0 * (v / t["volume_m3"] - 1.0), offset_m=bd)
             row.update(sigma_m3=o.get("volume_sigma_m3"), unseen_fraction=o.get("unseen_fraction"))
         rows.append(row)
