@@ -34,6 +34,7 @@ from .pointcloud import (
 )
 from .posegraph import LoopClosure, PoseGraphConfig, find_loop_closures, optimise
 from .priors import (
+    PIVOT,
     ConstantVelocityConfig,
     ConstantVelocityPrior,
     MotionPrior,
@@ -55,6 +56,10 @@ __all__ = [
     "make_prior",
     "reconstruct",
 ]
+
+
+#: m: a frame pivoted away from the last keyframe within this of it is a look-back (not a keyframe)
+LOOK_BACK_REACH = 0.5
 
 Preprocess = Callable[[np.ndarray, "np.ndarray | None"], np.ndarray]
 """``preprocess(depth_mm, color) -> depth_mm``: depth filters plug in here, before the cloud."""
@@ -166,6 +171,7 @@ class FrameRegistrar:
         self.results: list[RegistrationResult | None] = []
         self.keyframes: list[tuple[int, float, Cloud]] = []
         self._last_kf: np.ndarray | None = None
+        self._turned_away: list[bool] = []  # per frame: facing away from the last keyframe by a pivot
 
     def cloud(self, frame: RGBDFrame) -> Cloud:
         """Body-frame cloud with normals of one frame (after the preprocessing hook)."""
@@ -201,15 +207,17 @@ class FrameRegistrar:
             if len(self.poses) >= 2:
                 last_inc = invert(self.poses[-2]) @ self.poses[-1]
                 last_dt = self.times[-1] - self.times[-2]
-            inc = self.prior.increment(self.times[-1], frame.timestamp, last_inc, last_dt)
+            j = self._reference(frame.timestamp)
+            inc = self.prior.increment(self.times[j], frame.timestamp, last_inc, last_dt)
+            self.map.focus_on(self._view_point(self.poses[j] @ inc.T))
             t3 = time.perf_counter()
-            result = register(source, self.map, self.poses[-1], inc, reg)
+            result = register(source, self.map, self.poses[j], inc, reg)
             T = result.T_world_base
             observe = getattr(self.prior, "observe", None)
-            if observe is not None and not result.gated:  # the prior calibrates itself where ICP sees the motion
-                observe(self.times[-1], frame.timestamp, invert(self.poses[-1]) @ T, result.information_icp)
+            if observe is not None and not result.gated and not result.yaw_searched:  # calibrate where ICP sees
+                observe(self.times[j], frame.timestamp, invert(self.poses[j]) @ T, result.information_icp)
             t4 = time.perf_counter()
-            self.informations.append(np.linalg.inv(result.covariance))
+            self.informations.append(np.linalg.inv(result.covariance))  # of the increment from frame j
             st.gated = result.gated
             st.correspondences = result.correspondences
             st.rmse = result.rmse
@@ -217,18 +225,26 @@ class FrameRegistrar:
                 st.degenerate = result.degeneracy.degenerate
                 st.n_unconstrained = result.degeneracy.n_unconstrained
         key = self._last_kf is None
+        turned_away = False
         if not key:
             D = invert(self._last_kf) @ T
             ang = np.arccos(np.clip((np.trace(D[:3, :3]) - 1) / 2, -1, 1))
             key = np.linalg.norm(D[:3, 3]) > reg.keyframe_distance or ang > reg.keyframe_angle
+            # a look-back: pivoted away from the last keyframe without leaving it. Registered against the map
+            # from the other side, to a fraction of a degree; its cloud would become what the next look-back
+            # matches (the same side seen again) instead of the map, and the errors would add up. A pivot at a
+            # junction that drives on makes keyframes again once it is LOOK_BACK_REACH away.
+            turned_away = bool(ang > PIVOT and np.linalg.norm(D[:3, 3]) < LOOK_BACK_REACH)
+            key = key and not turned_away
         if key:
             cloud = depth_to_cloud(depth, self.rays, self.config.cloud, self.sensor.T_base_camera)
-            self.map.add(cloud.transformed(T), T[:3, 3])
+            self.map.add(cloud.transformed(T), T[:3, 3], self._view_point(T))
             self._last_kf = T.copy()
             _, kidx = voxel_downsample(cloud.points, reg.map_voxel * 1.5, return_index=True)
             self.keyframes.append((len(self.poses), frame.timestamp, cloud.subset(kidx)))
         t5 = time.perf_counter()
         st.keyframe = bool(key)
+        self._turned_away.append(turned_away)
         st.t_cloud, st.t_voxel = (t1 - t0) * 1e3, (t2 - t1) * 1e3
         st.t_prior, st.t_icp, st.t_map = (t3 - t2) * 1e3, (t4 - t3) * 1e3, (t5 - t4) * 1e3
         st.t_total = (t5 - t0) * 1e3
@@ -237,6 +253,41 @@ class FrameRegistrar:
         self.stats.append(st)
         self.results.append(result)
         return T
+
+    def _reference(self, t: float, window: int = 12) -> int:
+        """Index of the frame to predict from: the last, unless the wheels turned far since it (a pivot).
+
+        WHY: after a look-back (pivot, scan, pivot back) the wheels' yaw error of the two pivots
+        largely cancels, so the frame before the look-back predicts the next forward frame to
+        a fraction of a degree, where the look-back frame (registered to ~0.2 degrees at best)
+        plus a pivot of odometry would be degrees off. Odometry priors only (they have
+        ``raw_increment``).
+        """
+        raw = getattr(self.prior, "raw_increment", None)
+        last = len(self.poses) - 1
+        if raw is None or last < 1:
+            return last
+
+        def turned(k: int) -> float:
+            R = raw(self.times[k], t)[:3, :3]
+            return float(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+
+        a_last = turned(last)
+        if a_last <= PIVOT:
+            return last
+        best, a_best = last, a_last
+        for k in range(last - 1, max(-1, last - window), -1):
+            if self._turned_away[k]:
+                continue  # a look-back frame: predicting from it would chain look-backs together
+            a = turned(k)
+            if a < a_best:
+                best, a_best = k, a
+        return best if a_best <= PIVOT else last
+
+    def _view_point(self, T_world_base: np.ndarray) -> np.ndarray:
+        """Where the camera looks: ``map_focus`` along its optical axis (the local map's focus)."""
+        T = T_world_base @ self.sensor.T_base_camera
+        return T[:3, 3] + self.config.registration.map_focus * T[:3, 2]
 
     def trajectory(self) -> Trajectory:
         return Trajectory(np.array(self.times), np.array(self.poses))

@@ -59,6 +59,11 @@ class MotionPrior(Protocol):
         ...
 
 
+#: rad: an increment that turns more than this is a pivot on the spot; the yaw scale learned on the
+#: roadway's curves is neither applied to it nor learned from it (skid-steer slip depends on the turn rate)
+PIVOT = 0.5
+
+
 @dataclass(frozen=True, kw_only=True)
 class OdometryNoise:
     """Wheel-odometry error model per increment: grows with distance and with turning.
@@ -73,6 +78,10 @@ class OdometryNoise:
     tilt_per_m: float = field(default=0.01, metadata={"unit": "rad/m", "ge": 0.0, "le": 1.0})
     yaw_per_rad: float = field(default=0.10, metadata={"ge": 0.0, "le": 2.0, "doc": "yaw std per radian turned"})
     yaw_per_m: float = field(default=0.02, metadata={"unit": "rad/m", "ge": 0.0, "le": 1.0})
+    trans_per_rad: float = field(
+        default=0.02,
+        metadata={"unit": "m/rad", "ge": 0.0, "le": 1.0, "doc": "horizontal std per radian turned (a pivot scrubs)"},
+    )
     floor_trans: float = field(default=0.002, metadata={"unit": "m", "gt": 0.0, "le": 1.0})
     floor_rot: float = field(default=0.002, metadata={"unit": "rad", "gt": 0.0, "le": 1.0})
     tilt_sigma: float = field(
@@ -86,8 +95,8 @@ class OdometryNoise:
         th = float(np.linalg.norm(xi[3:]))
         std = np.array(
             [
-                self.floor_trans + self.along * d,
-                self.floor_trans + self.lateral * d,
+                self.floor_trans + self.along * d + self.trans_per_rad * th,
+                self.floor_trans + self.lateral * d + self.trans_per_rad * th,
                 self.floor_trans + self.vertical * d,
                 self.floor_rot + self.tilt_per_m * d,
                 self.floor_rot + self.tilt_per_m * d,
@@ -215,12 +224,15 @@ class OdometryPrior:
             cb = np.array([np.interp(t_cur, self.odometry.times, c) for c in flat])
             grow = np.diag((cb - ca).reshape(6, 6))
             cov = np.diag(np.maximum(grow, np.diag(self.noise.covariance(np.eye(4)))))
+            if float(np.linalg.norm(se3_log(T)[3:])) > PIVOT:  # a pivot: the robot's own model undersells its slip
+                cov = np.maximum(cov, self.noise.covariance(T))
         if self.scale is not None and self.yaw_scale is not None:
             self._raw = {(t_prev, t_cur): T}
             xi = se3_log(T)
             d, th = float(np.linalg.norm(xi[:3])), float(xi[5])
             rot = Rotation.from_matrix(T[:3, :3]).as_rotvec()
-            rot[2] *= self.yaw_scale.x
+            if abs(rot[2]) <= PIVOT:  # a pivot's slip is not a curve's, and its angle wraps at pi: left raw
+                rot[2] *= self.yaw_scale.x
             Tc = np.eye(4)
             Tc[:3, :3] = Rotation.from_rotvec(rot).as_matrix()
             Tc[:3, 3] = T[:3, 3] * self.scale.x
@@ -250,7 +262,7 @@ class OdometryPrior:
             self.scale.P += c.scale_walk**2 * abs(d_raw)
             self.scale.update(float(T_estimated[0, 3]), d_raw, float(cov[0, 0]))
         th_raw = float(Rotation.from_matrix(T_raw[:3, :3]).as_rotvec()[2])
-        if abs(th_raw) > 1e-4:
+        if 1e-4 < abs(th_raw) <= PIVOT:
             self.yaw_scale.P += c.yaw_scale_walk**2 * abs(th_raw)
             self.yaw_scale.update(float(Rotation.from_matrix(T_estimated[:3, :3]).as_rotvec()[2]), th_raw,
                                   float(cov[5, 5]))  # fmt: skip

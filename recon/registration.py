@@ -8,6 +8,11 @@ there and the prior's information decides — no switch, no threshold in the est
 degeneracy report only says which case happened. A result the prior finds implausible
 (Mahalanobis distance beyond a chi-square gate) is thrown out in favour of the prior.
 
+After a pivot on the spot (the prior's yaw std beyond ``yaw_search_sigma``) the yaw is first
+searched by overlap with the map, since a few degrees of wheel error put far walls outside
+ICP's match distance. The local map keeps everything near the robot and matches against the
+part around where the camera looks, so a look-back finds what the forward frames mapped.
+
 The perturbation is on the right, ``T <- T exp(xi)``, so the Hessian, the covariance and the
 degeneracy directions are all in the body frame: ``v_x`` is "along the robot".
 """
@@ -62,9 +67,20 @@ class RegistrationConfig:
     min_correspondences: int = field(default=60, metadata={"ge": 6})
     keyframe_distance: float = field(default=0.08, metadata={"unit": "m", "ge": 0.0})
     keyframe_angle: float = field(default=0.10, metadata={"unit": "rad", "ge": 0.0})
-    map_radius: float = field(default=5.0, metadata={"unit": "m", "gt": 0.0})
+    map_radius: float = field(default=5.0, metadata={"unit": "m", "gt": 0.0, "doc": "map kept around the robot"})
     max_map_points: int = field(
-        default=120000, metadata={"ge": 1000, "le": 10000000, "doc": "the nearest are kept (bounds the k-d-tree cost)"}
+        default=120000,
+        metadata={"ge": 1000, "le": 10000000, "doc": "matched against: the nearest to the focus (bounds the k-d tree)"},
+    )
+    map_focus: float = field(
+        default=2.0, metadata={"unit": "m", "ge": 0.0, "le": 50.0, "doc": "the focus: this far along the camera's view"}
+    )
+    yaw_search_sigma: float = field(
+        default=0.05,
+        metadata={"unit": "rad", "ge": 0.0, "le": 3.2, "doc": "search the yaw if the prior std exceeds; 0: off"},
+    )
+    yaw_search_range: float = field(
+        default=0.35, metadata={"unit": "rad", "gt": 0.0, "le": 3.2, "doc": "at most this either side of the prior"}
     )
     degeneracy: DegeneracyConfig = field(default_factory=DegeneracyConfig)
 
@@ -83,6 +99,7 @@ class RegistrationResult:
     gated: bool  # ICP rejected, prior used
     mahalanobis2: float
     seconds: float
+    yaw_searched: bool = False  # the prior's yaw was too loose (a pivot): searched before ICP
 
 
 class LocalMap:
@@ -90,39 +107,69 @@ class LocalMap:
 
     Keeping the first point makes the map an anchor: new keyframes only fill empty voxels,
     so the registration drifts against old geometry rather than its own recent estimates.
+
+    Two sets: everything within ``radius`` of the robot is kept, and ICP matches against the
+    ``max_points`` of it nearest a *focus*, the point the camera looks at (:meth:`focus_on`).
+    WHY: a robot that pivots to look back sees what its forward frames saw minutes ago; a map
+    cut to the points nearest the robot has dropped exactly that, and the look-back frame then
+    has almost nothing to register against.
     """
 
     def __init__(self, voxel: float, radius: float, max_points: int = 120000):
         self.voxel = voxel
         self.radius = radius
         self.max_points = max_points
-        self.points = np.zeros((0, 3))
+        self.points = np.zeros((0, 3))  # the matched set (the k-d tree's points)
         self.normals = np.zeros((0, 3))
-        self.keys = np.zeros(0, dtype=np.int64)
         self.tree: cKDTree | None = None
+        self.focus: np.ndarray | None = None
+        self._points = np.zeros((0, 3))  # everything kept
+        self._normals = np.zeros((0, 3))
+        self._keys = np.zeros(0, dtype=np.int64)
 
     def __len__(self) -> int:
         return len(self.points)
 
-    def _keys(self, P: np.ndarray) -> np.ndarray:
+    @property
+    def stored(self) -> int:
+        """Points kept (matched or not)."""
+        return len(self._points)
+
+    def _voxel_keys(self, P: np.ndarray) -> np.ndarray:
         k = np.floor(P / self.voxel).astype(np.int64) + _OFF
         return (k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2]
 
-    def add(self, cloud_world: Cloud, centre: np.ndarray) -> None:
+    def add(self, cloud_world: Cloud, centre: np.ndarray, focus: np.ndarray | None = None) -> None:
+        """Add a keyframe's cloud; keep what lies within ``radius`` of ``centre`` (the robot)."""
         P, idx = voxel_downsample(cloud_world.points, self.voxel, return_index=True)
         N = cloud_world.normals[idx]
-        keys = self._keys(P)
-        new = ~np.isin(keys, self.keys)
-        pts = np.concatenate([self.points, P[new]])
-        nrm = np.concatenate([self.normals, N[new]])
-        ks = np.concatenate([self.keys, keys[new]])
+        keys = self._voxel_keys(P)
+        new = ~np.isin(keys, self._keys)
+        pts = np.concatenate([self._points, P[new]])
+        nrm = np.concatenate([self._normals, N[new]])
+        ks = np.concatenate([self._keys, keys[new]])
         dist = np.linalg.norm(pts - centre, axis=1)
         keep = dist < self.radius
-        if keep.sum() > self.max_points:
+        if keep.sum() > 4 * self.max_points:  # an open space: bound the memory too
             keep = np.zeros(len(pts), dtype=bool)
-            keep[np.argpartition(dist, self.max_points)[: self.max_points]] = True
-        self.points, self.normals, self.keys = pts[keep], nrm[keep], ks[keep]
-        self.tree = cKDTree(self.points) if len(self.points) else None
+            keep[np.argpartition(dist, 4 * self.max_points)[: 4 * self.max_points]] = True
+        self._points, self._normals, self._keys = pts[keep], nrm[keep], ks[keep]
+        self._select(np.asarray(centre if focus is None else focus, dtype=float))
+
+    def focus_on(self, point: np.ndarray, refocus: float = 0.5) -> None:
+        """Match against the points nearest ``point`` from now on (re-selected when it moved > ``refocus``)."""
+        point = np.asarray(point, dtype=float)
+        if self.focus is None or np.linalg.norm(point - self.focus) > refocus:
+            self._select(point)
+
+    def _select(self, focus: np.ndarray) -> None:
+        self.focus = focus.copy()
+        P, N = self._points, self._normals
+        if len(P) > self.max_points:
+            near = np.argpartition(np.linalg.norm(P - focus, axis=1), self.max_points)[: self.max_points]
+            P, N = P[near], N[near]
+        self.points, self.normals = P, N
+        self.tree = cKDTree(P) if len(P) else None
 
 
 def _tilt_factor(T: np.ndarray, prior: PriorIncrement) -> tuple[np.ndarray, np.ndarray]:
@@ -139,6 +186,28 @@ def _tilt_factor(T: np.ndarray, prior: PriorIncrement) -> tuple[np.ndarray, np.n
     J[:, 3:] = hat(g_est)
     w = 1.0 / prior.tilt_sigma**2
     return w * J.T @ J, w * J.T @ r
+
+
+def _yaw_search(P: np.ndarray, local_map: LocalMap, T: np.ndarray, half_range: float) -> np.ndarray:
+    """``T`` turned about the body's z axis to where the source overlaps the map best.
+
+    WHY: after a pivot on the spot the wheels' yaw is off by degrees (skid-steer slip), which
+    moves a wall 3 m away by 20 cm — beyond ICP's first match distance, so ICP settles on a
+    wrong wall. Scoring every half degree within the prior's range by a Gaussian-kernel
+    overlap (σ 4 cm) finds the basin; ICP then finishes from there.
+    """
+    Q0 = P[np.linspace(0, len(P) - 1, min(len(P), 600)).astype(np.int64)]
+    steps = np.arange(0.0, half_range + 1e-9, np.radians(0.5))
+    best, best_score = T, -1.0
+    for a in np.concatenate([[0.0], np.ravel(np.column_stack([steps[1:], -steps[1:]]))]):  # ties: the smaller turn
+        Tc = T.copy()
+        c, s = np.cos(a), np.sin(a)
+        Tc[:3, :3] = T[:3, :3] @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        d, _ = local_map.tree.query(Q0 @ Tc[:3, :3].T + Tc[:3, 3], k=1, distance_upper_bound=0.15, workers=2)
+        score = float(np.exp(-0.5 * (d[np.isfinite(d)] / 0.04) ** 2).sum())
+        if score > best_score:
+            best, best_score = Tc, score
+    return best
 
 
 def _solve(H: np.ndarray, g: np.ndarray) -> np.ndarray:
@@ -166,6 +235,12 @@ def register(
             iterations=0, rmse=float("nan"), gated=False, mahalanobis2=0.0, seconds=time.perf_counter() - t0,
         )  # fmt: skip
     P = np.asarray(source, dtype=np.float64)
+    searched = False
+    if has_prior and config.yaw_search_sigma > 0:
+        yaw_sigma = float(np.sqrt(prior.covariance[5, 5]))
+        if yaw_sigma > config.yaw_search_sigma:
+            searched = True
+            T = _yaw_search(P, local_map, T_pred, min(3.0 * yaw_sigma, config.yaw_search_range))
     length0 = float(np.sqrt(np.mean(np.sum(P**2, axis=1)))) if len(P) else 1.0  # m, turns rad into m
     scale = config.information_scale / config.icp_sigma**2
     H_icp = np.zeros((6, 6))
@@ -216,4 +291,5 @@ def register(
     return RegistrationResult(
         T_world_base=T, covariance=cov, information_icp=info_icp, degeneracy=report, correspondences=n_corr,
         iterations=it, rmse=rmse, gated=gated, mahalanobis2=d2, seconds=time.perf_counter() - t0,
+        yaw_searched=searched,
     )  # fmt: skip

@@ -174,3 +174,42 @@ def test_a_run_too_short_to_compare_with_the_ground_truth_is_still_a_map():
     assert "expected at least 3" in res.metrics["ground_truth_not_compared"]
     assert res.metrics["distance_travelled_m"] == pytest.approx(1.0, abs=0.05)
     assert len(res.fusion.point_cloud().points) > 1000
+
+
+def _look_back_run(**registration):
+    """Stop-and-scan 0 -> 5 m, a look-back at 5 m (the wheels turn 0.1 rad too far), pivot back, on to 6 m."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(3)
+    r = Renderer(corridor(length=20.0, features=True))
+    xs = [0.5 * k for k in range(11)]
+    truth = [pose_x(x) for x in xs] + [pose_x(5.0, 0.0, np.pi), pose_x(5.0)] + [pose_x(5.5), pose_x(6.0)]
+    odo_yaw = [0.0] * 11 + [np.pi + 0.1, 0.004, 0.004, 0.004]  # the pivot back undoes most of the error
+    odo = Trajectory.from_lists(
+        np.arange(len(truth), dtype=float), [pose_x(T[0, 3], 0.0, y) for T, y in zip(truth, odo_yaw, strict=True)]
+    )
+    frames = [RGBDFrame(float(k), r.depth(T, 1.0, rng), None, k) for k, T in enumerate(truth)]
+    cfg = ReconConfig(prior="odometry", cloud=CloudConfig(pixel_stride=1, source_stride=2))
+    cfg = replace(cfg, registration=replace(cfg.registration, **registration))
+    res = reconstruct(lambda: iter(frames), Sensor(INTR, T_BASE_CAMERA), cfg, odometry=odo, fuse=False)
+
+    def yaw_err(k: int) -> float:
+        T = res.before.poses[k]
+        return abs(float(np.remainder(np.arctan2(T[1, 0], T[0, 0]) - np.arctan2(truth[k][1, 0], truth[k][0, 0]) + np.pi,
+                                      2 * np.pi) - np.pi))  # fmt: skip
+
+    return res, yaw_err, truth
+
+
+@pytest.mark.slow
+def test_a_look_back_registers_against_the_forward_map_and_the_run_goes_on_from_before_it():
+    res, yaw_err, truth = _look_back_run()
+    k = 11  # the look-back frame
+    assert yaw_err(k) < np.radians(0.5), np.degrees(yaw_err(k))
+    assert np.linalg.norm(res.before.poses[k][:3, 3] - truth[k][:3, 3]) < 0.03
+    assert not res.stats[k].keyframe  # it does not become what the next look-back matches
+    for j in (12, 13, 14):  # predicted from the frame before the look-back: the pivots' error cancels
+        assert yaw_err(j) < np.radians(0.3) and np.linalg.norm(res.before.poses[j][:3, 3] - truth[j][:3, 3]) < 0.02
+    # without the yaw search the look-back frame stays off by about the wheels' error
+    _, yaw_off, _ = _look_back_run(yaw_search_sigma=0.0)
+    assert yaw_off(k) > np.radians(2), np.degrees(yaw_off(k))

@@ -146,3 +146,41 @@ def test_calibration_off_gives_the_raw_odometry_increment():
     prior = OdometryPrior(odo, calibration=SlipCalibration(enabled=False))
     prior.observe(t[0], t[1], pose_x(0.1), np.eye(6) * 1e6)
     np.testing.assert_allclose(prior.increment(t[1], t[2]).T, pose_x(0.105, 0.0, 0.02), atol=1e-9)
+
+
+def test_after_a_pivot_the_yaw_search_finds_what_plain_icp_misses():
+    """The wheels say 0 rad after a pivot with 0.4 rad std; the truth is 0.15 rad (8.6 degrees)."""
+    from dataclasses import replace
+
+    T_ref = pose_x(5.0)
+    T_cur = T_ref @ pose_x(0.0, 0.0, 0.15)
+    m, src = _setup(corridor(features=True), T_ref, T_cur)
+    prior = PriorIncrement(np.eye(4), np.diag([0.01**2] * 3 + [0.01**2, 0.01**2, 0.4**2]))
+
+    def yaw_error(cfg) -> float:
+        T = register(src, m, T_ref, prior, cfg).T_world_base
+        return abs(float(np.arctan2(T[1, 0], T[0, 0])) - 0.15)
+
+    assert yaw_error(CFG) < 0.002
+    assert yaw_error(replace(CFG, yaw_search_sigma=0.0)) > 0.05  # ICP alone stays in the wrong basin
+    # a confident prior is not searched: the same 0.15 rad stays unfound (and gated against that prior)
+    confident = PriorIncrement(np.eye(4), np.diag([0.01**2] * 3 + [0.01**2, 0.01**2, 0.02**2]))
+    T = register(src, m, T_ref, confident, CFG).T_world_base
+    assert abs(float(np.arctan2(T[1, 0], T[0, 0])) - 0.15) > 0.05
+
+
+def test_local_map_keeps_what_is_behind_and_matches_where_the_camera_looks():
+    """A robot-centred cut would drop the points behind; a look-back needs them."""
+    from tunnelbot.recon.pointcloud import Cloud
+
+    x = np.arange(-4.0, 4.0, 0.01) + 0.005  # one point per 1 cm voxel
+    pts = np.column_stack([x, np.zeros_like(x), np.zeros_like(x)])
+    cloud = Cloud(pts, np.tile([0.0, 0.0, 1.0], (len(x), 1)))
+    m = LocalMap(0.01, radius=5.0, max_points=200)
+    m.add(cloud, centre=np.zeros(3), focus=np.array([2.0, 0.0, 0.0]))
+    assert m.stored == len(x) and len(m) == 200
+    assert m.points[:, 0].min() > 0.9  # matched: around the focus ahead
+    m.focus_on(np.array([-2.0, 0.0, 0.0]))  # the robot turned round
+    assert len(m) == 200 and m.points[:, 0].max() < -0.9
+    m.focus_on(np.array([-2.3, 0.0, 0.0]))  # a small move does not rebuild the tree
+    assert m.focus[0] == -2.0
