@@ -12,7 +12,11 @@ Two ways to scan:
   may have been exposed while it was moving) and records ``frames_per_scan`` frames.
   The pose is exact in time (the robot is not moving), there is no motion blur, and it
   works with any frame rate — the simulated Kinect renders about one colour frame a
-  second on a 2-core machine, so the demo uses this mode.
+  second on a 2-core machine, so the demo uses this mode. With ``look_back_every`` the
+  robot also pivots on the spot (``look_back_angle``, left) at a station that often, scans
+  what lies behind it — the far side of a debris pile, which a forward camera never sees —
+  and pivots back before it drives on. Not within ``LOOK_BACK_MIN`` of the route start:
+  the registration needs the forward frames to have mapped what the look-back sees.
 
 Clocks. The recording is stamped on one clock, the host's ``time.monotonic_ns()``:
 frames at their (receive) time, telemetry and the odometry stream at the time each
@@ -38,7 +42,8 @@ The route is driven by the capture's own loop around the robot's pieces
 in the loop) so it can stop at stations. When the supervisor holds the robot for
 ``stop_timeout`` seconds, the route ends there: an obstacle ahead ends it with a final
 scan of the obstacle (``ended_by="obstacle"``); any other stop (link lost, tilt, e-stop)
-ends it without (``ended_by="safety"``). Both are events in the recording and in the
+ends it without (``ended_by="safety"``); a pivot that does not finish ends it too
+(``ended_by="turn"``). All are events in the recording and in the
 :class:`CaptureResult`.
 """
 
@@ -49,6 +54,7 @@ import collections
 import contextlib
 import dataclasses
 import logging
+import math
 import queue
 import shutil
 import threading
@@ -65,7 +71,7 @@ from ..drivers.camera import Camera, EndOfStream, KinectFrame
 from ..drivers.errors import DeviceTimeoutError, DriverError
 from ..drivers.recording import MIB, RecordingError, RecordingWriter, check_recording_path
 from ..firmware_protocol.schema import to_mapping
-from .drive import RouteFollower
+from .drive import RouteFollower, wrap_angle
 from .errors import RobotError
 from .odometry import BoardClock, PoseUnavailableError, matrix_to_quat, quat_to_matrix, slerp
 from .route import Route
@@ -89,6 +95,12 @@ log = logging.getLogger(__name__)
 TruthSample = tuple[int, np.ndarray]  # (host monotonic ns, T_world_base)
 
 
+#: m of route before the first look-back. The forward view reaches a 4 m roadway's walls only 3.5-4.5 m
+#: ahead, so the walls a look-back sees (1-4.5 m behind) have been mapped once the robot is ~6 m in;
+#: earlier, the look-back frame has only floor (or the end wall, never seen) to register against
+LOOK_BACK_MIN = 6.0
+
+
 class CaptureError(RobotError):
     """Capture could not go on (no frames, robot lost); the recording so far is closed cleanly."""
 
@@ -104,6 +116,10 @@ class CaptureOptions:
     settle_time: float = 0.3  # s the odometry must report standstill before a scan
     settle_timeout: float = 5.0  # s
     stride: int = 1  # continuous: record every n-th frame
+    look_back_every: float | None = None  # m of route between look-back scans (stop-and-scan); None: never
+    look_back_angle: float = math.pi  # rad the robot pivots (left) to look back
+    turn_speed: float = 0.6  # rad/s of a pivot on the spot (slower pivots slip less)
+    turn_tolerance: float = 0.01  # rad, a pivot is done within this of its angle (by the odometry)
     latency: float = 0.0  # s, continuous: exposure-to-receive latency subtracted from the frame stamp
     frame_clock: Literal["receive", "device"] = "receive"  # continuous: how a frame's capture time is found
     speed: float | None = None  # m/s cruise; None: limits.max_linear_speed
@@ -131,10 +147,21 @@ class CaptureOptions:
             raise RobotError(f"capture frame_clock: expected 'receive' or 'device', found {self.frame_clock!r}")
         if self.speed is not None and not self.speed > 0:
             raise RobotError(f"capture speed: expected a positive speed in m/s, found {self.speed}")
+        if self.look_back_every is not None and (self.mode != "stop-and-scan" or not self.look_back_every > 0):
+            raise RobotError(
+                f"capture look_back_every: expected a positive distance in m with stop-and-scan, found"
+                f" {self.look_back_every} with {self.mode}"
+            )
+        if not (0 < self.look_back_angle <= math.pi and self.turn_speed > 0 and self.turn_tolerance > 0):
+            raise RobotError(
+                f"capture options: expected 0 < look_back_angle <= pi, turn_speed > 0, turn_tolerance > 0; found"
+                f" {self.look_back_angle}, {self.turn_speed}, {self.turn_tolerance}"
+            )
 
     @classmethod
     def from_route(cls, route: Route, **overrides: Any) -> CaptureOptions:
-        base = {"mode": route.capture, "scan_spacing": route.scan_spacing, "stride": route.stride, "speed": route.speed}
+        base = {"mode": route.capture, "scan_spacing": route.scan_spacing, "stride": route.stride, "speed": route.speed,
+                "look_back_every": route.look_back_every, "look_back_angle": route.look_back_angle}  # fmt: skip
         base.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**base)
 
@@ -144,7 +171,7 @@ class CaptureProgress:
     """A snapshot for progress displays (called about every ``progress_period`` s)."""
 
     elapsed_s: float
-    phase: str  # starting, driving, settling, scanning, blocked, done
+    phase: str  # starting, driving, settling, scanning, turning, blocked, done
     route_length_m: float
     progress_m: float  # along the route
     distance_m: float  # odometry path length since the start
@@ -175,7 +202,7 @@ class CaptureResult:
     progress_m: float
     distance_m: float
     completed: bool
-    ended_by: str | None  # None (completed), "obstacle", "safety", "timeout"
+    ended_by: str | None  # None (completed), "obstacle", "safety", "timeout", "turn"
     end_message: str
     duration_s: float
     bytes: int
@@ -184,6 +211,7 @@ class CaptureResult:
     camera_dropped: int | None = None
     truth_samples: int = 0
     faults_cleared: int = 0
+    look_backs: int = 0  # scans looking back (stop-and-scan with look_back_every)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -317,6 +345,7 @@ class Capture:
         self.truth_samples = 0
         self.phase = "starting"
         self.stations_done = 0
+        self.look_backs_done = 0
         self.stations_total = 0
         self.progress_m = 0.0
         self.safety_events: list[str] = []
@@ -589,7 +618,7 @@ class Capture:
             time.sleep(0.01)
         self.event("settle_timeout", f"the robot did not come to rest within {opt.settle_timeout:g} s; scanning anyway")
 
-    def _scan_here(self, station: int, s: float) -> int:
+    def _scan_here(self, station: int, s: float, *, look_back: bool = False) -> int:
         """Record ``frames_per_scan`` frames at a standstill; returns the frames recorded."""
         opt = self.options
         self.phase = "scanning"
@@ -609,10 +638,66 @@ class Capture:
         self._check()
         p = self.robot.odometry.latest()
         xy = (float("nan"), float("nan")) if p is None else (float(p.position[0]), float(p.position[1]))
-        self.event("scan", f"station {station} at {s:.2f} m of the route", station=station, s=s,
-                   frames=req.recorded, x=xy[0], y=xy[1])  # fmt: skip
-        self.stations_done += 1
+        what = "looking back" if look_back else "at"
+        self.event("scan", f"station {station} {what} {s:.2f} m of the route", station=station, s=s,
+                   frames=req.recorded, x=xy[0], y=xy[1], look_back=look_back)  # fmt: skip
+        if look_back:
+            self.look_backs_done += 1
+        else:
+            self.stations_done += 1
         return req.recorded
+
+    def _turn(self, angle: float) -> str | None:
+        """Pivot on the spot by ``angle`` (rad, + left) as the odometry measures it; why not, when it could not.
+
+        The yaw is summed sample by sample, so a half turn does not wrap. The rate slows near
+        the end so the robot does not overshoot; an obstacle or range stop does not hold a pivot
+        (the supervisor only blocks forward motion for them), any other stop does.
+        """
+        robot, opt = self.robot, self.options
+        w_max = min(opt.turn_speed, robot.config.limits.max_angular_speed)
+        period = 1.0 / robot.control_rate
+        last = robot.wait_for_telemetry().yaw
+        turned = 0.0
+        start = time.monotonic()
+        deadline = start + 10.0 + 3.0 * abs(angle) / w_max
+        held_since: float | None = None
+        self.phase = "turning"
+        try:
+            while True:
+                self._check()
+                yaw = robot.wait_for_telemetry().yaw
+                turned += wrap_angle(yaw - last)
+                last = yaw
+                err = angle - turned
+                if abs(err) <= opt.turn_tolerance:
+                    return None
+                w = math.copysign(min(w_max, max(0.1, 2.0 * abs(err))), err)
+                robot.controller.request(0.0, w)
+                now = time.monotonic()
+                if set(robot.supervisor.active) - {StopReason.OBSTACLE, StopReason.BOARD_RANGE_STOP}:
+                    held_since = held_since or now
+                    if now - held_since > opt.stop_timeout:
+                        return f"pivot held at {turned:+.2f} of {angle:+.2f} rad: {robot.supervisor.describe()}"
+                else:
+                    held_since = None
+                if now > deadline:
+                    return f"pivot of {angle:+.2f} rad reached only {turned:+.2f} rad in {deadline - start:.0f} s"
+                time.sleep(period)
+        finally:
+            robot.stop()
+
+    def _look_back(self, station: int, s: float) -> str | None:
+        """Pivot, settle, scan what is behind, pivot back, settle; why not, when a pivot did not finish."""
+        angle = self.options.look_back_angle
+        why = self._turn(angle)
+        if why is None:
+            self._settle()
+            self._scan_here(station, s, look_back=True)
+            why = self._turn(-angle)
+        if why is None:
+            self._settle()
+        return why
 
     def _drive(self) -> tuple[bool, str | None, str]:
         robot, opt, route = self.robot, self.options, self.route
@@ -622,9 +707,13 @@ class Capture:
                                  lookahead=opt.lookahead, tolerance=opt.tolerance)  # fmt: skip
         stations = route.stations(opt.scan_spacing) if opt.mode == "stop-and-scan" else np.zeros(0)
         self.stations_total = len(stations)
+        next_look = math.inf if opt.look_back_every is None else max(opt.look_back_every, LOOK_BACK_MIN)
         timeout = opt.route_timeout
         if timeout is None:
             timeout = 60.0 + 3.0 * (route.length + 2.0) / max_v + len(stations) * (opt.settle_timeout + 10.0)
+            if opt.look_back_every is not None:  # each: two pivots (each with its own deadline), settles, a scan
+                pivot = 10.0 + 3.0 * opt.look_back_angle / opt.turn_speed
+                timeout += math.ceil(route.length / opt.look_back_every) * (2 * pivot + 2 * opt.settle_timeout + 10.0)
         period = 1.0 / robot.control_rate
         k = 0
         if len(stations):
@@ -644,6 +733,13 @@ class Capture:
                 robot.stop()
                 self._settle()
                 self._scan_here(k, float(stations[k]))
+                if stations[k] >= next_look - 1e-6:
+                    next_look = float(stations[k]) + opt.look_back_every
+                    why = self._look_back(k, float(stations[k]))
+                    if why is not None:
+                        msg = f"route ended at {follower.progress:.1f} m of {route.length:.1f} m: {why}"
+                        self.event("route_blocked", msg, reason="turn", s=follower.progress)
+                        return False, "turn", msg
                 k += 1
                 self.phase = "driving"
                 continue
@@ -742,6 +838,7 @@ class Capture:
             mode=self.options.mode,
             frames=self.frames,
             stations=self.stations_done,
+            look_backs=self.look_backs_done,
             route_length_m=self.route.length,
             progress_m=self.progress_m,
             distance_m=self.snapshot().distance_m,

@@ -27,6 +27,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--spacing", metavar="M", type=float, default=0.5, help="stop-and-scan spacing (default 0.5 m)")
     p.add_argument("--frames-per-scan", metavar="N", type=int, default=2, help="frames recorded per stop (default 2)")
     p.add_argument(
+        "--look-back",
+        metavar="M",
+        type=float,
+        default=0.0,
+        help="also pivot and scan behind every M m (from 6 m in), to see the far sides of debris piles"
+        " (default 0: never; see the README for what it does to the volumes)",
+    )
+    p.add_argument(
         "--color-scale",
         metavar="F",
         type=float,
@@ -47,6 +55,8 @@ def _demo(args: argparse.Namespace) -> int:
         raise DemoError(f"--spacing: expected 0.3 to 10 m between scans, found {args.spacing:g}")
     if not 1 <= args.frames_per_scan <= 10:
         raise DemoError(f"--frames-per-scan: expected 1 to 10, found {args.frames_per_scan}")
+    if args.look_back != 0 and not 0.5 <= args.look_back <= 1000:
+        raise DemoError(f"--look-back: expected 0 (never) or 0.5 to 1000 m between looks, found {args.look_back:g}")
     if not 0.05 <= args.color_scale <= 1.0:
         raise DemoError(f"--color-scale: expected 0.05 to 1, found {args.color_scale:g}")
     res = run_demo(
@@ -56,6 +66,7 @@ def _demo(args: argparse.Namespace) -> int:
         speed=args.speed,
         scan_spacing=args.spacing,
         frames_per_scan=args.frames_per_scan,
+        look_back=args.look_back or None,
         color_scale=args.color_scale,
         quiet=args.quiet,
     )

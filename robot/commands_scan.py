@@ -160,6 +160,7 @@ def _scan(args: argparse.Namespace) -> int:
         print(
             f"{out}: {result.frames} frames"
             + (f" at {result.stations} stops" if result.mode == "stop-and-scan" else "")
+            + (f" ({result.look_backs} looking back)" if result.look_backs else "")
             + f", {result.distance_m:.1f} m driven of a {result.route_length_m:.1f} m route, {state};"
             f" {result.bytes / 1e6:.1f} MB in {result.duration_s:.0f} s"
         )

@@ -351,7 +351,14 @@ class Twins:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
-    def route(self, *, speed: float | None = 0.5, scan_spacing: float = 1.0, end_margin: float = 1.0):
+    def route(
+        self,
+        *,
+        speed: float | None = 0.5,
+        scan_spacing: float = 1.0,
+        end_margin: float = 1.0,
+        look_back_every: float | None = None,
+    ):
         """The route along the centreline from abreast of the start pose, anchored at the true start pose."""
         from .route import route_from_centreline
 
@@ -368,6 +375,7 @@ class Twins:
             capture="stop-and-scan",
             scan_spacing=scan_spacing,
             flippers=FLIPPERS_RAISED,
+            look_back_every=look_back_every,
         )
 
 
@@ -466,6 +474,7 @@ def run_demo(
     speed: float = 0.5,
     scan_spacing: float = 0.5,
     frames_per_scan: int = 2,
+    look_back: float | None = None,
     color_scale: float = 0.25,
     quiet: bool = False,
     progress: Callable[[str], None] | None = None,
@@ -500,11 +509,12 @@ def run_demo(
     say(f"demo: {length:g} m roadway (seed {seed}): starting the twins (boards + CAN + simulated Kinect)")
     with Twins(world_map, seed=seed, workdir=out, color_scale=color_scale) as twins:
         timings["twins_start_s"] = time.monotonic() - t_start
-        route = twins.route(speed=speed, scan_spacing=scan_spacing)
+        route = twins.route(speed=speed, scan_spacing=scan_spacing, look_back_every=look_back)
         dump_route(route, out / "route.yaml")
         say(
             f"demo: twins up (serial {twins.serial_port}, CAN {twins.can_channel}, Kinect {twins.kinect_address});"
             f" route {route.length:.1f} m, stop-and-scan every {scan_spacing:g} m at {speed:g} m/s"
+            + (f", looking back every {look_back:g} m" if look_back else "")
         )
         # the twins' slave boards flag a flipper arm pressed by a floor bump as an encoder fault: the demo
         # clears up to three such faults (each an event in the recording and in demo.json) and drives on
@@ -537,7 +547,9 @@ def run_demo(
             camera.close()
         timings["capture_s"] = time.monotonic() - t0
     say(
-        f"demo: captured {result.frames} frames at {result.stations} stops, {result.distance_m:.1f} m driven"
+        f"demo: captured {result.frames} frames at {result.stations} stops"
+        + (f" ({result.look_backs} looking back)" if result.look_backs else "")
+        + f", {result.distance_m:.1f} m driven"
         f" in {result.duration_s:.0f} s; {result.end_message}"
     )
     t0 = time.monotonic()
@@ -597,6 +609,7 @@ def _summarise(out: Path, result, truth: dict, timings: dict) -> dict:
             "end_message": result.end_message,
             "frames": result.frames,
             "stops": result.stations,
+            "look_backs": result.look_backs,
             "safety_events": result.safety_events,
             "board_faults_cleared": result.faults_cleared,
             "recording_bytes": result.bytes,
@@ -637,7 +650,9 @@ def format_summary(summary: dict, out: Path) -> str:
         f"demo finished in {t['total_s']:.0f} s (twins {t['twins_start_s']:.0f} s, capture {t['capture_s']:.0f} s,"
         f" reconstruction {t['reconstruct_s']:.0f} s, report {t['report_s']:.0f} s)",
         f"  mission     {m['distance_driven_m']:.1f} m driven of a {m['route_length_m']:.1f} m route,"
-        f" {m['frames']} frames at {m['stops']} stops; {m['end_message']}",
+        f" {m['frames']} frames at {m['stops']} stops"
+        + (f" ({m['look_backs']} looking back)" if m.get("look_backs") else "")
+        + f"; {m['end_message']}",
         f"  safety      stops: {_stop_counts(m['safety_events'])}; {m['board_faults_cleared']} board fault(s) cleared",
         f"  trajectory  ATE {cm(a['ate_rmse_m'])} RMSE (max {cm(a['ate_max_m'])}) over {a['distance_m'] or 0:.1f} m;"
         f" wheel odometry alone {cm(a['odometry_ate_rmse_m'])}; {a['degenerate_frames']} degenerate frame(s)",

@@ -21,7 +21,7 @@ import numpy as np
 
 from .kinematics import TrackKinematics
 
-__all__ = ["DriveCommand", "DriveController", "RouteFollower", "waypoint_command"]
+__all__ = ["DriveCommand", "DriveController", "RouteFollower", "waypoint_command", "wrap_angle"]
 
 
 def _clamp(x: float, lo: float, hi: float) -> float:
@@ -95,7 +95,8 @@ class DriveController:
         return DriveCommand(v=v, omega=w, left=left, right=right, blocked=blocked)
 
 
-def _wrap(a: float) -> float:
+def wrap_angle(a: float) -> float:
+    """``a`` in (-pi, pi]."""
     return math.atan2(math.sin(a), math.cos(a))
 
 
@@ -120,7 +121,7 @@ def waypoint_command(
     dist = math.hypot(dx, dy)
     if dist <= tolerance:
         return 0.0, 0.0, True
-    err = _wrap(math.atan2(dy, dx) - yaw)
+    err = wrap_angle(math.atan2(dy, dx) - yaw)
     if abs(err) > turn_in_place:
         return 0.0, math.copysign(max_omega, err), False
     # body-frame goal; curvature of the arc through it

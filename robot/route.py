@@ -15,6 +15,7 @@ map in the world frame its ground truth uses)::
     capture: stop-and-scan                  # or continuous
     flippers: [0.35, 0.35, 0.35, 0.35]      # optional: arm angles held while driving (rad, + raised)
     scan_spacing: 1.0                       # m of route between stop-and-scan stations
+    look_back_every: 2.0                    # optional: every 2 m also pivot and scan what is behind
     waypoints:
       - [0.0, 0.0]
       - [6.0, 0.0]
@@ -92,11 +93,19 @@ class Route:
     capture: CaptureMode = "stop-and-scan"
     scan_spacing: float = param(default=1.0, unit="m", gt=0.05, le=1000.0, doc="stop-and-scan station spacing")
     stride: int = param(default=1, ge=1, le=1000, doc="continuous capture: keep every n-th frame")
+    look_back_every: float | None = param(
+        default=None, unit="m", gt=0.05, le=1000.0, doc="stop-and-scan: pivot and scan behind at a station this often"
+    )
+    look_back_angle: float = param(
+        default=math.pi, unit="rad", gt=0.0, le=math.pi, doc="how far the robot pivots (left) to look back"
+    )
     flippers: tuple[float, float, float, float] | None = param(
         default=None, unit="rad", ge=-math.pi, le=math.pi, doc="flipper arm angles held while driving (FL FR RL RR)"
     )
 
     def validate(self, fail) -> None:
+        if self.look_back_every is not None and self.capture != "stop-and-scan":
+            fail("look_back_every", "capture: stop-and-scan (the robot looks back at a standstill)", self.capture)
         pts = self.points
         for i, (x, y) in enumerate(pts):
             if not (abs(x) <= _BIG and abs(y) <= _BIG):
@@ -153,7 +162,7 @@ def dump_route(route: Route, path: str | os.PathLike[str] | None = None) -> str:
     data["waypoints"] = [[round(float(x), 4), round(float(y), 4)] for x, y in route.points]
     if data.get("start") is None:
         data.pop("start", None)
-    for key in ("speed", "flippers"):
+    for key in ("speed", "flippers", "look_back_every"):
         if data.get(key) is None:
             data.pop(key, None)
     text = "# tunnelbot route file: waypoints in metres in the odometry frame (see robot/route.py)\n"
@@ -175,6 +184,7 @@ def route_from_centreline(
     capture: CaptureMode = "stop-and-scan",
     scan_spacing: float = 1.0,
     flippers: tuple[float, float, float, float] | None = None,
+    look_back_every: float | None = None,
 ) -> Route:
     """A route along sampled centreline points (N, 2+) from the point nearest the start onwards.
 
@@ -226,4 +236,6 @@ def route_from_centreline(
         data["speed"] = speed
     if flippers is not None:
         data["flippers"] = list(flippers)
+    if look_back_every is not None:
+        data["look_back_every"] = look_back_every
     return from_mapping(Route, data, source=f"route {name}")

@@ -58,7 +58,7 @@ def test_demo_end_to_end_on_a_short_roadway(tmp_path):
     # the timber chock on the centreline stops the robot before the end of the route: reported
     assert not m["completed"] and m["ended_by"] == "obstacle" and "obstacle" in m["end_message"]
     assert any("obstacle" in e for e in m["safety_events"])
-    assert m["frames"] >= 4 and m["frames"] == m["stops"]
+    assert m["frames"] >= 4 and m["frames"] == m["stops"] + m["look_backs"]  # none: within LOOK_BACK_MIN
     assert 3.0 < m["distance_driven_m"] < m["route_length_m"]
     a = s["accuracy"]
     assert a["ate_rmse_m"] is not None and a["ate_rmse_m"] < 0.10  # cm-level on a few metres

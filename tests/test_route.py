@@ -67,6 +67,8 @@ def test_stations_cover_the_route_at_the_spacing(tmp_path):
         ("waypoints: [[0, 0], [1, 0]]\nflippers: [9, 0, 0, 0]\n", "flippers[0]", "rad"),
         ("waypoints: [[0, 0], [1.0e+9, 0]]\n", "waypoints[1]", "within"),
         ("waypoints: [[0, 0]\n", "line", "valid YAML"),
+        ("waypoints: [[0, 0], [1, 0]]\ncapture: continuous\nlook_back_every: 2\n", "look_back_every", "stop-and-scan"),
+        ("waypoints: [[0, 0], [1, 0]]\nlook_back_angle: 4\n", "look_back_angle", "<= 3.14"),
     ],
 )
 def test_bad_route_file_names_the_key(tmp_path, text, key, fragment):
@@ -98,12 +100,14 @@ def test_dump_load_round_trip(tmp_path_factory, pts, capture, spacing):
             keep.append(p)
     from tunnelbot.firmware_protocol.schema import from_mapping
 
-    r = from_mapping(Route, {"waypoints": [list(p) for p in keep], "capture": capture, "scan_spacing": spacing})
+    look = 2.0 if capture == "stop-and-scan" else None
+    r = from_mapping(Route, {"waypoints": [list(p) for p in keep], "capture": capture, "scan_spacing": spacing,
+                             "look_back_every": look})  # fmt: skip
     path = tmp_path_factory.mktemp("rt") / "r.yaml"
     dump_route(r, path)
     back = load_route(path)
     np.testing.assert_allclose(back.points, r.points, atol=1e-4)
-    assert back.capture == capture and back.scan_spacing == pytest.approx(spacing)
+    assert back.capture == capture and back.scan_spacing == pytest.approx(spacing) and back.look_back_every == look
     s = back.stations()
     assert s[0] == 0 and s[-1] == pytest.approx(back.length) and np.all(np.diff(s) >= -1e-12)
 
