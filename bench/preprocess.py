@@ -314,6 +314,8 @@ def fused_table(demo_dirs: list[str]) -> None:
         known = [np.asarray(t["centre"][:2]) for t in truth["debris"] + truth.get("obstacles", [])]
         spurious = [o for o in m.objects if all(np.hypot(*(np.asarray(o.centre[:2]) - c)) > 0.8 for c in known)]
         rows["spurious floor objects"] = [(0.0, float(len(spurious)), "")]
+        if (d / "world.yaml").is_file():  # the same piles on a perfect map: what the hidden floor alone costs
+            rows["debris volume, perfect map"] = _perfect_map_debris(d / "world.yaml")
         for q, r in rows.items():
             if not r:
                 continue
@@ -322,6 +324,28 @@ def fused_table(demo_dirs: list[str]) -> None:
             u = r[0][2]
             at = f"s={r[k][0]:.1f} m" if q.startswith(("section", "debris volume")) else ""
             print(f"| {d.name} | {q} | {len(e)} | {np.median(np.abs(e)):.2f} {u} | {e[k]:+.2f} {u} | {at} |")
+
+
+def _perfect_map_debris(world_yaml: Path) -> list[tuple[float, float, str]]:
+    """Volume errors (%) of the world's piles measured on its exact floor surface (1 cm grid, 3.6 m square).
+
+    Everything is seen except what no camera can see: the floor under a pile. The world's
+    floor has 1 cm RMS bumps of 0.3-2 m, so the part under a pile differs from the kriged
+    floor by what this row shows, whatever the map.
+    """
+    from tunnelbot.hil_mocks.world import TunnelWorld, load_world
+
+    w = TunnelWorld(load_world(world_yaml))
+    out = []
+    g = np.arange(-1.8, 1.8, 0.01)
+    A, B = np.meshgrid(g, g)
+    for pile, truth in zip(w.piles, w.debris, strict=True):
+        x, y = pile.cx + A.ravel(), pile.cy + B.ravel()
+        pts = np.column_stack([x, y, w.floor_height(x, y)])
+        objs = me.debris_piles(pts, me.fit_floor(pts, np.array([0.0, 0.0, 1.0])), cell=0.05)
+        o = min(objs, key=lambda o: np.hypot(o.centre[0] - pile.cx, o.centre[1] - pile.cy))
+        out.append((truth["s"], 100 * (o.volume_m3 / truth["volume_m3"] - 1), "%"))
+    return out
 
 
 def main(argv=None) -> int:
