@@ -162,7 +162,7 @@ class FrameRegistrar:
         self.preprocess = preprocess
         self.rays = sensor.ray_table()
         reg = config.registration
-        self.map = LocalMap(reg.map_voxel, reg.map_radius, reg.max_map_points)
+        self.map = LocalMap(reg.map_voxel, reg.map_radius, reg.max_map_points, reg.map_store_points)
         self.T_start = np.eye(4) if T_world_start is None else np.asarray(T_world_start, dtype=float)
         self.times: list[float] = []
         self.poses: list[np.ndarray] = []

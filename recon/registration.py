@@ -72,6 +72,10 @@ class RegistrationConfig:
         default=120000,
         metadata={"ge": 1000, "le": 10000000, "doc": "matched against: the nearest to the focus (bounds the k-d tree)"},
     )
+    map_store_points: int = field(
+        default=120000,
+        metadata={"ge": 1000, "le": 10000000, "doc": "kept, the nearest to the robot (more: a look-back finds more)"},
+    )
     map_focus: float = field(
         default=2.0, metadata={"unit": "m", "ge": 0.0, "le": 50.0, "doc": "the focus: this far along the camera's view"}
     )
@@ -108,17 +112,20 @@ class LocalMap:
     Keeping the first point makes the map an anchor: new keyframes only fill empty voxels,
     so the registration drifts against old geometry rather than its own recent estimates.
 
-    Two sets: everything within ``radius`` of the robot is kept, and ICP matches against the
-    ``max_points`` of it nearest a *focus*, the point the camera looks at (:meth:`focus_on`).
-    WHY: a robot that pivots to look back sees what its forward frames saw minutes ago; a map
-    cut to the points nearest the robot has dropped exactly that, and the look-back frame then
-    has almost nothing to register against.
+    Two sets: the ``store_points`` within ``radius`` nearest the robot are kept, and ICP matches
+    against the ``max_points`` of them nearest a *focus*, the point the camera looks at
+    (:meth:`focus_on`). WHY: a robot that pivots to look back sees what its forward frames saw
+    minutes ago; a map cut to the points nearest the robot has dropped much of that. By default
+    both are equal (the store is what is matched): keeping more also keeps the first, far (noisy)
+    sightings of what lies ahead in their voxels, which cost forward-only runs ~1 mm of ATE and
+    moved pile volumes by up to 6 % in our demo runs.
     """
 
-    def __init__(self, voxel: float, radius: float, max_points: int = 120000):
+    def __init__(self, voxel: float, radius: float, max_points: int = 120000, store_points: int | None = None):
         self.voxel = voxel
         self.radius = radius
         self.max_points = max_points
+        self.store_points = max_points if store_points is None else max(store_points, max_points)
         self.points = np.zeros((0, 3))  # the matched set (the k-d tree's points)
         self.normals = np.zeros((0, 3))
         self.tree: cKDTree | None = None
@@ -150,9 +157,9 @@ class LocalMap:
         ks = np.concatenate([self._keys, keys[new]])
         dist = np.linalg.norm(pts - centre, axis=1)
         keep = dist < self.radius
-        if keep.sum() > 4 * self.max_points:  # an open space: bound the memory too
+        if keep.sum() > self.store_points:
             keep = np.zeros(len(pts), dtype=bool)
-            keep[np.argpartition(dist, 4 * self.max_points)[: 4 * self.max_points]] = True
+            keep[np.argpartition(dist, self.store_points)[: self.store_points]] = True
         self._points, self._normals, self._keys = pts[keep], nrm[keep], ks[keep]
         self._select(np.asarray(centre if focus is None else focus, dtype=float))
 

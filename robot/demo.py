@@ -382,7 +382,7 @@ class Twins:
 # ---------------------------------------------------------------------------------- the mission
 
 
-def recon_config(frames_per_scan: int) -> str:
+def recon_config(frames_per_scan: int, look_back: bool = False) -> str:
     """The reconstruction settings of the demo (``tunnelbot reconstruct --config``). Depth is
     fused out to the Kinect's 4.5 m, because the walls and roof of a 4 m wide roadway come into
     the forward view only from about 3.5 m ahead; a surface is kept where one stop's frames saw
@@ -395,7 +395,13 @@ prior: odometry
 fusion:
   depth_max: 4.5   # m: walls and roof of the roadway come into the forward view at 3.5-4.5 m
   weight_threshold: {keep:.1f}   # frames of one stop ({frames_per_scan} per scan); open3d's 3 drops what one stop saw
+""" + (
+        """registration:
+  map_store_points: 480000   # keep what the forward frames saw behind the robot: the look-backs register to it
 """
+        if look_back
+        else ""
+    )
 
 
 @dataclass
@@ -556,7 +562,7 @@ def run_demo(
     say("demo: reconstructing with the wheel-odometry prior")
     q = ["-q"] if quiet else []
     recon_cfg = out / "reconstruct.yaml"
-    recon_cfg.write_text(recon_config(frames_per_scan), encoding="utf-8")
+    recon_cfg.write_text(recon_config(frames_per_scan, bool(look_back)), encoding="utf-8")
     recon_args = ["reconstruct", str(rec), "--out", str(out), "--prior", "odometry", "--config", str(recon_cfg)]
     if _cli([*q, *recon_args, "--no-report"]) != 0:  # the report follows, once the colour samples are in
         raise DemoError(f"reconstruction of {rec} failed (see the message above)")

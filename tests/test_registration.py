@@ -170,13 +170,13 @@ def test_after_a_pivot_the_yaw_search_finds_what_plain_icp_misses():
 
 
 def test_local_map_keeps_what_is_behind_and_matches_where_the_camera_looks():
-    """A robot-centred cut would drop the points behind; a look-back needs them."""
+    """A robot-centred cut would drop the points behind; a look-back needs them (store_points > max_points)."""
     from tunnelbot.recon.pointcloud import Cloud
 
     x = np.arange(-4.0, 4.0, 0.01) + 0.005  # one point per 1 cm voxel
     pts = np.column_stack([x, np.zeros_like(x), np.zeros_like(x)])
     cloud = Cloud(pts, np.tile([0.0, 0.0, 1.0], (len(x), 1)))
-    m = LocalMap(0.01, radius=5.0, max_points=200)
+    m = LocalMap(0.01, radius=5.0, max_points=200, store_points=1000)
     m.add(cloud, centre=np.zeros(3), focus=np.array([2.0, 0.0, 0.0]))
     assert m.stored == len(x) and len(m) == 200
     assert m.points[:, 0].min() > 0.9  # matched: around the focus ahead
@@ -184,3 +184,13 @@ def test_local_map_keeps_what_is_behind_and_matches_where_the_camera_looks():
     assert len(m) == 200 and m.points[:, 0].max() < -0.9
     m.focus_on(np.array([-2.3, 0.0, 0.0]))  # a small move does not rebuild the tree
     assert m.focus[0] == -2.0
+
+
+def test_local_map_by_default_keeps_what_it_matches_the_nearest_to_the_robot():
+    from tunnelbot.recon.pointcloud import Cloud
+
+    x = np.arange(-4.0, 4.0, 0.01) + 0.005
+    cloud = Cloud(np.column_stack([x, np.zeros_like(x), np.zeros_like(x)]), np.tile([0.0, 0.0, 1.0], (len(x), 1)))
+    m = LocalMap(0.01, radius=5.0, max_points=200)
+    m.add(cloud, centre=np.zeros(3), focus=np.array([2.0, 0.0, 0.0]))
+    assert m.stored == len(m) == 200 and np.abs(m.points[:, 0]).max() < 1.01
