@@ -58,6 +58,11 @@ __all__ = [
 ]
 
 
+def _angle(T: np.ndarray) -> float:
+    """Rotation angle (rad) of a transform."""
+    return float(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1, 1)))
+
+
 #: m: a frame pivoted away from the last keyframe within this of it is a look-back (not a keyframe)
 LOOK_BACK_REACH = 0.5
 
@@ -207,8 +212,12 @@ class FrameRegistrar:
             if len(self.poses) >= 2:
                 last_inc = invert(self.poses[-2]) @ self.poses[-1]
                 last_dt = self.times[-1] - self.times[-2]
-            j = self._reference(frame.timestamp)
+            j = len(self.poses) - 1
             inc = self.prior.increment(self.times[j], frame.timestamp, last_inc, last_dt)
+            if _angle(inc.T) > PIVOT:  # a pivot since the last frame: is there a better frame to predict from?
+                j = self._reference(frame.timestamp)
+                if j != len(self.poses) - 1:
+                    inc = self.prior.increment(self.times[j], frame.timestamp, last_inc, last_dt)
             self.map.focus_on(self._view_point(self.poses[j] @ inc.T))
             t3 = time.perf_counter()
             result = register(source, self.map, self.poses[j], inc, reg)
@@ -228,7 +237,7 @@ class FrameRegistrar:
         turned_away = False
         if not key:
             D = invert(self._last_kf) @ T
-            ang = np.arccos(np.clip((np.trace(D[:3, :3]) - 1) / 2, -1, 1))
+            ang = _angle(D)
             key = np.linalg.norm(D[:3, 3]) > reg.keyframe_distance or ang > reg.keyframe_angle
             # a look-back: pivoted away from the last keyframe without leaving it. Registered against the map
             # from the other side, to a fraction of a degree; its cloud would become what the next look-back
@@ -267,19 +276,11 @@ class FrameRegistrar:
         last = len(self.poses) - 1
         if raw is None or last < 1:
             return last
-
-        def turned(k: int) -> float:
-            R = raw(self.times[k], t)[:3, :3]
-            return float(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
-
-        a_last = turned(last)
-        if a_last <= PIVOT:
-            return last
-        best, a_best = last, a_last
+        best, a_best = last, _angle(raw(self.times[last], t))
         for k in range(last - 1, max(-1, last - window), -1):
             if self._turned_away[k]:
                 continue  # a look-back frame: predicting from it would chain look-backs together
-            a = turned(k)
+            a = _angle(raw(self.times[k], t))
             if a < a_best:
                 best, a_best = k, a
         return best if a_best <= PIVOT else last

@@ -622,11 +622,14 @@ class Capture:
         """Record ``frames_per_scan`` frames at a standstill; returns the frames recorded."""
         opt = self.options
         self.phase = "scanning"
-        req = _ScanRequest(station=station, s=s, after_ns=time.monotonic_ns(), skip=opt.skip_frames,
+        # after a pivot one more frame is dropped: a frame rendered before the turn and delivered late would
+        # be registered as looking back while it looks ahead (the stamp is the receive time)
+        skip = opt.skip_frames + (1 if look_back else 0)
+        req = _ScanRequest(station=station, s=s, after_ns=time.monotonic_ns(), skip=skip,
                            n=opt.frames_per_scan)  # fmt: skip
         with self._scan_lock:
             self._scan = req
-        wait = opt.frame_timeout * (opt.skip_frames + opt.frames_per_scan)
+        wait = opt.frame_timeout * (skip + opt.frames_per_scan)
         if not req.done.wait(wait):
             with self._scan_lock:
                 self._scan = None

@@ -40,20 +40,20 @@ def feed(odo, n, vl, vr, *, dt_us=10_000, start_ticks=(0, 0), t0_us=1_000_000, p
     v, w = KIN.to_body(vl, vr)
     roll_read = roll + math.atan2(v * w, G)
     lt, rt = start_ticks
-    fl, fr = float(lt), float(rt)
+    fl = fr = 0.0  # travel in ticks, rounded before the start count is added: the same ticks from any start
     for k in range(n + 1):
         if k not in skip:
             odo.update(
                 board_time_us=t0_us + k * dt_us,
                 host_rx_ns=(t0_us + k * dt_us) * 1000 + 500_000,
-                left_ticks=to_i32(round(fl)),
-                right_ticks=to_i32(round(fr)),
+                left_ticks=to_i32(lt + round(fl)),
+                right_ticks=to_i32(rt + round(fr)),
                 pitch=pitch,
                 roll=roll_read,
             )
         fl += vl * dt_us * 1e-6 / MPT
         fr += vr * dt_us * 1e-6 / MPT
-    return round(fl), round(fr)
+    return lt + round(fl), rt + round(fr)
 
 
 @given(a=I32, b=I32)
