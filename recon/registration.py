@@ -166,7 +166,9 @@ class LocalMap:
     def focus_on(self, point: np.ndarray, refocus: float = 0.5) -> None:
         """Match against the points nearest ``point`` from now on (re-selected when it moved > ``refocus``)."""
         point = np.asarray(point, dtype=float)
-        if self.focus is None or np.linalg.norm(point - self.focus) > refocus:
+        if len(self._points) <= self.max_points:  # everything is matched already: no tree to rebuild
+            self.focus = point
+        elif self.focus is None or np.linalg.norm(point - self.focus) > refocus:
             self._select(point)
 
     def _select(self, focus: np.ndarray) -> None:
