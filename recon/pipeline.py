@@ -45,7 +45,7 @@ from .priors import (
     SlipCalibration,
 )
 from .registration import LocalMap, RegistrationConfig, RegistrationResult, register
-from .trajectory import Trajectory, invert, write_tum
+from .trajectory import Trajectory, invert, rotation_angle, write_tum
 
 __all__ = [
     "FrameRegistrar",
@@ -56,11 +56,6 @@ __all__ = [
     "make_prior",
     "reconstruct",
 ]
-
-
-def _angle(T: np.ndarray) -> float:
-    """Rotation angle (rad) of a transform."""
-    return float(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1, 1)))
 
 
 #: m: a frame pivoted away from the last keyframe within this of it is a look-back (not a keyframe)
@@ -214,7 +209,7 @@ class FrameRegistrar:
                 last_dt = self.times[-1] - self.times[-2]
             j = len(self.poses) - 1
             inc = self.prior.increment(self.times[j], frame.timestamp, last_inc, last_dt)
-            if _angle(inc.T) > PIVOT:  # a pivot since the last frame: is there a better frame to predict from?
+            if rotation_angle(inc.T) > PIVOT:  # a pivot since the last frame: is there a better frame to predict from?
                 j = self._reference(frame.timestamp)
                 if j != len(self.poses) - 1:
                     inc = self.prior.increment(self.times[j], frame.timestamp, last_inc, last_dt)
@@ -237,7 +232,7 @@ class FrameRegistrar:
         turned_away = False
         if not key:
             D = invert(self._last_kf) @ T
-            ang = _angle(D)
+            ang = rotation_angle(D)
             key = np.linalg.norm(D[:3, 3]) > reg.keyframe_distance or ang > reg.keyframe_angle
             # a look-back: pivoted away from the last keyframe without leaving it. Registered against the map
             # from the other side, to a fraction of a degree; its cloud would become what the next look-back
@@ -276,11 +271,11 @@ class FrameRegistrar:
         last = len(self.poses) - 1
         if raw is None or last < 1:
             return last
-        best, a_best = last, _angle(raw(self.times[last], t))
+        best, a_best = last, rotation_angle(raw(self.times[last], t))
         for k in range(last - 1, max(-1, last - window), -1):
             if self._turned_away[k]:
                 continue  # a look-back frame: predicting from it would chain look-backs together
-            a = _angle(raw(self.times[k], t))
+            a = rotation_angle(raw(self.times[k], t))
             if a < a_best:
                 best, a_best = k, a
         return best if a_best <= PIVOT else last

@@ -16,7 +16,7 @@ import numpy as np
 from .pointcloud import Cloud
 from .priors import PriorIncrement
 from .registration import LocalMap, RegistrationConfig, register
-from .trajectory import invert, swap_information
+from .trajectory import invert, rotation_angle, swap_information
 
 __all__ = ["LoopClosure", "PoseGraphConfig", "find_loop_closures", "optimise"]
 
@@ -74,8 +74,7 @@ def find_loop_closures(
             d = np.linalg.norm(pos[a] - pos[b])
             if d > config.loop_radius:
                 continue
-            Rab = poses[idx[a], :3, :3].T @ poses[idx[b], :3, :3]
-            ang = np.arccos(np.clip((np.trace(Rab) - 1) / 2, -1, 1))
+            ang = rotation_angle(poses[idx[a], :3, :3].T @ poses[idx[b], :3, :3])
             if ang <= config.loop_angle:
                 cands.append((d + 0.3 * ang, a, b))
     cands.sort()

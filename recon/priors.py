@@ -15,7 +15,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .errors import InputDataError
-from .trajectory import Trajectory, invert, se3_exp, se3_log
+from .trajectory import Trajectory, invert, rotation_angle, se3_exp, se3_log
 
 __all__ = [
     "ConstantVelocityConfig",
@@ -224,7 +224,7 @@ class OdometryPrior:
             cb = np.array([np.interp(t_cur, self.odometry.times, c) for c in flat])
             grow = np.diag((cb - ca).reshape(6, 6))
             cov = np.diag(np.maximum(grow, np.diag(self.noise.covariance(np.eye(4)))))
-            if float(np.linalg.norm(se3_log(T)[3:])) > PIVOT:  # a pivot: the robot's own model undersells its slip
+            if rotation_angle(T) > PIVOT:  # a pivot: the robot's own model undersells its slip
                 cov = np.maximum(cov, self.noise.covariance(T))
         if self.scale is not None and self.yaw_scale is not None:
             self._raw = {(t_prev, t_cur): T}

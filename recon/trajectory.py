@@ -23,6 +23,7 @@ __all__ = [
     "hat",
     "invert",
     "read_tum",
+    "rotation_angle",
     "se3_exp",
     "se3_log",
     "swap_information",
@@ -66,6 +67,11 @@ def se3_log(T: np.ndarray) -> np.ndarray:
     w = Rotation.from_matrix(T[:3, :3]).as_rotvec()
     v = np.linalg.solve(_v_matrix(w), T[:3, 3])
     return np.concatenate([v, w])
+
+
+def rotation_angle(T: np.ndarray) -> float:
+    """Angle (rad, 0..pi) of the rotation of a 3x3 rotation or a 4x4 transform."""
+    return float(np.arccos(np.clip((np.trace(np.asarray(T)[:3, :3]) - 1) / 2, -1, 1)))
 
 
 def adjoint(T: np.ndarray) -> np.ndarray:
