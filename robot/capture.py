@@ -658,12 +658,12 @@ class Capture:
         (the supervisor only blocks forward motion for them), any other stop does.
         """
         robot, opt = self.robot, self.options
-        w_max = min(opt.turn_speed, robot.config.limits.max_angular_speed)
+        w_max = self._turn_rate()
         period = 1.0 / robot.control_rate
         last = robot.wait_for_telemetry().yaw
         turned = 0.0
         start = time.monotonic()
-        deadline = start + 10.0 + 3.0 * abs(angle) / w_max
+        deadline = start + self._pivot_allowance(angle)
         held_since: float | None = None
         self.phase = "turning"
         try:
@@ -690,6 +690,14 @@ class Capture:
         finally:
             robot.stop()
 
+    def _turn_rate(self) -> float:
+        """rad/s of a pivot: the option's, within the robot's limit."""
+        return min(self.options.turn_speed, self.robot.config.limits.max_angular_speed)
+
+    def _pivot_allowance(self, angle: float) -> float:
+        """s a pivot of ``angle`` may take before it is given up (three times its time at the rate, + 10 s)."""
+        return 10.0 + 3.0 * abs(angle) / self._turn_rate()
+
     def _look_back(self, station: int, s: float) -> str | None:
         """Pivot, settle, scan what is behind, pivot back, settle; why not, when a pivot did not finish."""
         angle = self.options.look_back_angle
@@ -715,7 +723,7 @@ class Capture:
         if timeout is None:
             timeout = 60.0 + 3.0 * (route.length + 2.0) / max_v + len(stations) * (opt.settle_timeout + 10.0)
             if opt.look_back_every is not None:  # each: two pivots (each with its own deadline), settles, a scan
-                pivot = 10.0 + 3.0 * opt.look_back_angle / opt.turn_speed
+                pivot = self._pivot_allowance(opt.look_back_angle)
                 timeout += math.ceil(route.length / opt.look_back_every) * (2 * pivot + 2 * opt.settle_timeout + 10.0)
         period = 1.0 / robot.control_rate
         k = 0
