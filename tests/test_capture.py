@@ -123,7 +123,8 @@ def twins(tmp_path_factory):
         yield tw
 
 
-def _capture(twins, route: Route, out, **opts):
+def _capture(twins, route: Route, out, *, on_progress=None, **opts):
+    """Capture ``route`` on the twins into ``out``; ``on_progress(robot, progress)`` is called as the capture goes."""
     config = load_config()
     camera = open_camera(twins.kinect_address)
     robot = Robot(config, twins.serial_port)
@@ -133,30 +134,28 @@ def _capture(twins, route: Route, out, **opts):
         robot.start()
         options = CaptureOptions.from_route(route, fault_retries=3, **opts)  # the twins' flipper stall faults
         truth = GroundTruthTail(twins.ground_truth_path, every=5)
+        hook = None if on_progress is None else (lambda p: on_progress(robot, p))
         with open_writer(out, config=config, camera=camera, route=route, options=options,
                          world_truth=twins.truth) as writer:  # fmt: skip
-            return Capture(robot, camera, writer, route, options, truth_source=truth.poll).run()
+            return Capture(robot, camera, writer, route, options, truth_source=truth.poll, on_progress=hook).run()
     finally:
         robot.close()
         camera.close()
 
 
+def _straight_route(twins, length: float, **keys) -> Route:
+    """A route ``length`` m straight ahead of the twins' true start pose, anchored there (route keys in ``keys``)."""
+    T0 = twins.T_world_base0
+    yaw = math.atan2(T0[1, 0], T0[0, 0])
+    ahead = T0[:2, 3] + length * np.array([math.cos(yaw), math.sin(yaw)])
+    start = {"x": float(T0[0, 3]), "y": float(T0[1, 3]), "z": float(T0[2, 3]), "yaw": yaw}
+    return from_mapping(Route, {"waypoints": [T0[:2, 3].tolist(), ahead.tolist()], "start": start, **keys})
+
+
 @pytest.mark.slow
 def test_stop_and_scan_records_each_station_at_a_standstill(twins, tmp_path):
     """Anchored at the true start pose: each frame's odometry pose matches where the renderer really was."""
-    T0 = twins.T_world_base0
-    yaw = math.atan2(T0[1, 0], T0[0, 0])
-    ahead = T0[:2, 3] + 1.6 * np.array([math.cos(yaw), math.sin(yaw)])
-    route = from_mapping(
-        Route,
-        {
-            "waypoints": [T0[:2, 3].tolist(), ahead.tolist()],
-            "start": {"x": float(T0[0, 3]), "y": float(T0[1, 3]), "z": float(T0[2, 3]), "yaw": yaw},
-            "capture": "stop-and-scan",
-            "scan_spacing": 0.8,
-            "speed": 0.5,
-        },
-    )
+    route = _straight_route(twins, 1.6, capture="stop-and-scan", scan_spacing=0.8, speed=0.5)
     rec = tmp_path / "rec"
     res = _capture(twins, route, rec)
     assert res.completed and res.ended_by is None

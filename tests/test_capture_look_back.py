@@ -5,17 +5,10 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
-from test_capture import _capture
-from tunnelbot.drivers.camera import open_camera
+from test_capture import _capture, _straight_route
 from tunnelbot.drivers.recording import RecordingReader
-from tunnelbot.firmware_protocol.schema import from_mapping
-from tunnelbot.robot.capture import Capture, CaptureOptions, open_writer
-from tunnelbot.robot.config import load_config
 from tunnelbot.robot.demo import Twins, demo_world
-from tunnelbot.robot.robot import Robot
-from tunnelbot.robot.route import Route
 
 
 @pytest.mark.slow
@@ -25,20 +18,9 @@ def test_look_back_pivots_scans_behind_and_drives_on_facing_the_route(tmp_path, 
 
     monkeypatch.setattr(capture_mod, "LOOK_BACK_MIN", 2.0)  # (6 m in a roadway; shorter here to keep the test quick)
     with Twins(demo_world(12.0, seed=5), seed=5, workdir=tmp_path, color=False) as tw:
-        T0 = tw.T_world_base0
-        yaw = math.atan2(T0[1, 0], T0[0, 0])
-        ahead = T0[:2, 3] + 2.8 * np.array([math.cos(yaw), math.sin(yaw)])
-        route = from_mapping(
-            Route,
-            {
-                "waypoints": [T0[:2, 3].tolist(), ahead.tolist()],
-                "start": {"x": float(T0[0, 3]), "y": float(T0[1, 3]), "z": float(T0[2, 3]), "yaw": yaw},
-                "capture": "stop-and-scan",
-                "scan_spacing": 0.7,
-                "speed": 0.5,
-                "look_back_every": 0.7,  # not at 0.7 and 1.4 (within LOOK_BACK_MIN): at 2.1, then 2.8
-            },
-        )
+        yaw = math.atan2(tw.T_world_base0[1, 0], tw.T_world_base0[0, 0])
+        # look back every 0.7 m, but not at 0.7 and 1.4 (within LOOK_BACK_MIN): at 2.1, then 2.8
+        route = _straight_route(tw, 2.8, capture="stop-and-scan", scan_spacing=0.7, speed=0.5, look_back_every=0.7)
         rec = tmp_path / "rec"
         res = _capture(tw, route, rec)
     assert res.completed and res.ended_by is None
@@ -63,38 +45,14 @@ def test_a_stop_during_a_look_back_pivot_ends_the_route_and_keeps_the_recording(
 
     monkeypatch.setattr(capture_mod, "LOOK_BACK_MIN", 0.0)  # look back at the first station past the start
     with Twins(demo_world(12.0, seed=6), seed=6, workdir=tmp_path, color=False) as tw:
-        T0 = tw.T_world_base0
-        yaw = math.atan2(T0[1, 0], T0[0, 0])
-        ahead = T0[:2, 3] + 2.0 * np.array([math.cos(yaw), math.sin(yaw)])
-        route = from_mapping(
-            Route,
-            {
-                "waypoints": [T0[:2, 3].tolist(), ahead.tolist()],
-                "start": {"x": float(T0[0, 3]), "y": float(T0[1, 3]), "z": float(T0[2, 3]), "yaw": yaw},
-                "capture": "stop-and-scan",
-                "scan_spacing": 1.0,
-                "look_back_every": 1.0,
-            },
-        )
-        config = load_config()
-        camera = open_camera(tw.kinect_address)
-        robot = Robot(config, tw.serial_port)
+        route = _straight_route(tw, 2.0, capture="stop-and-scan", scan_spacing=1.0, look_back_every=1.0)
         rec = tmp_path / "rec"
-        try:
-            camera.open()
-            camera.start()
-            robot.start()
-            options = CaptureOptions.from_route(route, fault_retries=3, stop_timeout=1.0)
 
-            def on_progress(p) -> None:
-                if p.phase == "turning" and robot.supervisor.ok:
-                    robot.estop()
+        def estop_while_turning(robot, p) -> None:
+            if p.phase == "turning" and robot.supervisor.ok:
+                robot.estop()
 
-            with open_writer(rec, config=config, camera=camera, route=route, options=options) as writer:
-                res = Capture(robot, camera, writer, route, options, on_progress=on_progress).run()
-        finally:
-            robot.close()
-            camera.close()
+        res = _capture(tw, route, rec, on_progress=estop_while_turning, stop_timeout=1.0)
     assert not res.completed and res.ended_by == "turn" and "pivot held" in res.end_message
     assert "estop" in res.end_message or "e-stop" in res.end_message
     assert res.look_backs == 0 and res.frames == res.stations == 2  # the start and the 1 m station
