@@ -29,6 +29,7 @@ def test_demo_world_has_every_feature_and_validates():
     [
         (("--length", "2"), "--length"),
         (("--speed", "3"), "--speed"),
+        (("--look-back", "0.2"), "--look-back"),
         (("--out", "/sys/tunnelbot-demo"), "/sys/tunnelbot-demo"),
     ],
 )
