@@ -144,12 +144,15 @@ def test_sigkill_mid_capture_then_reconstruct_up_to_the_last_complete_frame(twin
     s = json.loads(res.stdout)
     assert not s["closed_cleanly"] and s["recovered_now"] and "recovered" in s["recovered"]["describe"]
     assert s["frames"] >= shown and s["recovered"]["partial_frames_dropped"] <= 1
-    # ... and reconstruct reads all of them, seeded by the wheel odometry recorded before the kill
+    # ... and reconstruct reads all of them, seeded by the wheel odometry recorded before the kill. The last frame
+    # may lie past the last odometry sample (capture waits at most 0.1 s for the odometry after a frame and the kill
+    # can land in between): reconstruct leaves such a frame out rather than extrapolate, and counts it
     out = tmp_path / "recon"
     res = run_cli("-q", "reconstruct", str(rec), "--out", str(out), "--prior", "odometry", "--no-fusion", timeout=120)
     assert res.returncode == 0, res.stderr
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["frames"] == s["frames"] and metrics["prior"] == "odometry"
+    outside = metrics.get("frames_outside_odometry", 0)
+    assert outside <= 1 and metrics["frames"] + outside == s["frames"] and metrics["prior"] == "odometry"
     with RecordingReader(rec) as r:
         assert r.recovered is None and r.recovered_before is not None  # recovered once, in place
         assert len(list(r.frames(color=False, ir=False))) == s["frames"]
