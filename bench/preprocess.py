@@ -1,7 +1,7 @@
 """Bench: depth filters (time, error to a reference surface, edges), image enhancement measures,
 and the accuracy of the tunnel measurements. Single thread. Prints tables.
 
-  .venv/bin/python bench/preprocess.py [--frames N] [--skip-measure] [--demo DIR ...]
+  .venv/bin/python bench/preprocess.py [--frames N] [--skip-measure] [--perfect-seeds N] [--demo DIR ...]
 
 Depth references:
 * simulated walls: hil_mocks.kinect_sim with its default Kinect v2 noise (Fankhauser σz, lateral
@@ -290,6 +290,7 @@ def fused_table(demo_dirs: list[str]) -> None:
     from tunnelbot.robot.demo import _match_debris
 
     print("\n## Measurements on the fused map of `tunnelbot demo` runs (odometry-seeded ICP + TSDF)")
+    budgets: list[str] = []
     hdr = ("run", "quantity", "n", "median |error|", "worst error", "worst at (world s)")
     print("| " + " | ".join(hdr) + " |")
     print("|" + "---|" * len(hdr))
@@ -324,18 +325,90 @@ def fused_table(demo_dirs: list[str]) -> None:
             u = r[0][2]
             at = f"s={r[k][0]:.1f} m" if q.startswith(("section", "debris volume")) else ""
             print(f"| {d.name} | {q} | {len(e)} | {np.median(np.abs(e)):.2f} {u} | {e[k]:+.2f} {u} | {at} |")
+        budgets += _debris_budget(d, P, m)
+    if budgets:
+        print("\n## Where each pile's volume error comes from (% of the true volume; the terms add up to the error)")
+        print("floor: the kriged floor under the region against the world's; seen/unseen: the map's surface over seen")
+        print("cells and the nearest-neighbour fill of unseen ones against the world's; outside: true pile volume")
+        print("outside the region summed; grid: the 5 cm cell quadrature of the true pile. The map's vertical")
+        print("offset near the pile (median over the visible floor within 0.8 m) is taken out of floor and surface.")
+        hdr = ("run", "pile s", "error", "floor", "seen", "unseen (share)", "outside", "grid", "map offset")
+        print("| " + " | ".join(hdr) + " |")
+        print("|" + "---|" * len(hdr))
+        for b in budgets:
+            print(b)
 
 
-def _perfect_map_debris(world_yaml: Path) -> list[tuple[float, float, str]]:
-    """Volume errors (%) of the world's piles measured on its exact floor surface (1 cm grid, 3.6 m square).
-
-    Everything is seen except what no camera can see: the floor under a pile. The world's
-    floor has 1 cm RMS bumps of 0.3-2 m, so the part under a pile differs from the kriged
-    floor by what this row shows, whatever the map.
-    """
+def _debris_budget(d: Path, P: np.ndarray, m) -> list[str]:
+    """Rows splitting each pile's volume error by source, for a run whose world file is known."""
+    from scipy import ndimage
     from tunnelbot.hil_mocks.world import TunnelWorld, load_world
 
-    w = TunnelWorld(load_world(world_yaml))
+    if not (d / "world.yaml").is_file():
+        return []
+    w = TunnelWorld(load_world(d / "world.yaml"))
+    grids: list[me.PileGrid] = []
+    objs = me.debris_piles(P, m.floor, line=m.line, cell=me.MeasureConfig().cell, grids=grids)
+    rows = []
+    for pile, t in zip(w.piles, w.debris, strict=True):
+        dist = [np.hypot(o.centre[0] - pile.cx, o.centre[1] - pile.cy) for o in objs]
+        if not dist or min(dist) > 0.8:
+            rows.append(f"| {d.name} | {t['s']:.1f} | not found | | | | | | |")
+            continue
+        g = grids[int(np.argmin(dist))]
+        xyz = g.world_points()
+        x, y = xyz[..., 0], xyz[..., 1]
+        zf = w.floor_height(x.ravel(), y.ravel(), debris=False).reshape(x.shape)
+        hf = g.plane.height(np.stack([x, y, zf], axis=-1))
+        ph = pile.height(x, y)  # this pile's true height above the floor
+        seen = np.isfinite(g.height)
+        near = ndimage.distance_transform_edt(~g.region) * g.cell < 0.8
+        ring = seen & ~g.region & near & (ph <= 0)
+        off = float(np.median(g.height[ring] - hf[ring])) if ring.any() else 0.0
+        c2, tv = g.cell**2, t["volume_m3"]
+        reg = g.region
+        terms = {
+            "floor": -np.sum((g.floor - off - hf)[reg]),
+            "seen": np.sum((g.height - off - hf - ph)[reg & seen]),
+            "unseen": np.sum((g.filled - off - hf - ph)[reg & ~seen]),
+            "outside": -np.sum(ph[~reg]),
+        }
+        pct = {k: 100 * v * c2 / tv for k, v in terms.items()}
+        grid = 100 * (np.sum(ph) * c2 / tv - 1)
+        err = 100 * (objs[g.index].volume_m3 / tv - 1)
+        share = np.count_nonzero(reg & ~seen) / max(1, np.count_nonzero(reg))
+        rows.append(
+            f"| {d.name} | {t['s']:.1f} | {err:+.1f} % | {pct['floor']:+.1f} | {pct['seen']:+.1f} | "
+            f"{pct['unseen']:+.1f} ({100 * share:.0f} %) | {pct['outside']:+.1f} | {grid:+.1f} | {1000 * off:+.0f} mm |"
+        )
+    return rows
+
+
+def perfect_map_table(seeds: int) -> None:
+    """The debris error on perfect maps of ``seeds`` demo worlds: the part no map can remove."""
+    from tunnelbot.firmware_protocol.schema import from_mapping
+    from tunnelbot.hil_mocks.world import TunnelWorld, WorldConfig
+    from tunnelbot.robot.demo import demo_world
+
+    print(f"\n## Debris volume on a perfect map of the 24 m demo world, seeds 1-{seeds} (% of the true volume)")
+    print("Every surface seen and exact but the floor under a pile, kriged from the floor around it.")
+    e, s = [], []
+    for seed in range(1, seeds + 1):
+        w = TunnelWorld(from_mapping(WorldConfig, demo_world(24.0, seed), source=f"demo world {seed}"))
+        for err, sig in _perfect_map_errors(w):
+            e.append(err)
+            s.append(sig)
+    e, s = np.array(e), np.array(s)
+    hdr = ("piles", "median abs error", "RMS", "mean", "worst", "within 5 %", "median 1σ", "beyond 2σ")
+    print("| " + " | ".join(hdr) + " |")
+    print("|" + "---|" * len(hdr))
+    print(f"| {len(e)} | {np.median(np.abs(e)):.2f} % | {np.sqrt(np.mean(e**2)):.2f} % | {e.mean():+.2f} % | "
+          f"{e[np.argmax(np.abs(e))]:+.1f} % | {np.sum(np.abs(e) < 5)}/{len(e)} | {np.median(s):.2f} % | "
+          f"{np.sum(np.abs(e) > 2 * s)}/{len(e)} |")  # fmt: skip
+
+
+def _perfect_map_errors(w) -> list[tuple[float, float]]:
+    """(error %, 1σ %) of each of ``w``'s piles measured on its exact floor surface (1 cm grid, 3.6 m square)."""
     out = []
     g = np.arange(-1.8, 1.8, 0.01)
     A, B = np.meshgrid(g, g)
@@ -344,8 +417,22 @@ def _perfect_map_debris(world_yaml: Path) -> list[tuple[float, float, str]]:
         pts = np.column_stack([x, y, w.floor_height(x, y)])
         objs = me.debris_piles(pts, me.fit_floor(pts, np.array([0.0, 0.0, 1.0])), cell=0.05)
         o = min(objs, key=lambda o: np.hypot(o.centre[0] - pile.cx, o.centre[1] - pile.cy))
-        out.append((truth["s"], 100 * (o.volume_m3 / truth["volume_m3"] - 1), "%"))
+        tv = truth["volume_m3"]
+        out.append((100 * (o.volume_m3 / tv - 1), 100 * (o.volume_sigma_m3 or float("nan")) / tv))
     return out
+
+
+def _perfect_map_debris(world_yaml: Path) -> list[tuple[float, float, str]]:
+    """Volume errors (%) of the world's piles measured on its exact floor surface.
+
+    Everything is seen except what no camera can see: the floor under a pile. The world's
+    floor has 1 cm RMS bumps of 0.3-2 m, so the part under a pile differs from the kriged
+    floor by what this row shows, whatever the map.
+    """
+    from tunnelbot.hil_mocks.world import TunnelWorld, load_world
+
+    w = TunnelWorld(load_world(world_yaml))
+    return [(t["s"], err, "%") for t, (err, _) in zip(w.debris, _perfect_map_errors(w), strict=True)]
 
 
 def main(argv=None) -> int:
@@ -353,7 +440,11 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=6)
     ap.add_argument("--skip-measure", action="store_true")
     ap.add_argument("--demo", metavar="DIR", nargs="*", default=[], help="also measure these `tunnelbot demo` outputs")
+    ap.add_argument("--perfect-seeds", type=int, default=16, metavar="N",
+                    help="debris on perfect maps of the demo worlds of seeds 1..N (0: skip)")  # fmt: skip
     args = ap.parse_args(argv)
+    if not 0 <= args.perfect_seeds <= 1000:
+        ap.error(f"--perfect-seeds: expected 0 to 1000 worlds, found {args.perfect_seeds}")
     for d in args.demo:
         if not (Path(d) / "map.ply").is_file() or not (Path(d) / "truth.json").is_file():
             ap.error(f"--demo {d}: expected a `tunnelbot demo --out` directory (map.ply, truth.json)")
@@ -361,6 +452,8 @@ def main(argv=None) -> int:
     enhance_table(sims, kitchen)
     if not args.skip_measure:
         measure_table()
+        if args.perfect_seeds:
+            perfect_map_table(args.perfect_seeds)
         if args.demo:
             fused_table(args.demo)
     return 0

@@ -37,6 +37,7 @@ __all__ = [
     "Clearance",
     "FloorObject",
     "MeasureConfig",
+    "PileGrid",
     "Plane",
     "Section",
     "TunnelMeasurements",
@@ -538,6 +539,37 @@ class FloorObject:
         return asdict(self)
 
 
+@dataclass(frozen=True, kw_only=True, eq=False)
+class PileGrid:
+    """The height-map cells behind one :class:`FloorObject`'s volume (``debris_piles(grids=...)``).
+
+    WHY: a volume is one number; benches with a known world split its error into the floor
+    under the pile, the seen surface, the filled unseen cells and what lies outside the
+    region. Heights (m) are above the map's floor plane; cell (i, j) is centred at
+    ``origin + (i + ½, j + ½)·cell`` in the plane's (e1, e2) coordinates.
+    """
+
+    index: int  # of the FloorObject
+    plane: Plane
+    origin: np.ndarray  # (2,) in-plane coordinates of cell (0, 0)'s corner, m
+    cell: float
+    height: np.ndarray  # mean map height per cell, NaN where no point fell (or a wall/prop)
+    filled: np.ndarray  # the heights integrated: unseen cells take their nearest seen neighbour's
+    floor: np.ndarray  # the floor under the object (kriged), plane elsewhere
+    footprint: np.ndarray  # bool: cells min_height above the floor, the object proper
+    region: np.ndarray  # bool: the footprint grown by 0.2 m, what the volume sums over
+
+    def world_points(self, heights: np.ndarray | None = None) -> np.ndarray:
+        """World points (*grid shape*, 3) of the cell centres at ``heights`` (default: on the plane)."""
+        e1, e2 = self.plane.basis()
+        ii, jj = np.indices(self.height.shape)
+        u = self.origin[0] + (ii + 0.5) * self.cell
+        v = self.origin[1] + (jj + 0.5) * self.cell
+        h = np.zeros(u.shape) if heights is None else np.asarray(heights, dtype=float)
+        n = self.plane.normal
+        return u[..., None] * e1 + v[..., None] * e2 + (h - self.plane.offset)[..., None] * n
+
+
 def _heightmap(uv: np.ndarray, h: np.ndarray, cell: float):
     lo = uv.min(axis=0) - 2 * cell
     ij = np.floor((uv - lo) / cell).astype(np.int64)
@@ -673,6 +705,7 @@ def debris_piles(
     max_height: float = 1.5,
     tall_spread: float = 0.25,
     floor_method: str = "kriging",
+    grids: list[PileGrid] | None = None,
 ) -> list[FloorObject]:
     """Objects on the floor and their volumes (m³) above it.
 
@@ -685,7 +718,8 @@ def debris_piles(
     its 1σ is ``volume_sigma_m3``); empty cells inside take their nearest neighbour's height
     (``unseen_fraction`` says how much of the grown footprint that is). An object must stand
     ``min_height`` above that local floor over at least ``min_footprint``: a broad floor bump
-    that only rises above the coarse floor is not one.
+    that only rises above the coarse floor is not one. Pass a list as ``grids`` to get each
+    object's cells as a :class:`PileGrid`.
     """
     p = _points(points)
     h = floor.height(p)
@@ -759,6 +793,20 @@ def debris_piles(
         if line is not None:
             s_arr, l_arr, _ = _frame_coords(world[None, :], floor, line)
             s_ax, off = float(s_arr[0]), float(l_arr[0])
+        if grids is not None:
+            grids.append(
+                PileGrid(
+                    index=len(out),
+                    plane=floor,
+                    origin=lo,
+                    cell=cell,
+                    height=H,
+                    filled=Hf,
+                    floor=base,
+                    footprint=comp,
+                    region=region,
+                )
+            )
         out.append(
             FloorObject(
                 index=len(out),

@@ -223,3 +223,26 @@ def test_the_unseen_back_of_a_pile_is_reported_not_hidden():
     assert seen_all.unseen_fraction < 0.02
     assert 0.15 < front_only.unseen_fraction < 0.6
     assert front_only.to_dict()["unseen_fraction"] == front_only.unseen_fraction
+
+
+def test_pile_grids_are_the_cells_the_volume_sums_and_sit_where_the_pile_is():
+    """A bench splits the volume error using these grids: they must be exactly what was integrated."""
+    r, h = 0.6, 0.4
+    pts = arch_tunnel(cone=(5.0, 0.5, r, h), density=6000, rng=np.random.default_rng(3))
+    back = (pts[:, 0] > 5.15) & (pts[:, 0] < 5.8) & (np.hypot(pts[:, 0] - 5.0, pts[:, 1] - 0.5) < r + 0.15)
+    pts = pts[~back]
+    floor = me.fit_floor(pts, np.array([0.0, 0.0, 1.0]))
+    grids: list[me.PileGrid] = []
+    (obj,) = me.debris_piles(pts, floor, grids=grids)
+    (g,) = grids
+    assert g.index == obj.index
+    summed = float(np.sum((g.filled - g.floor)[g.region]) * g.cell**2)
+    assert summed == pytest.approx(obj.volume_m3, rel=1e-12)
+    seen = np.isfinite(g.height)
+    assert np.array_equal(g.filled[seen], g.height[seen])  # the fill touches only the unseen cells
+    assert np.count_nonzero(g.region & ~seen) / np.count_nonzero(g.region) == pytest.approx(obj.unseen_fraction)
+    assert not (g.footprint & ~g.region).any()
+    # the cell centres at their map heights lie on the cone: the highest cell is at its apex
+    top = np.unravel_index(np.nanargmax(np.where(g.footprint, g.height, np.nan)), g.height.shape)
+    apex = g.world_points(np.nan_to_num(g.height))[top]
+    assert np.hypot(apex[0] - 5.0, apex[1] - 0.5) < 0.08 and apex[2] == pytest.approx(h, abs=0.05)
