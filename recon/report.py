@@ -521,8 +521,8 @@ def build_report(
                      + _table([[k, _fmt(v["min_m"]), _fmt(v["at_s_m"])] for k, v in m.clearance.summary().items()],
                               ["side", "minimum (m)", "at s (m)"]))  # fmt: skip
     if m is not None:
-        hdr = ["#", "centre x, y (m)", "s (m)", "footprint (m²)", "max height (m)", "volume (m³)", "±1σ floor (m³)",
-               "unseen"]  # fmt: skip
+        hdr = ["#", "centre x, y (m)", "s along the map axis (m)", "footprint (m²)", "max height (m)", "volume (m³)",
+               "±1σ floor (m³)", "unseen"]  # fmt: skip
         if ins.truth:
             hdr += ["truth", "true volume (m³)", "error"]
         rows = _match_debris(m.objects, ins.truth)

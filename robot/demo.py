@@ -432,6 +432,7 @@ def _match_debris(found: list[dict], truth: list[dict], radius: float = 0.8) -> 
             v = float(o["volume_m3"])
             row.update(measured_volume_m3=v, error_percent=100.0 * (v / t["volume_m3"] - 1.0), offset_m=bd)
             row.update(sigma_m3=o.get("volume_sigma_m3"), unseen_fraction=o.get("unseen_fraction"))
+            row.update(map_s_m=o.get("s"))  # along the map's axis, the report's s (0 where the robot started)
         rows.append(row)
     return rows
 
@@ -665,11 +666,13 @@ def format_summary(summary: dict, out: Path) -> str:
     ]
     for i, d in enumerate(summary["debris"]):
         if d["measured_volume_m3"] is None:
-            lines.append(f"  debris {i + 1}    true {d['true_volume_m3']:.3f} m³ at s={d['s_m']:.1f} m: not found")
+            true = f"true {d['true_volume_m3']:.3f} m³"
+            lines.append(f"  debris {i + 1}    {true} at world s={d['s_m']:.1f} m: not found")
         else:
             lines.append(
                 f"  debris {i + 1}    measured {d['measured_volume_m3']:.3f} m³, true {d['true_volume_m3']:.3f} m³"
-                f" ({d['error_percent']:+.1f} %) at s={d['s_m']:.1f} m"
+                f" ({d['error_percent']:+.1f} %) at world s={d['s_m']:.1f} m"
+                + (f" (report s={d['map_s_m']:.1f} m)" if d.get("map_s_m") is not None else "")
                 + (f", {100 * d['unseen_fraction']:.0f} % of it unseen" if d.get("unseen_fraction") else "")
             )
     sec = summary.get("sections") or {}
@@ -677,7 +680,7 @@ def format_summary(summary: dict, out: Path) -> str:
         lines.append(
             f"  sections    {sec['stations']} stations against the truth: area error median"
             f" {sec['median_abs_error_percent']:.1f} %, worst {sec['worst_error_percent']:+.1f} %"
-            f" at s={sec['worst_at_s_m']:.1f} m"
+            f" at world s={sec['worst_at_s_m']:.1f} m"
         )
     lines.append(f"  report      {out / 'report.html'}")
     return "\n".join(lines)

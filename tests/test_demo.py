@@ -68,6 +68,13 @@ def test_demo_end_to_end_on_a_short_roadway(tmp_path):
     assert sec["stations"] >= 2 and abs(sec["worst_error_percent"]) < 5.0, sec
     truth = json.loads((out / "truth.json").read_text())
     assert [d["true_volume_m3"] for d in s["debris"]] == [d["volume_m3"] for d in truth["debris"]]
+    # a found pile is named by the world's s and by the s the report gives it (along the map's axis)
+    report_s = [o["s"] for o in json.loads((out / "measurements.json").read_text())["floor_objects"]]
+    found = [d for d in s["debris"] if d["measured_volume_m3"] is not None]
+    assert found  # the pile at 72 % of the roadway lies in front of the chock that stops the robot
+    for d in found:
+        assert d["map_s_m"] in report_s and f"(report s={d['map_s_m']:.1f} m)" in res.stdout
+        assert f"at world s={d['s_m']:.1f} m" in res.stdout
     rec = run_cli("replay", str(out / "recording"), "--json", timeout=60)
     summary = json.loads(rec.stdout)
     assert summary["closed_cleanly"] and summary["frames"] == m["frames"] and summary["truth"]
