@@ -100,6 +100,11 @@ TruthSample = tuple[int, np.ndarray]  # (host monotonic ns, T_world_base)
 #: earlier, the look-back frame has only floor (or the end wall, never seen) to register against
 LOOK_BACK_MIN = 6.0
 
+#: s a frame waits for the odometry sample after it, so its pose is interpolated, not held. Telemetry
+#: comes every 20 ms, but on a loaded PC the reader thread (or the board twin) stalls for 0.1 s and more;
+#: the wait ends as soon as the sample arrives, so it costs time only when telemetry is late
+ODOMETRY_WAIT = 0.5
+
 
 class CaptureError(RobotError):
     """Capture could not go on (no frames, robot lost); the recording so far is closed cleanly."""
@@ -465,7 +470,7 @@ class Capture:
 
     def _record(self, frame: KinectFrame, **meta: Any) -> None:
         t = int(frame.host_time_ns)
-        deadline = time.monotonic() + 0.1
+        deadline = time.monotonic() + ODOMETRY_WAIT
         while True:  # odometry up to (and just past) the frame goes in first
             self._drain()
             if (self._track and self._track[-1][0] >= t) or time.monotonic() > deadline:
@@ -511,8 +516,8 @@ class Capture:
     def pose_at(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
         """(T_odom_base, 6x6 covariance) at host time ``t_ns`` between the odometry poses received around it.
 
-        Past the newest pose by at most 0.1 s the newest pose is used (the capture waits
-        for the next telemetry first, so this happens only when telemetry is late).
+        Past the newest pose by at most 0.1 s the newest pose is used (the capture waits up
+        to ``ODOMETRY_WAIT`` for the next telemetry first, so this happens only when it is late).
         """
         track = self._track
         if not track:
