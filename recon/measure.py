@@ -120,8 +120,13 @@ def fit_floor(
     seed: int = 0,
 ) -> Plane:
     """The floor plane: RANSAC over planes tilted < ``max_tilt`` from ``up`` that leave at most
-    ``max_below`` of the points under them (so a flat roof cannot win), refined by least squares."""
+    ``max_below`` of the points under them (so a flat roof cannot win), refined by least squares.
+
+    The points are put in a canonical order first: RANSAC samples by index, and the same map
+    written in another order (open3d's TSDF extraction order varies run to run) must give the
+    same plane, or every height above it, and each debris volume, moves by ~1 %."""
     p = _points(points)
+    p = p[np.lexsort(p.T)]
     up = _unit(up)
     rng = np.random.default_rng(seed)
     sub = p if len(p) <= 30_000 else p[rng.choice(len(p), 30_000, replace=False)]  # scoring sample
@@ -246,7 +251,7 @@ def centerline(
     uv = np.column_stack([p @ e1, p @ e2])
     c = uv.mean(axis=0)
     _, _, vt = np.linalg.svd(uv[:: max(1, len(uv) // 100_000)] - c, full_matrices=False)
-    a = vt[0]
+    a = vt[0] if vt[0][np.argmax(np.abs(vt[0]))] > 0 else -vt[0]  # SVD's sign is arbitrary: along +e1 or +e2
     t = (uv - c) @ a
     lo, hi = np.quantile(t, [0.001, 0.999])
     edges = np.arange(lo, hi + step, step)
@@ -963,6 +968,7 @@ def measure_tunnel(
     """Floor, axis, sections, floor objects and clearance of a map (points (N, 3), metres)."""
     cfg = config or MeasureConfig()
     p = _points(points, "map")
+    p = p[np.lexsort(p.T)]  # canonical order: the same map in any point order gives the same numbers
     floor = fit_floor(p, cfg.up)
     line = centerline(p, floor, path=path)
     coords = _frame_coords(p, floor, line)

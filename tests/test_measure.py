@@ -246,3 +246,14 @@ def test_pile_grids_are_the_cells_the_volume_sums_and_sit_where_the_pile_is():
     top = np.unravel_index(np.nanargmax(np.where(g.footprint, g.height, np.nan)), g.height.shape)
     apex = g.world_points(np.nan_to_num(g.height))[top]
     assert np.hypot(apex[0] - 5.0, apex[1] - 0.5) < 0.08 and apex[2] == pytest.approx(h, abs=0.05)
+
+
+def test_the_same_map_in_another_point_order_measures_the_same():
+    """open3d writes a fused map's points in a different order on each run: the numbers must not move."""
+    pts = arch_tunnel(length=6.0, cone=(3.0, 0.5, 0.6, 0.3), density=2500, rng=np.random.default_rng(8))
+    pts[:, 2] += np.random.default_rng(9).normal(0, 0.004, len(pts))  # sensor noise: many planes fit nearly as well
+    a = me.measure_tunnel(pts)
+    b = me.measure_tunnel(pts[np.random.default_rng(10).permutation(len(pts))])
+    assert np.array_equal(a.floor.normal, b.floor.normal) and a.floor.offset == b.floor.offset
+    assert [o.volume_m3 for o in a.objects] == pytest.approx([o.volume_m3 for o in b.objects], rel=1e-9)
+    assert [s.area_m2 for s in a.sections] == pytest.approx([s.area_m2 for s in b.sections], rel=1e-9)
