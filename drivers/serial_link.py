@@ -87,6 +87,8 @@ class LinkStats:
     retries: int
     timeouts: int
     heartbeats_rx: int
+    heartbeat_gap_max: float | None  # longest time between two heartbeats sent (s): the PC's own stalls
+    heartbeats_late: int  # sent more than three periods after the previous one
     rtt_last: float | None  # heartbeat echo age: round trip + up to one PC heartbeat period of waiting
     rtt_median: float | None
     ack_median: float | None  # command write -> ACK receive
@@ -100,7 +102,8 @@ class LinkStats:
             f"{'up' if self.connected else 'DOWN'} rx {self.frames_rx} tx {self.frames_tx} "
             f"crc {self.crc_errors} dropped {self.dropped} gaps {self.seq_gaps} lost {self.lost_frames} "
             f"reconnects {self.reconnects} resets {self.board_resets} retries {self.retries} "
-            f"timeouts {self.timeouts} rtt {ms(self.rtt_median)} ack {ms(self.ack_median)}/p99 {ms(self.ack_p99)}"
+            f"timeouts {self.timeouts} rtt {ms(self.rtt_median)} ack {ms(self.ack_median)}/p99 {ms(self.ack_p99)} "
+            f"heartbeat gap max {ms(self.heartbeat_gap_max)} late {self.heartbeats_late}"
         )
 
 
@@ -186,6 +189,7 @@ class SerialLink:
         self._beater: threading.Thread | None = None
         self._stop = threading.Event()
         self.heartbeats_enabled = True  # a test or the supervisor can silence them to prove the watchdog
+        self._hb_gap_max: float | None = None
         self.hello: Any = None
         self._hello_host_ns = 0
         self._last_rx_seq: int | None = None  # sequence number of the last frame received
@@ -200,6 +204,7 @@ class SerialLink:
             retries=0,
             timeouts=0,
             hb_rx=0,
+            hb_late=0,
             seq_gaps_away=0,
             lost_away=0,
         )
@@ -591,7 +596,10 @@ class SerialLink:
 
     # -- heartbeats ----------------------------------------------------------------------
     def _heartbeat_loop(self) -> None:
+        """Beat every period; time the gaps, because a PC too busy to run this thread for the board's
+        watchdog time stops the robot, and the board alone cannot tell that from a bad line."""
         nxt = time.monotonic()
+        last_sent: float | None = None
         while not self._stop.is_set():
             nxt += self.heartbeat_period
             delay = nxt - time.monotonic()
@@ -601,15 +609,25 @@ class SerialLink:
             if self._stop.wait(max(0.0, delay)):
                 return
             if not self.heartbeats_enabled or not self._connected.is_set():
+                last_sent = None  # a pause or an outage is not a stall
                 continue
-            self._send_heartbeat()
+            if self._send_heartbeat():
+                now = time.monotonic()
+                if last_sent is not None:
+                    gap = now - last_sent
+                    self._hb_gap_max = max(self._hb_gap_max or 0.0, gap)
+                    if gap > 3.0 * self.heartbeat_period:
+                        self._c["hb_late"] += 1
+                        log.debug("%s: heartbeat sent %.0f ms after the previous one", self.address, gap * 1e3)
+                last_sent = now
 
-    def _send_heartbeat(self) -> None:
+    def _send_heartbeat(self) -> bool:
         hb = self._ms.by_name["HEARTBEAT"]
         try:
             self.send(hb(sender_time=time.monotonic_ns() // 1000, echo_time=self._last_board_hb_time))
         except LinkLostError:
-            pass
+            return False
+        return True
 
     # -- statistics ----------------------------------------------------------------------
     def decoder_stats(self) -> codec.DecoderStats:
@@ -643,6 +661,8 @@ class SerialLink:
             retries=c["retries"],
             timeouts=c["timeouts"],
             heartbeats_rx=c["hb_rx"],
+            heartbeat_gap_max=self._hb_gap_max,
+            heartbeats_late=c["hb_late"],
             rtt_last=rtts[-1] if rtts else None,
             rtt_median=statistics.median(rtts) if rtts else None,
             ack_median=statistics.median(lat) if lat else None,

@@ -246,3 +246,20 @@ def test_heartbeats_can_be_paused():
         n = sum(1 for x in peer.received if x.NAME == "HEARTBEAT")
         time.sleep(0.15)
         assert sum(1 for x in peer.received if x.NAME == "HEARTBEAT") == n
+
+
+def test_a_stalled_heartbeat_is_measured_and_a_pause_is_not():
+    """The board stops the robot when heartbeats stop; the link says how long the PC itself went quiet."""
+    with Peer() as peer, SerialLink(peer.path, heartbeat_period=0.01) as link:
+        assert wait_for(lambda: peer.last_pc_hb != 0)
+        link.heartbeats_enabled = False  # paused on purpose (the watchdog tests do this): not a stall
+        time.sleep(0.3)
+        link.heartbeats_enabled = True
+        time.sleep(0.1)
+        s = link.stats()
+        assert s.heartbeat_gap_max is not None and s.heartbeat_gap_max < 0.25
+        with link._write_lock:  # the heartbeat thread cannot write: what a busy PC does to it
+            time.sleep(0.3)
+        assert wait_for(lambda: (link.stats().heartbeat_gap_max or 0) >= 0.3)
+        s = link.stats()
+        assert s.heartbeats_late >= 1 and "heartbeat gap max" in s.summary()
