@@ -142,6 +142,7 @@ def plane_reference(d, fx, fy, cx, cy, planes=3):
     ref = np.zeros_like(d)
     region = np.zeros(d.shape, bool)
     idx_all = np.arange(len(P))
+    o3d.utility.random.seed(0)  # the same reference planes on every run, so runs compare
     for _ in range(planes):
         if len(idx_all) < 1000:
             break
