@@ -537,6 +537,7 @@ class FloorObject:
     max_height_m: float
     volume_sigma_m3: float | None = None  # 1σ from the floor hidden under it (None: plane fallback)
     unseen_fraction: float = 0.0  # of its footprint grown by 0.2 m, what no frame saw (a pile's back): filled
+    filled_volume_m3: float = 0.0  # of volume_m3, what those filled cells hold: guessed, not measured
     s: float | None = None  # along the axis, when an axis is known
     offset: float | None = None
 
@@ -721,7 +722,9 @@ def debris_piles(
     cell² over its footprint grown by 0.2 m (so the thin rim under the threshold counts),
     with the local floor under it kriged from the visible floor around it (:func:`_floor_under`;
     its 1σ is ``volume_sigma_m3``); empty cells inside take their nearest neighbour's height
-    (``unseen_fraction`` says how much of the grown footprint that is). An object must stand
+    (``unseen_fraction`` says how much of the grown footprint that is, ``filled_volume_m3`` how much
+    of the volume they hold: the nearest seen cell is usually higher, so this part tends to be
+    too large, while the unseen rim beyond the grown footprint is left out). An object must stand
     ``min_height`` above that local floor over at least ``min_footprint``: a broad floor bump
     that only rises above the coarse floor is not one. Pass a list as ``grids`` to get each
     object's cells as a :class:`PileGrid`.
@@ -821,6 +824,7 @@ def debris_piles(
                 footprint_m2=float(np.count_nonzero(region & (rel > 0.02)) * cell * cell),
                 max_height_m=float(rel[comp].max()),
                 unseen_fraction=float(np.count_nonzero(region & ~valid) / max(1, np.count_nonzero(region))),
+                filled_volume_m3=float(np.sum(rel[region & ~valid]) * cell * cell),
                 s=s_ax,
                 offset=off,
             )

@@ -388,10 +388,11 @@ def _match_debris(objs: list[me.FloorObject], truth: dict | None) -> list[list]:
             dist = float(np.hypot(o.centre[0] - c[0], o.centre[1] - c[1]))
             if dist < bd:
                 best, bd = i, dist
+        filled = 100 * o.filled_volume_m3 / max(o.volume_m3, 1e-12)
         row = [o.index, f"{o.centre[0]:.2f}, {o.centre[1]:.2f}", "" if o.s is None else f"{o.s:.2f}",
                f"{o.footprint_m2:.2f}", f"{o.max_height_m:.2f}", f"{o.volume_m3:.4f}",
                "" if o.volume_sigma_m3 is None else f"{o.volume_sigma_m3:.4f}",
-               f"{100 * o.unseen_fraction:.0f} %"]  # fmt: skip
+               f"{100 * o.unseen_fraction:.0f} % / {filled:.0f} %"]  # fmt: skip
         if best is not None:
             used.add(best)
             kind, t = true[best]
@@ -522,7 +523,7 @@ def build_report(
                               ["side", "minimum (m)", "at s (m)"]))  # fmt: skip
     if m is not None:
         hdr = ["#", "centre x, y (m)", "s along the map axis (m)", "footprint (m²)", "max height (m)", "volume (m³)",
-               "±1σ floor (m³)", "unseen"]  # fmt: skip
+               "±1σ floor (m³)", "unseen area / volume"]  # fmt: skip
         if ins.truth:
             hdr += ["truth", "true volume (m³)", "error"]
         rows = _match_debris(m.objects, ins.truth)
@@ -531,8 +532,8 @@ def build_report(
             f"a {cfg.cell * 100:g} cm height map of the fused map. ±1σ is the uncertainty of the floor hidden under "
             "the object (kriged from the floor around it); <em>unseen</em> is the part of its area (grown by "
             "0.2 m) no frame saw (a forward-looking camera never sees the back of a pile), filled from the "
-            "nearest seen cell: "
-            "the more of it, the less the volume is measured and the more it is guessed.</p>"
+            "nearest seen cell, and the part of the volume those cells hold: "
+            "that much of the volume is guessed, not measured, and ±1σ does not cover it.</p>"
             + (_table(rows, hdr) if rows else "<p>No objects found on the floor.</p>")
         )
     if ins.color_samples:

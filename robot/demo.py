@@ -432,6 +432,7 @@ def _match_debris(found: list[dict], truth: list[dict], radius: float = 0.8) -> 
             v = float(o["volume_m3"])
             row.update(measured_volume_m3=v, error_percent=100.0 * (v / t["volume_m3"] - 1.0), offset_m=bd)
             row.update(sigma_m3=o.get("volume_sigma_m3"), unseen_fraction=o.get("unseen_fraction"))
+            row.update(filled_volume_m3=o.get("filled_volume_m3"))
             row.update(map_s_m=o.get("s"))  # along the map's axis, the report's s (0 where the robot started)
         rows.append(row)
     return rows
@@ -673,7 +674,12 @@ def format_summary(summary: dict, out: Path) -> str:
                 f"  debris {i + 1}    measured {d['measured_volume_m3']:.3f} m³, true {d['true_volume_m3']:.3f} m³"
                 f" ({d['error_percent']:+.1f} %) at world s={d['s_m']:.1f} m"
                 + (f" (report s={d['map_s_m']:.1f} m)" if d.get("map_s_m") is not None else "")
-                + (f", {100 * d['unseen_fraction']:.0f} % of it unseen" if d.get("unseen_fraction") else "")
+                + (
+                    f", {100 * d['unseen_fraction']:.0f} % of its area unseen"
+                    f" ({100 * d['filled_volume_m3'] / d['measured_volume_m3']:.0f} % of the volume filled in)"
+                    if d.get("unseen_fraction") and d.get("filled_volume_m3") is not None and d["measured_volume_m3"]
+                    else ""
+                )
             )
     sec = summary.get("sections") or {}
     if sec.get("stations"):

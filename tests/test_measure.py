@@ -223,6 +223,9 @@ def test_the_unseen_back_of_a_pile_is_reported_not_hidden():
     assert seen_all.unseen_fraction < 0.02
     assert 0.15 < front_only.unseen_fraction < 0.6
     assert front_only.to_dict()["unseen_fraction"] == front_only.unseen_fraction
+    # the back holds a good part of the volume; the fill is said, in the volume's own units
+    assert abs(seen_all.filled_volume_m3) < 0.01 * seen_all.volume_m3
+    assert 0.1 * front_only.volume_m3 < front_only.filled_volume_m3 < 0.7 * front_only.volume_m3
 
 
 def test_pile_grids_are_the_cells_the_volume_sums_and_sit_where_the_pile_is():
@@ -241,6 +244,8 @@ def test_pile_grids_are_the_cells_the_volume_sums_and_sit_where_the_pile_is():
     seen = np.isfinite(g.height)
     assert np.array_equal(g.filled[seen], g.height[seen])  # the fill touches only the unseen cells
     assert np.count_nonzero(g.region & ~seen) / np.count_nonzero(g.region) == pytest.approx(obj.unseen_fraction)
+    unseen = g.region & ~seen
+    assert float(np.sum((g.filled - g.floor)[unseen]) * g.cell**2) == pytest.approx(obj.filled_volume_m3, rel=1e-12)
     assert not (g.footprint & ~g.region).any()
     # the cell centres at their map heights lie on the cone: the highest cell is at its apex
     top = np.unravel_index(np.nanargmax(np.where(g.footprint, g.height, np.nan)), g.height.shape)
