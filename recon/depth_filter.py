@@ -10,6 +10,7 @@ takes plain arrays: depth in metres (float32, 0 = invalid) and intrinsics as num
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -178,10 +179,15 @@ class MRFDenoiser:
     weight, so no smoothing leaks across them. With the weights fixed, each pixel's conditional
     mode is the weighted mean of its observation and its neighbours; ``iterations`` parallel
     sweeps of that (Jacobi = synchronous ICM on a Gaussian MRF) approach the MAP estimate.
-    Invalid pixels (0) have no data term and no edges, and stay 0.
+    Invalid pixels (0, NaN, ±inf, negative) have no data term and no edges, and come out 0.
 
-    Why a class: a frame is 0.2 M pixels, and allocating fresh arrays costs page faults that
-    are a third of the time budget; the buffers here are reused for every frame of one size.
+    Why compiled (numba): each step is a few flops per byte, so written as whole-array calls the
+    filter is ~80 passes over the frame and its time is memory traffic (12-14 ms a frame on a
+    2.6 GHz Xeon whose caches are shared). One loop per sweep, over arrays padded by a pixel so it
+    has no branches to keep it from vectorising, does the same arithmetic in a third of that.
+    The kernels compile on first use (~5 s) and are cached on disk beside this module.
+    Why a class: a frame is 0.2 M pixels, and allocating fresh arrays costs page faults; the
+    buffers here are reused for every frame of one size.
     """
 
     def __init__(
@@ -202,20 +208,19 @@ class MRFDenoiser:
         levels = np.arange(256, dtype=np.float32) / np.float32(sigma_color)
         self._lut = (1.0 / (1.0 + levels * levels)).astype(np.float32)
         self._shape: tuple[int, int] | None = None
+        self._no_color = np.zeros((1, 1), np.uint8)
 
     def _allocate(self, h: int, w: int) -> None:
         f = np.float32
         self._shape = (h, w)
-        self._d, self._med, self._G, self._x, self._num = (np.empty((h, w), f) for _ in range(5))
-        self._denom, self._mask = np.empty((h, w), f), np.empty((h, w), bool)
-        self._edges = []
-        for dr, dc in _EDGES:
-            # edge between A = (r, c) and B = (r+dr, c+dc), as views over the overlap region
-            ra, rb = slice(0, h - dr), slice(dr, h)
-            ca, cb = (slice(0, w - dc), slice(dc, w)) if dc >= 0 else (slice(-dc, w), slice(0, w + dc))
-            shp = (h - dr, w - abs(dc))
-            bufs = (np.empty(shp, f), np.empty(shp, f), np.empty(shp, f))
-            self._edges.append(((ra, ca), (rb, cb), 1.0 / np.hypot(dr, dc), bufs))
+        self._d = np.empty((h, w), f)  # the sanitised observation, then its median
+        self._med = np.empty((h, w), f)
+        # padded by one pixel on every side: (observation, guide G, 1 / Σ weights, two sweep buffers).
+        # The kernel writes every interior cell each frame; the border (and a weight with no second
+        # endpoint) keeps what it is given here: 0, and G = 1e6 (no edge reaches outside).
+        self._pad = np.zeros((5, h + 2, w + 2), f)
+        self._pad[1] = 1e6
+        self._w = np.zeros((4, h + 2, w + 2), f)  # the four edge directions' weights (see _EDGES)
 
     def __call__(self, depth: np.ndarray, color: np.ndarray | None = None) -> np.ndarray:
         """Denoise one depth image (metres, 0 = invalid); ``color`` (BGR or grey) must be registered to it."""
@@ -226,47 +231,99 @@ class MRFDenoiser:
         if self._shape != (h, w):
             self._allocate(h, w)
         g8 = _gray8(color, (h, w))
-        d, med, G, x, num, denom, mask = self._d, self._med, self._G, self._x, self._num, self._denom, self._mask
-        np.copyto(d, d0, casting="unsafe")
-        np.nan_to_num(d, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
-        np.maximum(d, 0.0, out=d)
-        valid = d > 0
-        # Guide: the 3x3 median where it agrees with the pixel (noise does not cut edges), the pixel
-        # itself where it does not (object corners, where the median is the other surface).
-        cv2.medianBlur(d, 3, dst=med)
-        cv2.absdiff(med, d, dst=x)
-        cv2.multiply(d, d, dst=num, scale=3.0 * self.sigma_depth)
-        np.less(x, num, out=mask)
-        np.copyto(med, d, where=~mask)
-        # G = 1/(σ z): a jump of Δz is ΔG ≈ Δz/(σ z²) noise units; invalid pixels get a huge G so
-        # every edge to them has ~0 weight.
-        np.maximum(med, 0.3, out=med)
-        cv2.divide(1.0 / self.sigma_depth, med, dst=G)
-        G[~valid] = 1e6
-        np.copyto(denom, valid)  # data weight 1 at valid pixels
-        for a, b, inv_len, (q, t, wij) in self._edges:
-            cv2.subtract(G[a], G[b], dst=q)
-            cv2.multiply(q, q, dst=t)
-            t += 1.0
-            if g8 is not None:
-                cv2.LUT(cv2.absdiff(g8[a], g8[b]), self._lut, dst=q)
-                cv2.divide(q, t, dst=wij, scale=self.lam * inv_len)
-            else:
-                cv2.divide(self.lam * inv_len, t, dst=wij)
-            denom[a] += wij
-            denom[b] += wij
-        np.maximum(denom, 1e-12, out=denom)
-        cv2.divide(1.0, denom, dst=denom)  # now 1 / Σ weights
-        np.copyto(x, d)
-        for _ in range(self.iterations):
-            np.copyto(num, d)  # data term: weight 1 × observation (0 at invalid pixels)
-            for a, b, _inv, (_q, _t, wij) in self._edges:
-                cv2.accumulateProduct(wij, x[b], num[a])  # in place: num_A += w_AB x_B
-                cv2.accumulateProduct(wij, x[a], num[b])
-            cv2.multiply(num, denom, dst=x)
-        out = x.copy()
-        out[~valid] = 0.0
+        _mrf_kernels()[0](d0.astype(np.float32, copy=False), self._d)
+        cv2.medianBlur(self._d, 3, dst=self._med)
+        out = np.empty((h, w), np.float32)
+        _mrf_kernels()[1](
+            self._d, self._med, self._no_color if g8 is None else np.ascontiguousarray(g8), g8 is not None,
+            self._lut, self.lam, self.sigma_depth, self.iterations, self._pad, self._w, out,
+        )  # fmt: skip
         return out
+
+
+@functools.cache
+def _mrf_kernels():
+    """The MRF's compiled loops (numba imported and compiled on first use, not at import)."""
+    from numba import njit
+
+    @njit(cache=True, nogil=True)
+    def sanitise(d0, d):  # pragma: no cover - compiled
+        h, w = d0.shape
+        for r in range(h):
+            for c in range(w):
+                v = d0[r, c]
+                d[r, c] = v if v > 0 and v < np.inf else np.float32(0.0)
+
+    @njit(cache=True, nogil=True)
+    def solve(d, med, g8, has_color, lut, lam, sigma_depth, iterations, pad, W, out):  # pragma: no cover
+        h, w = d.shape
+        D, G, den, P, Q = pad[0], pad[1], pad[2], pad[3], pad[4]
+        inv_s = np.float32(1.0 / sigma_depth)
+        agree = np.float32(3.0 * sigma_depth)
+        one = np.float32(1.0)
+        for r in range(h):
+            for c in range(w):
+                v = d[r, c]
+                if v > 0:
+                    D[r + 1, c + 1] = v
+                    # guide: the median where it agrees with the pixel (noise does not cut edges), the
+                    # pixel itself where it does not (object corners, where the median is the other surface)
+                    m = med[r, c]
+                    if not abs(m - v) < agree * v * v:
+                        m = v
+                    G[r + 1, c + 1] = inv_s / max(m, np.float32(0.3))
+                else:  # no data term, and every edge to it has ~0 weight
+                    D[r + 1, c + 1] = 0.0
+                    G[r + 1, c + 1] = np.float32(1e6)
+        l0, l1 = np.float32(lam), np.float32(lam / np.sqrt(2.0))
+        W0, W1, W2, W3 = W[0], W[1], W[2], W[3]  # (0, 1), (1, 0), (1, 1), (1, -1), at the first endpoint
+        for r in range(1, h + 1):
+            for c in range(1, w + 1):
+                ga = G[r, c]
+                if c < w:
+                    q = ga - G[r, c + 1]
+                    W0[r, c] = l0 / (one + q * q)
+                if r < h:
+                    q = ga - G[r + 1, c]
+                    W1[r, c] = l0 / (one + q * q)
+                    if c < w:
+                        q = ga - G[r + 1, c + 1]
+                        W2[r, c] = l1 / (one + q * q)
+                    if c > 1:
+                        q = ga - G[r + 1, c - 1]
+                        W3[r, c] = l1 / (one + q * q)
+        if has_color:
+            for r in range(h):
+                for c in range(w):
+                    a = np.int32(g8[r, c])
+                    if c + 1 < w:
+                        W0[r + 1, c + 1] *= lut[abs(a - np.int32(g8[r, c + 1]))]
+                    if r + 1 < h:
+                        W1[r + 1, c + 1] *= lut[abs(a - np.int32(g8[r + 1, c]))]
+                        if c + 1 < w:
+                            W2[r + 1, c + 1] *= lut[abs(a - np.int32(g8[r + 1, c + 1]))]
+                        if c >= 1:
+                            W3[r + 1, c + 1] *= lut[abs(a - np.int32(g8[r + 1, c - 1]))]
+        for r in range(1, h + 1):
+            for c in range(1, w + 1):
+                s = (one if D[r, c] > 0 else np.float32(0.0)) + W0[r, c] + W0[r, c - 1] + W1[r, c] + W1[r - 1, c]
+                s += W2[r, c] + W2[r - 1, c - 1] + W3[r, c] + W3[r - 1, c + 1]
+                den[r, c] = one / max(s, np.float32(1e-12))
+        P[:] = D
+        for _ in range(iterations):
+            for r in range(1, h + 1):  # the border of P and W is 0: no branches in this loop
+                for c in range(1, w + 1):
+                    s = D[r, c] + W0[r, c] * P[r, c + 1] + W0[r, c - 1] * P[r, c - 1]
+                    s += W1[r, c] * P[r + 1, c] + W1[r - 1, c] * P[r - 1, c]
+                    s += W2[r, c] * P[r + 1, c + 1] + W2[r - 1, c - 1] * P[r - 1, c - 1]
+                    s += W3[r, c] * P[r + 1, c - 1] + W3[r - 1, c + 1] * P[r - 1, c + 1]
+                    Q[r, c] = s * den[r, c]
+            P, Q = Q, P
+        for r in range(h):
+            for c in range(w):
+                out[r, c] = P[r + 1, c + 1] if d[r, c] > 0 else np.float32(0.0)
+
+    return sanitise, solve
 
 
 def mrf_denoise(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -147,6 +148,70 @@ def test_mrf_is_a_weighted_mean(seed, lam, iters):
     v = d > 0
     assert (out[~v] == 0).all()
     assert out[v].min() >= d[v].min() - 1e-5 and out[v].max() <= d[v].max() + 1e-5
+
+
+def _reference_mrf(d, g8, lam=4.0, iters=4, sigma_depth=0.004, sigma_color=12.0):
+    """The energy's Jacobi update written plainly (float64, np.roll over a padded frame): the oracle."""
+    d = np.where(np.isfinite(d) & (d > 0), d, 0.0).astype(np.float64)
+    valid = d > 0
+    med = cv2.medianBlur(d.astype(np.float32), 3).astype(np.float64)
+    med = np.where(np.abs(med - d) < 3 * sigma_depth * d * d, med, d)
+    G = np.where(valid, 1.0 / (sigma_depth * np.maximum(med, 0.3)), 1e6)
+    Gp, Dp = np.pad(G, 1, constant_values=1e6), np.pad(d, 1)
+    inside = np.pad(np.ones(d.shape, bool), 1)
+    gp = None if g8 is None else np.pad(g8.astype(np.float64), 1)
+    core = (slice(1, -1), slice(1, -1))
+    nbrs = [(dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1) if (dr, dc) != (0, 0)]
+
+    def shift(a, dr, dc):  # a[r + dr, c + dc]
+        return np.roll(a, (-dr, -dc), axis=(0, 1))
+
+    W = {}
+    for dr, dc in nbrs:
+        w = lam / np.hypot(dr, dc) / (1.0 + (Gp - shift(Gp, dr, dc)) ** 2)
+        if gp is not None:
+            w = w / (1.0 + (np.abs(gp - shift(gp, dr, dc)) / sigma_color) ** 2)
+        W[(dr, dc)] = np.where(inside & shift(inside, dr, dc), w, 0.0)
+    den = valid + sum(W[k][core] for k in nbrs)
+    x = Dp.copy()
+    for _ in range(iters):
+        num = d + sum(W[(dr, dc)][core] * shift(x, dr, dc)[core] for dr, dc in nbrs)
+        x[core] = num / np.maximum(den, 1e-12)
+    return np.where(valid, x[core], 0.0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    h=st.integers(1, 40),
+    w=st.integers(1, 40),
+    color=st.booleans(),
+    iters=st.integers(0, 5),
+)
+def test_mrf_matches_the_energy_written_plainly(seed, h, w, color, iters):
+    """The compiled loops against the update written as whole-array numpy (any size, down to one pixel;
+    0, NaN, inf and negative depth are all invalid)."""
+    rng = np.random.default_rng(seed)
+    d = rng.uniform(0.8, 3.0, size=(h, w)).astype(np.float32)
+    d[rng.random(d.shape) < 0.3] += 0.3  # steps
+    bad = rng.random(d.shape)
+    d[bad < 0.05] = 0.0
+    d[(bad >= 0.05) & (bad < 0.07)] = np.nan
+    d[(bad >= 0.07) & (bad < 0.08)] = np.inf
+    d[(bad >= 0.08) & (bad < 0.09)] = -1.0
+    g8 = rng.integers(0, 255, d.shape).astype(np.uint8) if color else None
+    out = df.MRFDenoiser(iterations=iters)(d, g8)
+    np.testing.assert_allclose(out, _reference_mrf(d, g8, iters=iters), atol=2e-5)
+
+
+def test_one_denoiser_over_many_frames_gives_each_the_result_of_a_fresh_one():
+    rng = np.random.default_rng(8)
+    m = df.MRFDenoiser()
+    for k in range(4):  # validity and steps change frame to frame: nothing of one frame leaks into the next
+        d = rng.uniform(1.0, 3.0, size=(48, 64)).astype(np.float32)
+        d[rng.random(d.shape) < 0.1 * k] = 0.0
+        g8 = rng.integers(0, 255, d.shape).astype(np.uint8)
+        np.testing.assert_array_equal(m(d, g8 if k % 2 else None), df.MRFDenoiser()(d, g8 if k % 2 else None))
 
 
 def test_denoiser_reuses_buffers_across_sizes():
