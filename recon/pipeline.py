@@ -12,6 +12,7 @@ feeds it.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import time
 from collections.abc import Callable, Iterable
@@ -43,9 +44,13 @@ from .priors import (
     OdometryPrior,
     PriorKind,
     SlipCalibration,
+    TiltBiasConfig,
+    estimate_tilt_bias,
 )
 from .registration import LocalMap, RegistrationConfig, RegistrationResult, register
 from .trajectory import Trajectory, invert, rotation_angle, write_tum
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "FrameRegistrar",
@@ -74,6 +79,7 @@ class ReconConfig:
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
     odometry_noise: OdometryNoise = field(default_factory=OdometryNoise)
     slip_calibration: SlipCalibration = field(default_factory=SlipCalibration)
+    tilt_bias: TiltBiasConfig = field(default_factory=TiltBiasConfig)
     constant_velocity: ConstantVelocityConfig = field(default_factory=ConstantVelocityConfig)
     pose_graph: PoseGraphConfig = field(default_factory=PoseGraphConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
@@ -340,6 +346,21 @@ def reconstruct(
     disk twice instead of held in memory. ``ground_truth`` (same body frame as the
     estimate) gives ATE/RPE in ``metrics``.
     """
+    odometry_raw, tilt_bias = odometry, None
+    if prior is None and config.prior == "odometry" and odometry is not None and config.tilt_bias.enabled:
+        tilt_bias = estimate_tilt_bias(odometry, config.tilt_bias)
+        if tilt_bias is not None and max(abs(tilt_bias.pitch), abs(tilt_bias.roll)) > config.tilt_bias.max_bias:
+            log.warning(
+                "%s: tilt bias estimate (pitch %.1f, roll %.1f mrad from %d reversals) exceeds %.0f mrad: not applied",
+                source, 1e3 * tilt_bias.pitch, 1e3 * tilt_bias.roll, tilt_bias.pairs, 1e3 * config.tilt_bias.max_bias,
+            )  # fmt: skip
+            tilt_bias = None
+        if tilt_bias is not None:
+            log.info(
+                "%s: tilt sensor bias pitch %+.1f, roll %+.1f mrad (from %d reversals, spread %.1f mrad): removed",
+                source, 1e3 * tilt_bias.pitch, 1e3 * tilt_bias.roll, tilt_bias.pairs, 1e3 * tilt_bias.spread,
+            )  # fmt: skip
+            odometry = tilt_bias.corrected(odometry)
     if prior is None:
         prior = make_prior(config.prior, config, odometry, odometry_covariances, source)
     T0 = None
@@ -385,9 +406,10 @@ def reconstruct(
         "gated_frames": int(sum(s.gated for s in stats)),
         "frames_outside_odometry": outside_odometry,
         "timing": _timing(stats),
+        "tilt_bias": None if tilt_bias is None else tilt_bias.as_dict(),
     }
     if ground_truth is not None:
-        metrics.update(truth_metrics(before, after, ground_truth, odometry))
+        metrics.update(truth_metrics(before, after, ground_truth, odometry_raw))
     fusion = None
     if fuse:
         fusion = TSDFFusion(sensor.intrinsics, config.fusion, color=True)

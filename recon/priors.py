@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
 import numpy as np
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from .errors import InputDataError
@@ -27,6 +28,9 @@ __all__ = [
     "PriorIncrement",
     "PriorKind",
     "SlipCalibration",
+    "TiltBias",
+    "TiltBiasConfig",
+    "estimate_tilt_bias",
 ]
 
 PriorKind = Literal["odometry", "constant-velocity", "none"]
@@ -266,6 +270,135 @@ class OdometryPrior:
             self.yaw_scale.P += c.yaw_scale_walk**2 * abs(th_raw)
             self.yaw_scale.update(float(Rotation.from_matrix(T_estimated[:3, :3]).as_rotvec()[2]), th_raw,
                                   float(cov[5, 5]))  # fmt: skip
+
+
+@dataclass(frozen=True, kw_only=True)
+class TiltBiasConfig:
+    """Finding the tilt sensor's own bias from the places the robot stood on facing two ways.
+
+    An inclinometer mounted 0.5° off reads every slope 0.5° wrong, in the body frame, so
+    the error turns with the robot: forward and backward views of the same pile then disagree
+    by twice the bias (1–3 cm at 2 m). Standing still on the same spot of floor at two
+    headings ``phi`` apart (a look-back pivot, a return trip), the floor's slope seen in the
+    body frame turns by ``phi`` while the bias does not, so the two readings separate them:
+    ``[pitch, roll] = [[-u^T], [v^T]] s + b`` per stand (``u`` the heading, ``v`` its left, ``s``
+    the floor's gradient there), four equations in ``s`` and ``b``, best conditioned at
+    ``phi = pi``. The median over all such pairs is the bias; without any (a forward-only run)
+    it is not observable and nothing is changed.
+    """
+
+    enabled: bool = True
+    still_speed: float = field(default=0.01, metadata={"unit": "m/s", "gt": 0.0, "doc": "at most this is standing"})
+    still_turn: float = field(
+        default=0.05, metadata={"unit": "rad/s", "gt": 0.0, "doc": "a heading creeping in still stands on its spot"}
+    )
+    window: float = field(default=0.2, metadata={"unit": "s", "gt": 0.0, "doc": "speeds are measured over this"})
+    min_still: float = field(default=0.5, metadata={"unit": "s", "gt": 0.0, "doc": "shortest stand used"})
+    settle: float = field(
+        default=0.25, metadata={"unit": "s", "ge": 0.0, "doc": "start of a stand left out (the tilt filter settling)"}
+    )
+    max_rocking: float = field(
+        default=0.003,
+        metadata={"unit": "rad", "gt": 0.0, "doc": "a stand whose tilt wanders more than this (median) is left out"},
+    )
+    max_distance: float = field(
+        default=0.15, metadata={"unit": "m", "gt": 0.0, "doc": "two stands this close stand on one patch of floor"}
+    )
+    min_turn: float = field(default=2.0, metadata={"unit": "rad", "gt": 0.0, "le": 3.1416})
+    min_pairs: int = field(default=2, metadata={"ge": 1})
+    max_bias: float = field(
+        default=0.05, metadata={"unit": "rad", "gt": 0.0, "doc": "an estimate beyond this is refused, not applied"}
+    )
+
+
+@dataclass(frozen=True)
+class TiltBias:
+    """A tilt sensor's bias (rad, the amount its pitch and roll read high) and its evidence."""
+
+    pitch: float
+    roll: float
+    pairs: int  # pairs of opposite stands it was found from
+    spread: float  # rad, median absolute deviation of the pair estimates (both axes)
+
+    def as_dict(self) -> dict:
+        return {"pitch_rad": self.pitch, "roll_rad": self.roll, "pairs": self.pairs, "spread_rad": self.spread}
+
+    def corrected(self, odometry: Trajectory) -> Trajectory:
+        """``odometry`` with the bias taken out of its attitude and its path re-integrated.
+
+        The odometry integrated each step's travel along the biased attitude (the bias times
+        the distance went into z); each step's displacement is turned by the same correction
+        the attitude gets. Increments within one heading stay what the wheels measured; those
+        across a pivot lose the ``2 b d`` the bias put in when it turned with the body.
+        """
+        P = odometry.poses
+        R = P[:, :3, :3]
+        ypr = Rotation.from_matrix(R).as_euler("ZYX")  # the readings are pitch and roll: the yaw is the wheels'
+        Rc = Rotation.from_euler("ZYX", ypr - [0.0, self.pitch, self.roll]).as_matrix()
+        C = Rc @ np.swapaxes(R, 1, 2)  # world-frame correction at each sample
+        dp = np.diff(P[:, :3, 3], axis=0)
+        Cm = C[:-1]
+        p = np.vstack([P[:1, :3, 3], P[:1, :3, 3] + np.cumsum(np.einsum("nij,nj->ni", Cm, dp), axis=0)])
+        out = P.copy()
+        out[:, :3, :3] = Rc
+        out[:, :3, 3] = p
+        return Trajectory(odometry.times.copy(), out)
+
+
+def _stands(odometry: Trajectory, c: TiltBiasConfig) -> list[tuple[np.ndarray, float, float, float]]:
+    """``(position, yaw, pitch, roll)`` of each time the body stood still for ``min_still``."""
+    t = odometry.times
+    P = odometry.poses
+    if len(t) < 3:
+        return []
+    ypr = Rotation.from_matrix(P[:, :3, :3]).as_euler("ZYX")
+    yaw = np.unwrap(ypr[:, 0])
+    # speeds over a window, not per sample: a held motor dithers by an encoder tick, and the
+    # position loop creeps the heading in for a second after a pivot
+    lo = np.clip(np.searchsorted(t, t - c.window / 2), 0, len(t) - 1)
+    hi = np.clip(np.searchsorted(t, t + c.window / 2, side="right") - 1, 0, len(t) - 1)
+    span = np.maximum(t[hi] - t[lo], 1e-9)
+    speed = np.linalg.norm(P[hi, :3, 3] - P[lo, :3, 3], axis=1) / span
+    turn = np.abs(yaw[hi] - yaw[lo]) / span
+    still = (speed <= c.still_speed) & (turn <= c.still_turn) & (hi > lo)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], still.astype(np.int8), [0]])))
+    out = []
+    for a, b in zip(edges[::2], edges[1::2], strict=True):  # still over samples [a, b)
+        if t[b - 1] - t[a] < c.min_still:
+            continue
+        keep = np.arange(a, b)[t[a:b] >= t[a] + c.settle]
+        pitch, roll = np.median(ypr[keep, 1]), np.median(ypr[keep, 2])
+        rocking = max(np.median(np.abs(ypr[keep, 1] - pitch)), np.median(np.abs(ypr[keep, 2] - roll)))
+        if rocking > c.max_rocking:  # the wheels stand, the body does not (a pivot's tracks still hunting)
+            continue
+        out.append((P[keep, :3, 3].mean(axis=0), float(np.angle(np.exp(1j * ypr[keep, 0]).mean())), float(pitch),
+                    float(roll)))  # fmt: skip
+    return out
+
+
+def estimate_tilt_bias(odometry: Trajectory, config: TiltBiasConfig = TiltBiasConfig()) -> TiltBias | None:
+    """The tilt sensor's bias from pairs of stands on one spot at headings ``min_turn`` or more
+    apart (see :class:`TiltBiasConfig`); None when fewer than ``min_pairs`` such pairs exist."""
+    stands = _stands(odometry, config)
+    est = []
+    if len(stands) >= 2:
+        xy = np.array([s[0][:2] for s in stands])
+        for i, j in sorted(cKDTree(xy).query_pairs(config.max_distance)):  # a long mission stands thousands of times
+            (_, ya, pia, ra), (_, yb, pib, rb) = stands[i], stands[j]
+            if abs(np.angle(np.exp(1j * (yb - ya)))) < config.min_turn:
+                continue
+            rows = []
+            for y in (ya, yb):
+                u, v = np.array([np.cos(y), np.sin(y)]), np.array([-np.sin(y), np.cos(y)])
+                rows += [[-u[0], -u[1], 1.0, 0.0], [v[0], v[1], 0.0, 1.0]]
+            x = np.linalg.solve(np.array(rows), np.array([pia, ra, pib, rb]))
+            est.append(x[2:])
+    if len(est) < config.min_pairs:
+        return None
+    E = np.array(est)
+    b = np.median(E, axis=0)
+    spread = float(np.median(np.abs(E - b)))
+    return TiltBias(float(b[0]), float(b[1]), len(E), spread)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -484,6 +484,12 @@ def build_report(
             v = ins.metrics.get(k)
             if isinstance(v, (int, float)):
                 kpis.append((label, f"{v:.3g} {unit}".strip()))
+        tb = ins.metrics.get("tilt_bias")
+        if tb:
+            kpis.append(("tilt sensor bias removed", f"pitch {1e3 * tb['pitch_rad']:+.1f}, roll"
+                         f" {1e3 * tb['roll_rad']:+.1f} mrad ({tb['pairs']} reversals)"))  # fmt: skip
+        elif ins.metrics.get("prior") == "odometry" and "tilt_bias" in ins.metrics:
+            kpis.append(("tilt sensor bias", "not observable (no reversals)"))
 
     def img(p: Path | None, alt: str) -> str:
         if p is None:

@@ -158,6 +158,7 @@ def _physics_main(world_map, seed, gt_path, pose, conn, stop, ppid) -> None:
                 "T_world_base": np.asarray(T0).tolist(),
                 "centreline": world.route(0.25).tolist(),
                 "truth": world.truth(),
+                "tilt_bias": list(sim.vehicle.tilt_bias),  # (pitch, roll) rad the twin's tilt sensor reads high
             }
         )
         while not stop.wait(0.004):
@@ -320,6 +321,7 @@ class Twins:
         self.T_world_base0 = np.asarray(boards["T_world_base"], dtype=float)
         self.centreline = np.asarray(boards["centreline"], dtype=float)
         self.truth = boards["truth"]
+        self.tilt_bias = tuple(boards["tilt_bias"])
         self.kinect_address = kinect["address"]
         return self
 
@@ -576,7 +578,7 @@ def run_demo(
         raise DemoError(f"report of {out} failed (see the message above)")
     timings["report_s"] = time.monotonic() - t0
     timings["total_s"] = time.monotonic() - t_start
-    summary = _summarise(out, result, twins.truth, timings)
+    summary = _summarise(out, result, twins.truth, timings, twins.tilt_bias)
     (out / "demo.json").write_text(json.dumps(summary, indent=1, default=float), encoding="utf-8")
     return DemoResult(out=out, summary=summary, timings=timings)
 
@@ -599,7 +601,7 @@ def _color_samples(rec: Path, samples: Path) -> None:
                 cv2.imwrite(str(samples / f"frame-{frame.sequence:06d}.color.jpg"), frame.color)
 
 
-def _summarise(out: Path, result, truth: dict, timings: dict) -> dict:
+def _summarise(out: Path, result, truth: dict, timings: dict, tilt_bias: tuple[float, float] | None = None) -> dict:
     metrics = json.loads((out / "metrics.json").read_text())
     meas_path = out / "measurements.json"
     meas = json.loads(meas_path.read_text()) if meas_path.exists() else {}
@@ -629,6 +631,8 @@ def _summarise(out: Path, result, truth: dict, timings: dict) -> dict:
             "odometry_ate_rmse_m": odo.get("ate_rmse_m"),
             "degenerate_frames": metrics.get("degenerate_frames"),
             "distance_m": metrics.get("distance_travelled_m"),
+            "tilt_bias": metrics.get("tilt_bias"),
+            "tilt_bias_true_rad": None if tilt_bias is None else list(tilt_bias),
         },
         "debris": debris,
         "sections": sections,
@@ -665,6 +669,15 @@ def format_summary(summary: dict, out: Path) -> str:
         f"  trajectory  ATE {cm(a['ate_rmse_m'])} RMSE (max {cm(a['ate_max_m'])}) over {a['distance_m'] or 0:.1f} m;"
         f" wheel odometry alone {cm(a['odometry_ate_rmse_m'])}; {a['degenerate_frames']} degenerate frame(s)",
     ]
+    tb, tb_true = a.get("tilt_bias"), a.get("tilt_bias_true_rad")
+    true = "" if tb_true is None else f" (true {1e3 * tb_true[0]:+.1f}, {1e3 * tb_true[1]:+.1f})"
+    if tb:
+        lines.append(
+            f"  tilt        sensor bias pitch {1e3 * tb['pitch_rad']:+.1f}, roll {1e3 * tb['roll_rad']:+.1f}"
+            f" mrad{true}, found from {tb['pairs']} reversals and removed from the odometry"
+        )
+    else:
+        lines.append(f"  tilt        sensor bias{true} not observable: no reversals (--look-back gives some)")
     for i, d in enumerate(summary["debris"]):
         if d["measured_volume_m3"] is None:
             true = f"true {d['true_volume_m3']:.3f} m³"

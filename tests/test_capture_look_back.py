@@ -8,6 +8,8 @@ import math
 import pytest
 from test_capture import _capture, _straight_route
 from tunnelbot.drivers.recording import RecordingReader
+from tunnelbot.recon.priors import estimate_tilt_bias
+from tunnelbot.recon.trajectory import Trajectory
 from tunnelbot.robot.demo import Twins, demo_world
 
 
@@ -17,7 +19,7 @@ def test_look_back_pivots_scans_behind_and_drives_on_facing_the_route(tmp_path, 
     import tunnelbot.robot.capture as capture_mod
 
     monkeypatch.setattr(capture_mod, "LOOK_BACK_MIN", 2.0)  # (6 m in a roadway; shorter here to keep the test quick)
-    with Twins(demo_world(12.0, seed=5), seed=5, workdir=tmp_path, color=False) as tw:
+    with Twins(demo_world(12.0, seed=3), seed=3, workdir=tmp_path, color=False) as tw:  # tilt bias -10, -9 mrad
         yaw = math.atan2(tw.T_world_base0[1, 0], tw.T_world_base0[0, 0])
         # look back every 0.7 m, but not at 0.7 and 1.4 (within LOOK_BACK_MIN): at 2.1, then 2.8
         route = _straight_route(tw, 2.8, capture="stop-and-scan", scan_spacing=0.7, speed=0.5, look_back_every=0.7)
@@ -36,6 +38,16 @@ def test_look_back_pivots_scans_behind_and_drives_on_facing_the_route(tmp_path, 
     ahead_ = [o for o, lb in zip(off, looking, strict=True) if not lb]
     assert min(back) > math.radians(170)  # the look-back frames face back down the roadway
     assert max(ahead_) < math.radians(5)  # the others face the route, the 2.8 m one after a pivot back
+    # each look-back stands on the spot its forward scans stood on: the tilt sensor's bias (the
+    # twin's, drawn from the seed) comes out of the recorded odometry stream
+    with RecordingReader(rec) as r:
+        o = r.odometry()
+    est = estimate_tilt_bias(Trajectory.from_lists(o.t, o.T))
+    # (out and back at each of two look-backs; a stand where the chassis still rocks after the pivot is left out).
+    # On the twin's rough floor one pair is good to 2-3 mrad; a whole demo run's 14 come within 0.7 mrad
+    assert est is not None and est.pairs >= 2
+    assert max(abs(tw.tilt_bias[0]), abs(tw.tilt_bias[1])) > 8e-3
+    assert abs(est.pitch - tw.tilt_bias[0]) < 3e-3 and abs(est.roll - tw.tilt_bias[1]) < 3e-3, (est, tw.tilt_bias)
 
 
 @pytest.mark.slow

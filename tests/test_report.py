@@ -29,7 +29,17 @@ def write_recon(d, *, full=True):
         gt = traj.copy()
         gt[:, 2] += 0.02 * np.sin(t)
         np.savetxt(d / "groundtruth.tum", gt)
-        (d / "metrics.json").write_text(json.dumps({"frames": 70, "ate_rmse_m": 0.014, "timing": {"icp_ms": 9.5}}))
+        (d / "metrics.json").write_text(
+            json.dumps(
+                {
+                    "frames": 70,
+                    "ate_rmse_m": 0.014,
+                    "timing": {"icp_ms": 9.5},
+                    "prior": "odometry",
+                    "tilt_bias": {"pitch_rad": 0.0042, "roll_rad": -0.0017, "pairs": 6, "spread_rad": 0.001},
+                }
+            )
+        )
         from test_measure import AREA
 
         stations = [{"s": x, "centre": [x, 0.0, 0.0], "area_m2": AREA} for x in (1.0, 3.0, 5.0)]  # not every one
@@ -76,6 +86,7 @@ def test_report_renders_every_section(tmp_path):
     vols = [o["volume_m3"] for o in m["floor_objects"]]
     assert len(vols) == 1 and vols[0] == pytest.approx(math.pi * 0.36 * 0.4 / 3, rel=0.06)
     assert "true volume" in html and "entropy" in html and "ate_rmse_m" in html
+    assert "tilt sensor bias removed" in html and "pitch +4.2, roll -1.7 mrad (6 reversals)" in html
 
 
 @pytest.mark.slow
