@@ -346,21 +346,25 @@ def reconstruct(
     disk twice instead of held in memory. ``ground_truth`` (same body frame as the
     estimate) gives ATE/RPE in ``metrics``.
     """
-    odometry_raw, tilt_bias = odometry, None
+    # the tilt sensor's bias: None (not estimated: disabled, or no odometry prior), else its status
+    odometry_raw, tilt_bias_info = odometry, None
     if prior is None and config.prior == "odometry" and odometry is not None and config.tilt_bias.enabled:
-        tilt_bias = estimate_tilt_bias(odometry, config.tilt_bias)
-        if tilt_bias is not None and max(abs(tilt_bias.pitch), abs(tilt_bias.roll)) > config.tilt_bias.max_bias:
+        tb = estimate_tilt_bias(odometry, config.tilt_bias)
+        if tb is None:
+            tilt_bias_info = {"status": "not observable"}
+        elif max(abs(tb.pitch), abs(tb.roll)) > config.tilt_bias.max_bias:
             log.warning(
                 "%s: tilt bias estimate (pitch %.1f, roll %.1f mrad from %d reversals) exceeds %.0f mrad: not applied",
-                source, 1e3 * tilt_bias.pitch, 1e3 * tilt_bias.roll, tilt_bias.pairs, 1e3 * config.tilt_bias.max_bias,
+                source, 1e3 * tb.pitch, 1e3 * tb.roll, tb.pairs, 1e3 * config.tilt_bias.max_bias,
             )  # fmt: skip
-            tilt_bias = None
-        if tilt_bias is not None:
+            tilt_bias_info = tb.as_dict("refused")
+        else:
             log.info(
                 "%s: tilt sensor bias pitch %+.1f, roll %+.1f mrad (from %d reversals, spread %.1f mrad): removed",
-                source, 1e3 * tilt_bias.pitch, 1e3 * tilt_bias.roll, tilt_bias.pairs, 1e3 * tilt_bias.spread,
+                source, 1e3 * tb.pitch, 1e3 * tb.roll, tb.pairs, 1e3 * tb.spread,
             )  # fmt: skip
-            odometry = tilt_bias.corrected(odometry)
+            tilt_bias_info = tb.as_dict("removed")
+            odometry = tb.corrected(odometry)
     if prior is None:
         prior = make_prior(config.prior, config, odometry, odometry_covariances, source)
     T0 = None
@@ -406,7 +410,7 @@ def reconstruct(
         "gated_frames": int(sum(s.gated for s in stats)),
         "frames_outside_odometry": outside_odometry,
         "timing": _timing(stats),
-        "tilt_bias": None if tilt_bias is None else tilt_bias.as_dict(),
+        "tilt_bias": tilt_bias_info,
     }
     if ground_truth is not None:
         metrics.update(truth_metrics(before, after, ground_truth, odometry_raw))

@@ -320,8 +320,10 @@ class TiltBias:
     pairs: int  # pairs of opposite stands it was found from
     spread: float  # rad, median absolute deviation of the pair estimates (both axes)
 
-    def as_dict(self) -> dict:
-        return {"pitch_rad": self.pitch, "roll_rad": self.roll, "pairs": self.pairs, "spread_rad": self.spread}
+    def as_dict(self, status: str = "removed") -> dict:
+        """For ``metrics.json``: ``status`` is "removed" or "refused" (beyond ``max_bias``)."""
+        return {"status": status, "pitch_rad": self.pitch, "roll_rad": self.roll, "pairs": self.pairs,
+                "spread_rad": self.spread}  # fmt: skip
 
     def corrected(self, odometry: Trajectory) -> Trajectory:
         """``odometry`` with the bias taken out of its attitude and its path re-integrated.

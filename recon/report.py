@@ -484,11 +484,12 @@ def build_report(
             v = ins.metrics.get(k)
             if isinstance(v, (int, float)):
                 kpis.append((label, f"{v:.3g} {unit}".strip()))
-        tb = ins.metrics.get("tilt_bias")
-        if tb:
-            kpis.append(("tilt sensor bias removed", f"pitch {1e3 * tb['pitch_rad']:+.1f}, roll"
+        tb = ins.metrics.get("tilt_bias") or {}
+        if tb.get("status") in ("removed", "refused"):
+            what = "removed" if tb["status"] == "removed" else "refused (too large to be a bias)"
+            kpis.append((f"tilt sensor bias {what}", f"pitch {1e3 * tb['pitch_rad']:+.1f}, roll"
                          f" {1e3 * tb['roll_rad']:+.1f} mrad ({tb['pairs']} reversals)"))  # fmt: skip
-        elif ins.metrics.get("prior") == "odometry" and "tilt_bias" in ins.metrics:
+        elif tb.get("status") == "not observable":
             kpis.append(("tilt sensor bias", "not observable (no reversals)"))
 
     def img(p: Path | None, alt: str) -> str:

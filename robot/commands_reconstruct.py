@@ -266,8 +266,8 @@ def _run(args: argparse.Namespace) -> int:
         t = m["timing"]
         line += f", registration {t['registration_median_ms']:.1f} ms/frame (median)"
         line += f", {m['degenerate_frames']} degenerate, {m['loop_closures']} loop closures"
-        if m.get("tilt_bias"):
-            tb = m["tilt_bias"]
+        tb = m.get("tilt_bias") or {}
+        if tb.get("status") == "removed":
             line += f", tilt bias {1e3 * tb['pitch_rad']:+.1f}/{1e3 * tb['roll_rad']:+.1f} mrad"
             line += f" (pitch/roll, from {tb['pairs']} reversals) removed"
         print(line)

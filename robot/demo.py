@@ -669,14 +669,15 @@ def format_summary(summary: dict, out: Path) -> str:
         f"  trajectory  ATE {cm(a['ate_rmse_m'])} RMSE (max {cm(a['ate_max_m'])}) over {a['distance_m'] or 0:.1f} m;"
         f" wheel odometry alone {cm(a['odometry_ate_rmse_m'])}; {a['degenerate_frames']} degenerate frame(s)",
     ]
-    tb, tb_true = a.get("tilt_bias"), a.get("tilt_bias_true_rad")
+    tb, tb_true = a.get("tilt_bias") or {}, a.get("tilt_bias_true_rad")
     true = "" if tb_true is None else f" (true {1e3 * tb_true[0]:+.1f}, {1e3 * tb_true[1]:+.1f})"
-    if tb:
+    if tb.get("status") in ("removed", "refused"):
+        what = "removed from the odometry" if tb["status"] == "removed" else "refused as too large"
         lines.append(
             f"  tilt        sensor bias pitch {1e3 * tb['pitch_rad']:+.1f}, roll {1e3 * tb['roll_rad']:+.1f}"
-            f" mrad{true}, found from {tb['pairs']} reversals and removed from the odometry"
+            f" mrad{true}, found from {tb['pairs']} reversals and {what}"
         )
-    else:
+    elif tb.get("status") == "not observable":
         lines.append(f"  tilt        sensor bias{true} not observable: no reversals (--look-back gives some)")
     for i, d in enumerate(summary["debris"]):
         if d["measured_volume_m3"] is None:

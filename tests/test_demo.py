@@ -65,7 +65,7 @@ def test_demo_end_to_end_on_a_short_roadway(tmp_path):
     assert a["ate_rmse_m"] is not None and a["ate_rmse_m"] < 0.10  # cm-level on a few metres
     assert a["odometry_ate_rmse_m"] is not None
     # driving forward only, the tilt sensor's bias cannot be told from the floor's slope: said, not guessed
-    assert a["tilt_bias"] is None and len(a["tilt_bias_true_rad"]) == 2
+    assert a["tilt_bias"] == {"status": "not observable"} and len(a["tilt_bias_true_rad"]) == 2
     assert "sensor bias" in res.stdout and "not observable" in res.stdout
     sec = s["sections"]  # cross-sections of the fused map against the world's truth, where the camera saw them
     assert sec["stations"] >= 2 and abs(sec["worst_error_percent"]) < 5.0, sec

@@ -36,7 +36,13 @@ def write_recon(d, *, full=True):
                     "ate_rmse_m": 0.014,
                     "timing": {"icp_ms": 9.5},
                     "prior": "odometry",
-                    "tilt_bias": {"pitch_rad": 0.0042, "roll_rad": -0.0017, "pairs": 6, "spread_rad": 0.001},
+                    "tilt_bias": {
+                        "status": "removed",
+                        "pitch_rad": 0.0042,
+                        "roll_rad": -0.0017,
+                        "pairs": 6,
+                        "spread_rad": 0.001,
+                    },
                 }
             )
         )

@@ -187,7 +187,7 @@ def test_reconstruction_takes_the_bias_out_of_the_odometry_and_says_so():
     cloud = CloudConfig(pixel_stride=2, source_stride=2)
     on = reconstruct(lambda: iter(frames), sensor, ReconConfig(prior="odometry", cloud=cloud), odometry=odo, fuse=False)
     got = on.metrics["tilt_bias"]
-    assert got["pairs"] >= 4
+    assert got["status"] == "removed" and got["pairs"] >= 4
     assert got["pitch_rad"] == pytest.approx(bias[0], abs=5e-4) and got["roll_rad"] == pytest.approx(bias[1], abs=5e-4)
     # the map starts at the corrected attitude, not the biased one
     e0 = Rotation.from_matrix(on.before.poses[0, :3, :3]).as_euler("ZYX")
@@ -195,4 +195,17 @@ def test_reconstruction_takes_the_bias_out_of_the_odometry_and_says_so():
     assert np.abs(e0[1:] - t0[1:]).max() < 3e-3
     off_cfg = ReconConfig(prior="odometry", cloud=cloud, tilt_bias=TiltBiasConfig(enabled=False))
     off = reconstruct(lambda: iter(frames), sensor, off_cfg, odometry=odo, fuse=False)
-    assert off.metrics["tilt_bias"] is None
+    assert off.metrics["tilt_bias"] is None  # not estimated
+    # a bias beyond max_bias is no mounting error (a lifted chassis, a broken sensor): reported, not applied
+    tight = ReconConfig(prior="odometry", cloud=cloud, tilt_bias=TiltBiasConfig(max_bias=0.005))
+    refused = reconstruct(lambda: iter(frames), sensor, tight, odometry=odo, fuse=False)
+    assert refused.metrics["tilt_bias"]["status"] == "refused"
+    e_ref = Rotation.from_matrix(refused.before.poses[0, :3, :3]).as_euler("ZYX")
+    e_raw = Rotation.from_matrix(odo.interpolate(frames[0].timestamp)[:3, :3]).as_euler("ZYX")
+    assert np.abs(e_ref[1:] - e_raw[1:]).max() < 1e-6  # the map starts where the raw odometry says
+    # no reversals: said so
+    fwd, fwd_true = _run(bias, turns=(), stations=(0.0, 1.0), noise=0.0)
+    fwd_frames = _frames_at_stands(fwd, fwd_true, every=300)
+    plain = reconstruct(lambda: iter(fwd_frames), sensor, ReconConfig(prior="odometry", cloud=cloud), odometry=fwd,
+                        fuse=False)  # fmt: skip
+    assert plain.metrics["tilt_bias"] == {"status": "not observable"}
