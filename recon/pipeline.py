@@ -350,20 +350,19 @@ def reconstruct(
     odometry_raw, tilt_bias_info = odometry, None
     if prior is None and config.prior == "odometry" and odometry is not None and config.tilt_bias.enabled:
         tb = estimate_tilt_bias(odometry, config.tilt_bias)
+        why = None if tb is None else tb.refusal(config.tilt_bias)
         if tb is None:
             tilt_bias_info = {"status": "not observable"}
-        elif max(abs(tb.pitch), abs(tb.roll)) > config.tilt_bias.max_bias:
-            log.warning(
-                "%s: tilt bias estimate (pitch %.1f, roll %.1f mrad from %d reversals) exceeds %.0f mrad: not applied",
-                source, 1e3 * tb.pitch, 1e3 * tb.roll, tb.pairs, 1e3 * config.tilt_bias.max_bias,
-            )  # fmt: skip
-            tilt_bias_info = tb.as_dict("refused")
+        elif why:
+            log.warning("%s: tilt bias estimate (pitch %+.1f, roll %+.1f mrad) not applied: %s",
+                        source, 1e3 * tb.pitch, 1e3 * tb.roll, why)  # fmt: skip
+            tilt_bias_info = tb.as_dict(refused=why)
         else:
             log.info(
                 "%s: tilt sensor bias pitch %+.1f, roll %+.1f mrad (from %d reversals, spread %.1f mrad): removed",
                 source, 1e3 * tb.pitch, 1e3 * tb.roll, tb.pairs, 1e3 * tb.spread,
             )  # fmt: skip
-            tilt_bias_info = tb.as_dict("removed")
+            tilt_bias_info = tb.as_dict()
             odometry = tb.corrected(odometry)
     if prior is None:
         prior = make_prior(config.prior, config, odometry, odometry_covariances, source)

@@ -309,6 +309,10 @@ class TiltBiasConfig:
     max_bias: float = field(
         default=0.05, metadata={"unit": "rad", "gt": 0.0, "doc": "an estimate beyond this is refused, not applied"}
     )
+    max_spread: float = field(
+        default=0.003,
+        metadata={"unit": "rad", "gt": 0.0, "doc": "pairs disagreeing more (median deviation): refused, not applied"},
+    )
 
 
 @dataclass(frozen=True)
@@ -320,10 +324,23 @@ class TiltBias:
     pairs: int  # pairs of opposite stands it was found from
     spread: float  # rad, median absolute deviation of the pair estimates (both axes)
 
-    def as_dict(self, status: str = "removed") -> dict:
-        """For ``metrics.json``: ``status`` is "removed" or "refused" (beyond ``max_bias``)."""
-        return {"status": status, "pitch_rad": self.pitch, "roll_rad": self.roll, "pairs": self.pairs,
-                "spread_rad": self.spread}  # fmt: skip
+    def refusal(self, config: TiltBiasConfig) -> str | None:
+        """Why this estimate should not be applied, or None. A few pairs on a rough floor can
+        disagree by more than the bias itself (the chassis settles differently at each stand)."""
+        if max(abs(self.pitch), abs(self.roll)) > config.max_bias:
+            return f"beyond {1e3 * config.max_bias:.0f} mrad: no mounting error is that large"
+        if self.spread > config.max_spread:
+            lim = 1e3 * config.max_spread
+            return f"its {self.pairs} pairs disagree by {1e3 * self.spread:.1f} mrad (max {lim:.1f})"
+        return None
+
+    def as_dict(self, refused: str | None = None) -> dict:
+        """For ``metrics.json``: status "removed", or "refused" with the reason."""
+        out = {"status": "refused" if refused else "removed", "pitch_rad": self.pitch, "roll_rad": self.roll,
+               "pairs": self.pairs, "spread_rad": self.spread}  # fmt: skip
+        if refused:
+            out["reason"] = refused
+        return out
 
     def corrected(self, odometry: Trajectory) -> Trajectory:
         """``odometry`` with the bias taken out of its attitude and its path re-integrated.

@@ -486,7 +486,7 @@ def build_report(
                 kpis.append((label, f"{v:.3g} {unit}".strip()))
         tb = ins.metrics.get("tilt_bias") or {}
         if tb.get("status") in ("removed", "refused"):
-            what = "removed" if tb["status"] == "removed" else "refused (too large to be a bias)"
+            what = "removed" if tb["status"] == "removed" else f"not applied ({tb.get('reason', 'refused')})"
             kpis.append((f"tilt sensor bias {what}", f"pitch {1e3 * tb['pitch_rad']:+.1f}, roll"
                          f" {1e3 * tb['roll_rad']:+.1f} mrad ({tb['pairs']} reversals)"))  # fmt: skip
         elif tb.get("status") == "not observable":

@@ -672,7 +672,7 @@ def format_summary(summary: dict, out: Path) -> str:
     tb, tb_true = a.get("tilt_bias") or {}, a.get("tilt_bias_true_rad")
     true = "" if tb_true is None else f" (true {1e3 * tb_true[0]:+.1f}, {1e3 * tb_true[1]:+.1f})"
     if tb.get("status") in ("removed", "refused"):
-        what = "removed from the odometry" if tb["status"] == "removed" else "refused as too large"
+        what = "removed from the odometry" if tb["status"] == "removed" else f"not applied: {tb.get('reason')}"
         lines.append(
             f"  tilt        sensor bias pitch {1e3 * tb['pitch_rad']:+.1f}, roll {1e3 * tb['roll_rad']:+.1f}"
             f" mrad{true}, found from {tb['pairs']} reversals and {what}"

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from test_capture import _capture, _straight_route
 from tunnelbot.drivers.recording import RecordingReader
-from tunnelbot.recon.priors import estimate_tilt_bias
+from tunnelbot.recon.priors import TiltBiasConfig, estimate_tilt_bias
 from tunnelbot.recon.trajectory import Trajectory
 from tunnelbot.robot.demo import Twins, demo_world
 
@@ -45,11 +45,15 @@ def test_look_back_pivots_scans_behind_and_drives_on_facing_the_route(tmp_path, 
         o = r.odometry()
     est = estimate_tilt_bias(Trajectory.from_lists(o.t, o.T))
     # (out and back at each of two look-backs; a stand where the chassis still rocks after the pivot is left out).
-    # On the twin's rough floor the chassis settles 1-4 mrad differently each time it stands, so two look-backs
-    # take at least half of a 14 mrad bias out (seen: 1-5 mrad left); a whole demo run's 14 pairs leave < 1 mrad
+    # On the twin's rough floor the chassis settles 1-4 mrad differently each time it stands, and now and then
+    # a pair is off by more than the bias: two look-backs' pairs then disagree and reconstruction refuses the
+    # estimate. One it would apply takes at least half of this 14 mrad bias out (a demo run's 14 pairs: < 1 mrad)
     true = np.array(tw.tilt_bias)
     assert est is not None and est.pairs >= 2 and np.linalg.norm(true) > 0.012
-    assert np.linalg.norm([est.pitch, est.roll] - true) < 0.5 * np.linalg.norm(true), (est, true)
+    why = est.refusal(TiltBiasConfig())
+    assert why is None or "disagree" in why, why
+    if why is None:
+        assert np.linalg.norm([est.pitch, est.roll] - true) < 0.5 * np.linalg.norm(true), (est, true)
 
 
 @pytest.mark.slow

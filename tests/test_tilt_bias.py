@@ -132,6 +132,22 @@ def test_a_stand_where_the_body_still_rocks_is_left_out():
     assert abs(kept.pitch - bias[0]) > abs(est.pitch - bias[0])
 
 
+def test_pairs_that_disagree_are_refused_not_averaged():
+    """Two stations, one of them on a stand that settled 15 mrad off: the median of its four pairs is
+    no bias but a coin toss, and the spread says so."""
+    odo, _ = _run((0.006, -0.004), stations=(0.0, 1.5), noise=0.0)
+    P = odo.poses.copy()
+    ypr = Rotation.from_matrix(P[:, :3, :3]).as_euler("ZYX")
+    back = np.flatnonzero(np.abs(ypr[:, 0]) > 3.0)
+    first = back[back < back[0] + 150]
+    ypr[first, 1] += 0.03  # settled on a stone: steady, so no rocking to drop it by
+    P[first, :3, :3] = Rotation.from_euler("ZYX", ypr[first]).as_matrix()
+    est = estimate_tilt_bias(Trajectory(odo.times, P))
+    assert est.pairs == 4 and est.spread > TiltBiasConfig().max_spread
+    assert "disagree" in est.refusal(TiltBiasConfig())
+    assert estimate_tilt_bias(odo).refusal(TiltBiasConfig()) is None
+
+
 @settings(max_examples=25, deadline=None)
 @given(
     bp=st.floats(-0.02, 0.02),
@@ -199,7 +215,8 @@ def test_reconstruction_takes_the_bias_out_of_the_odometry_and_says_so():
     # a bias beyond max_bias is no mounting error (a lifted chassis, a broken sensor): reported, not applied
     tight = ReconConfig(prior="odometry", cloud=cloud, tilt_bias=TiltBiasConfig(max_bias=0.005))
     refused = reconstruct(lambda: iter(frames), sensor, tight, odometry=odo, fuse=False)
-    assert refused.metrics["tilt_bias"]["status"] == "refused"
+    info = refused.metrics["tilt_bias"]
+    assert info["status"] == "refused" and "beyond 5 mrad" in info["reason"]
     e_ref = Rotation.from_matrix(refused.before.poses[0, :3, :3]).as_euler("ZYX")
     e_raw = Rotation.from_matrix(odo.interpolate(frames[0].timestamp)[:3, :3]).as_euler("ZYX")
     assert np.abs(e_ref[1:] - e_raw[1:]).max() < 1e-6  # the map starts where the raw odometry says
