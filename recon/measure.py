@@ -108,6 +108,16 @@ def _plane_from(p: np.ndarray, up: np.ndarray) -> Plane:
     return Plane(normal=n, offset=float(-n @ c))
 
 
+def _canonical(p: np.ndarray) -> np.ndarray:
+    """``p`` in lexicographic order (z, then y, then x: ``np.lexsort``'s), as given when it already is
+    (``measure_tunnel`` orders the map once and hands it on; a sort of 10^6 points costs 0.2 s)."""
+    if len(p) > 1:
+        dx, dy, dz = np.diff(p, axis=0).T
+        if not np.all((dz > 0) | ((dz == 0) & ((dy > 0) | ((dy == 0) & (dx >= 0))))):
+            return p[np.lexsort(p.T)]
+    return p
+
+
 def fit_floor(
     points: np.ndarray,
     up=(0.0, 0.0, 1.0),
@@ -125,8 +135,7 @@ def fit_floor(
     The points are put in a canonical order first: RANSAC samples by index, and the same map
     written in another order (open3d's TSDF extraction order varies run to run) must give the
     same plane, or every height above it, and each debris volume, moves by ~1 %."""
-    p = _points(points)
-    p = p[np.lexsort(p.T)]
+    p = _canonical(_points(points))
     up = _unit(up)
     rng = np.random.default_rng(seed)
     sub = p if len(p) <= 30_000 else p[rng.choice(len(p), 30_000, replace=False)]  # scoring sample
@@ -971,8 +980,7 @@ def measure_tunnel(
 ) -> TunnelMeasurements:
     """Floor, axis, sections, floor objects and clearance of a map (points (N, 3), metres)."""
     cfg = config or MeasureConfig()
-    p = _points(points, "map")
-    p = p[np.lexsort(p.T)]  # canonical order: the same map in any point order gives the same numbers
+    p = _canonical(_points(points, "map"))  # the same map in any point order gives the same numbers
     floor = fit_floor(p, cfg.up)
     line = centerline(p, floor, path=path)
     coords = _frame_coords(p, floor, line)
