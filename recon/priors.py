@@ -30,6 +30,7 @@ __all__ = [
     "SlipCalibration",
     "TiltBias",
     "TiltBiasConfig",
+    "describe_tilt_bias",
     "estimate_tilt_bias",
 ]
 
@@ -362,6 +363,20 @@ class TiltBias:
         out[:, :3, :3] = Rc
         out[:, :3, 3] = p
         return Trajectory(odometry.times.copy(), out)
+
+
+def describe_tilt_bias(info: dict | None) -> tuple[str, str] | None:
+    """(what was done, the evidence) of a ``metrics["tilt_bias"]`` entry, for summaries and the report;
+    None when no estimate was attempted."""
+    if not info:
+        return None
+    if info["status"] == "not observable":
+        return "not observable", "no reversals (a look-back or a return trip gives some)"
+    what = "removed" if info["status"] == "removed" else f"not applied ({info.get('reason', 'refused')})"
+    return (
+        what,
+        f"pitch {1e3 * info['pitch_rad']:+.1f}, roll {1e3 * info['roll_rad']:+.1f} mrad ({info['pairs']} reversals)",
+    )
 
 
 def _stands(odometry: Trajectory, c: TiltBiasConfig) -> list[tuple[np.ndarray, float, float, float]]:

@@ -23,6 +23,7 @@ from . import enhance
 from . import measure as me
 from .depth_filter import MRFDenoiser
 from .errors import InputDataError, ReconError
+from .priors import describe_tilt_bias
 
 __all__ = ["ReportInputs", "build_report", "read_recon_dir", "read_tum"]
 
@@ -484,13 +485,9 @@ def build_report(
             v = ins.metrics.get(k)
             if isinstance(v, (int, float)):
                 kpis.append((label, f"{v:.3g} {unit}".strip()))
-        tb = ins.metrics.get("tilt_bias") or {}
-        if tb.get("status") in ("removed", "refused"):
-            what = "removed" if tb["status"] == "removed" else f"not applied ({tb.get('reason', 'refused')})"
-            kpis.append((f"tilt sensor bias {what}", f"pitch {1e3 * tb['pitch_rad']:+.1f}, roll"
-                         f" {1e3 * tb['roll_rad']:+.1f} mrad ({tb['pairs']} reversals)"))  # fmt: skip
-        elif tb.get("status") == "not observable":
-            kpis.append(("tilt sensor bias", "not observable (no reversals)"))
+        tb = describe_tilt_bias(ins.metrics.get("tilt_bias"))
+        if tb is not None:
+            kpis.append((f"tilt sensor bias {tb[0]}", tb[1]))
 
     def img(p: Path | None, alt: str) -> str:
         if p is None:

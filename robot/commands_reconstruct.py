@@ -188,6 +188,7 @@ def _run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..recon.pipeline import ReconConfig, reconstruct, registered_frames, truth_metrics, write_outputs
+    from ..recon.priors import describe_tilt_bias
 
     if args.stride < 1:
         raise InputDataError(f"--stride: expected an integer >= 1, found {args.stride}")
@@ -266,10 +267,9 @@ def _run(args: argparse.Namespace) -> int:
         t = m["timing"]
         line += f", registration {t['registration_median_ms']:.1f} ms/frame (median)"
         line += f", {m['degenerate_frames']} degenerate, {m['loop_closures']} loop closures"
-        tb = m.get("tilt_bias") or {}
-        if tb.get("status") == "removed":
-            line += f", tilt bias {1e3 * tb['pitch_rad']:+.1f}/{1e3 * tb['roll_rad']:+.1f} mrad"
-            line += f" (pitch/roll, from {tb['pairs']} reversals) removed"
+        tb = describe_tilt_bias(m.get("tilt_bias"))
+        if tb is not None and m["tilt_bias"]["status"] == "removed":
+            line += f", tilt bias {tb[1]} {tb[0]}"
         print(line)
     if result.metrics.get("frames_outside_odometry"):
         log.warning(

@@ -669,20 +669,17 @@ def format_summary(summary: dict, out: Path) -> str:
         f"  trajectory  ATE {cm(a['ate_rmse_m'])} RMSE (max {cm(a['ate_max_m'])}) over {a['distance_m'] or 0:.1f} m;"
         f" wheel odometry alone {cm(a['odometry_ate_rmse_m'])}; {a['degenerate_frames']} degenerate frame(s)",
     ]
-    tb, tb_true = a.get("tilt_bias") or {}, a.get("tilt_bias_true_rad")
-    true = "" if tb_true is None else f" (true {1e3 * tb_true[0]:+.1f}, {1e3 * tb_true[1]:+.1f})"
-    if tb.get("status") in ("removed", "refused"):
-        what = "removed from the odometry" if tb["status"] == "removed" else f"not applied: {tb.get('reason')}"
-        lines.append(
-            f"  tilt        sensor bias pitch {1e3 * tb['pitch_rad']:+.1f}, roll {1e3 * tb['roll_rad']:+.1f}"
-            f" mrad{true}, found from {tb['pairs']} reversals and {what}"
-        )
-    elif tb.get("status") == "not observable":
-        lines.append(f"  tilt        sensor bias{true} not observable: no reversals (--look-back gives some)")
+    from ..recon.priors import describe_tilt_bias
+
+    tb, tb_true = describe_tilt_bias(a.get("tilt_bias")), a.get("tilt_bias_true_rad")
+    if tb is not None:
+        true = "" if tb_true is None else f"; the twin's: {1e3 * tb_true[0]:+.1f}, {1e3 * tb_true[1]:+.1f} mrad"
+        lines.append(f"  tilt        sensor bias {tb[0]}: {tb[1]}{true}")
     for i, d in enumerate(summary["debris"]):
         if d["measured_volume_m3"] is None:
-            true = f"true {d['true_volume_m3']:.3f} m³"
-            lines.append(f"  debris {i + 1}    {true} at world s={d['s_m']:.1f} m: not found")
+            lines.append(
+                f"  debris {i + 1}    true {d['true_volume_m3']:.3f} m³ at world s={d['s_m']:.1f} m: not found"
+            )
         else:
             lines.append(
                 f"  debris {i + 1}    measured {d['measured_volume_m3']:.3f} m³, true {d['true_volume_m3']:.3f} m³"
