@@ -231,7 +231,7 @@ class MRFDenoiser:
         if self._shape != (h, w):
             self._allocate(h, w)
         g8 = _gray8(color, (h, w))
-        _mrf_kernels()[0](d0.astype(np.float32, copy=False), self._d)
+        _mrf_kernels()[0](np.ascontiguousarray(d0, dtype=np.float32), self._d)  # one compiled signature
         cv2.medianBlur(self._d, 3, dst=self._med)
         out = np.empty((h, w), np.float32)
         _mrf_kernels()[1](
