@@ -450,6 +450,11 @@ class Capture:
             t = min(t, int(frame.host_time_ns))
             if t <= self._last_ns["frame"]:
                 return
+            self._drain()
+            if not self._track or t < self._track[0][0]:
+                # taken before the odometry stream began (a frame the camera buffered while the route was
+                # starting, or a PC stall delayed the first telemetry): no pose can be given to it
+                return
             self._record(dataclasses.replace(frame, host_time_ns=t))
             return
         with self._scan_lock:
