@@ -55,7 +55,7 @@ def med_ms(fn, reps=15):
 
 def filters(fx, fy, cx, cy):
     mrf = df.MRFDenoiser()
-    cfg = df.DepthFilterConfig()
+    cfg = df.DepthFilterConfig(max_incidence=float(np.deg2rad(80.0)))  # every mask on
 
     def fly(d):
         out = d.copy()

@@ -1,6 +1,7 @@
 """Reconstruction bench: our prior-fused ICP against open3d ICP, open3d RGB-D odometry and KISS-ICP.
 
-Two data sets, every method on the same frames and the same depth-derived clouds:
+Two data sets, every method on the same frames and the same depth-derived clouds (ours also
+runs its depth filter chain, as `reconstruct` does; its "raw depth" row is without it):
 
 (a) ../shared/data/7scenes-kitchen-a (real Kinect v1, 300 frames, poses = reference).
 (b) a simulated roadway from the twins' world (hil_mocks.world + vehicle + kinect_sim): the
@@ -25,6 +26,7 @@ import argparse
 import math
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +51,15 @@ class Result:
         self.traj = Trajectory(np.asarray(times, dtype=float), np.asarray(poses))
         self.ms = np.asarray(ms[1:] if len(ms) > 1 else ms)
         self.extra: dict = {}
+
+
+def _raw_depth(cfg: ReconConfig) -> ReconConfig:
+    """``cfg`` registering the depth as it comes (the peers' input), without the MRF chain."""
+    return replace(cfg, depth_filter=replace(cfg.depth_filter, registration=False))
+
+
+def _filter_note(cfg: ReconConfig) -> str:
+    return "" if cfg.depth_filter.registration else ", raw depth"
 
 
 def run_ours(name, frames, sensor, cfg, prior_kind, odometry=None) -> Result:
@@ -200,8 +211,8 @@ def seven_scenes(args) -> None:
     T0 = gt.poses[0]
     cfg = ReconConfig()
     results = []
-    for kind in ("constant-velocity", "none"):
-        r = run_ours(f"ours, prior {kind}", frames, sensor, cfg, kind)
+    for kind, c in (("constant-velocity", cfg), ("constant-velocity", _raw_depth(cfg)), ("none", cfg)):
+        r = run_ours(f"ours, prior {kind}" + _filter_note(c), frames, sensor, c, kind)
         r.traj = r.traj.transformed(T_left=T0)
         results.append(r)
     if "o3d-icp" in args.peers:
@@ -387,8 +398,8 @@ def sim_bench(args) -> None:
     results = []
     odo_f = Trajectory(odo.times.copy(), odo.poses.copy())
     results.append(Result("wheel odometry alone", odo_f.times, list(odo_f.poses), []))
-    for kind in ("odometry", "constant-velocity", "none"):
-        r = run_ours(f"ours, prior {kind}", frames, sensor, cfg, kind, odometry=odo)
+    for kind, c in (("odometry", cfg), ("odometry", _raw_depth(cfg)), ("constant-velocity", cfg), ("none", cfg)):
+        r = run_ours(f"ours, prior {kind}" + _filter_note(c), frames, sensor, c, kind, odometry=odo)
         if kind != "odometry":
             r.traj = r.traj.transformed(T_left=T0)
         results.append(r)

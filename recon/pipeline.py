@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .depth_filter import DepthFilterConfig, DepthPreprocessor
 from .errors import InputDataError, ReconError
 from .fusion import FusionConfig, TSDFFusion
 from .metrics import compare
@@ -58,6 +59,7 @@ __all__ = [
     "ReconConfig",
     "ReconResult",
     "Sensor",
+    "depth_preprocess",
     "make_prior",
     "reconstruct",
 ]
@@ -68,6 +70,31 @@ LOOK_BACK_REACH = 0.5
 
 Preprocess = Callable[[np.ndarray, "np.ndarray | None"], np.ndarray]
 """``preprocess(depth_mm, color) -> depth_mm``: depth filters plug in here, before the cloud."""
+
+
+class _MillimetreFilter:
+    """:class:`~.depth_filter.DepthPreprocessor` (metres) as a :data:`Preprocess` (millimetres), timed."""
+
+    def __init__(self, config: DepthFilterConfig, intrinsics: CameraIntrinsics):
+        i = intrinsics
+        self.chain = DepthPreprocessor(i.fx, i.fy, i.cx, i.cy, config)
+        self.ms: list[float] = []
+
+    def __call__(self, depth_mm: np.ndarray, color: np.ndarray | None) -> np.ndarray:
+        t0 = time.perf_counter()
+        if color is not None and color.shape[:2] != depth_mm.shape:
+            color = None  # not registered to this depth: the MRF then weighs depth jumps alone
+        out = self.chain(np.asarray(depth_mm, dtype=np.float32) * np.float32(0.001), color) * np.float32(1000.0)
+        self.ms.append((time.perf_counter() - t0) * 1e3)
+        return out
+
+
+def depth_preprocess(config: DepthFilterConfig, intrinsics: CameraIntrinsics, stage: str) -> Preprocess | None:
+    """The configured depth filter chain as a :data:`Preprocess` for ``stage`` ("registration" or
+    "fusion"), or None when the config does not filter that stage."""
+    if stage not in ("registration", "fusion"):
+        raise ValueError(f"depth_preprocess: stage must be 'registration' or 'fusion', got {stage!r}")
+    return _MillimetreFilter(config, intrinsics) if getattr(config, stage) else None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -83,6 +110,7 @@ class ReconConfig:
     constant_velocity: ConstantVelocityConfig = field(default_factory=ConstantVelocityConfig)
     pose_graph: PoseGraphConfig = field(default_factory=PoseGraphConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
+    depth_filter: DepthFilterConfig = field(default_factory=DepthFilterConfig)
     samples: int = field(default=3, metadata={"ge": 0, "le": 100, "doc": "input frames saved as PNG"})
 
 
@@ -165,7 +193,12 @@ class FrameRegistrar:
         self.config = config
         self.sensor = sensor
         self.prior = prior
-        self.preprocess = preprocess
+        # the hook given, else the configured filter chain (None: raw depth)
+        self.preprocess = (
+            preprocess
+            if preprocess is not None
+            else depth_preprocess(config.depth_filter, sensor.intrinsics, "registration")
+        )
         self.rays = sensor.ray_table()
         reg = config.registration
         self.map = LocalMap(reg.map_voxel, reg.map_radius, reg.max_map_points, reg.map_store_points)
@@ -326,6 +359,14 @@ def _timing(stats: list[FrameStats]) -> dict:
     }
 
 
+def _depth_filter_info(preprocess: Preprocess | None, config: DepthFilterConfig, *, custom: bool) -> dict:
+    """What the metrics say of the depth filter: where it ran, and its time per registered frame."""
+    if custom:
+        return {"registration": "custom hook", "fusion": "custom hook", "median_ms": None}
+    ms = getattr(preprocess, "ms", None)
+    return {"registration": config.registration, "fusion": config.fusion, "median_ms": _median(ms) if ms else None}
+
+
 def reconstruct(
     frames: Callable[[], Iterable[RGBDFrame]],
     sensor: Sensor,
@@ -410,11 +451,14 @@ def reconstruct(
         "frames_outside_odometry": outside_odometry,
         "timing": _timing(stats),
         "tilt_bias": tilt_bias_info,
+        "depth_filter": _depth_filter_info(registrar.preprocess, config.depth_filter, custom=preprocess is not None),
     }
     if ground_truth is not None:
         metrics.update(truth_metrics(before, after, ground_truth, odometry_raw))
     fusion = None
     if fuse:
+        if preprocess is None:  # a hook given is used for both stages; else the config says
+            preprocess = depth_preprocess(config.depth_filter, sensor.intrinsics, "fusion")
         fusion = TSDFFusion(sensor.intrinsics, config.fusion, color=True)
         for k, (frame, T_world_base) in enumerate(registered_frames(frames(), after)):
             if k % config.fusion.every:

@@ -488,6 +488,10 @@ def build_report(
         tb = describe_tilt_bias(ins.metrics.get("tilt_bias"))
         if tb is not None:
             kpis.append((f"tilt sensor bias {tb[0]}", tb[1]))
+        df = ins.metrics.get("depth_filter")
+        if isinstance(df, dict):
+            ms = df.get("median_ms")
+            kpis.append(("depth filter", "on" + (f", {ms:.1f} ms/frame" if isinstance(ms, (int, float)) else "")))
 
     def img(p: Path | None, alt: str) -> str:
         if p is None:

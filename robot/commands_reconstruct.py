@@ -187,7 +187,14 @@ def open_input(path: str, stride: int = 1, limit: int | None = None) -> _Source:
 def _run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from ..recon.pipeline import ReconConfig, reconstruct, registered_frames, truth_metrics, write_outputs
+    from ..recon.pipeline import (
+        ReconConfig,
+        depth_preprocess,
+        reconstruct,
+        registered_frames,
+        truth_metrics,
+        write_outputs,
+    )
     from ..recon.priors import describe_tilt_bias
 
     if args.stride < 1:
@@ -245,6 +252,7 @@ def _run(args: argparse.Namespace) -> int:
         from ..recon.fusion import TSDFFusion
 
         fusion = TSDFFusion(src.sensor.intrinsics, config.fusion, color=True)
+        preprocess = depth_preprocess(config.depth_filter, src.sensor.intrinsics, "fusion")
         it = src.frames(fusion=True)
         if not args.quiet:
             from tqdm import tqdm
@@ -252,7 +260,8 @@ def _run(args: argparse.Namespace) -> int:
             it = tqdm(it, total=src.count, desc="fusing", unit="frame", file=sys.stderr, dynamic_ncols=True)
         for k, (f, T_world_base) in enumerate(registered_frames(it, result.after)):
             if k % config.fusion.every == 0:
-                fusion.integrate(f.depth, T_world_base @ src.sensor.T_base_camera, f.color)
+                depth = f.depth if preprocess is None else preprocess(f.depth, f.color)
+                fusion.integrate(depth, T_world_base @ src.sensor.T_base_camera, f.color)
         result.fusion = fusion
     write_outputs(out, result, odometry=src.odometry, ground_truth=gt, samples=samples, truth=src.truth)
     if not args.no_report:
@@ -267,6 +276,8 @@ def _run(args: argparse.Namespace) -> int:
         t = m["timing"]
         line += f", registration {t['registration_median_ms']:.1f} ms/frame (median)"
         line += f", {m['degenerate_frames']} degenerate, {m['loop_closures']} loop closures"
+        if (m.get("depth_filter") or {}).get("median_ms") is not None:
+            line += f", depth filter {m['depth_filter']['median_ms']:.1f} ms/frame"
         tb = describe_tilt_bias(m.get("tilt_bias"))
         if tb is not None and m["tilt_bias"]["status"] == "removed":
             line += f", tilt bias {tb[1]} {tb[0]}"

@@ -241,3 +241,35 @@ def test_bad_input_is_one_clear_error():
         df.flying_pixel_mask(np.ones(10, np.float32), FX, FY)
     with pytest.raises(InputDataError, match="sigma_depth"):
         df.MRFDenoiser(sigma_depth=0.0)
+
+
+def test_preprocessor_keeps_the_callers_frame_and_gives_the_same_answer_twice():
+    truth, _, grey = box_scene()
+    d = kinect_noise(truth, np.random.default_rng(3))
+    before = d.copy()
+    chain = df.DepthPreprocessor(FX, FY, CX, CY)
+    a, b = chain(d, grey), chain(d, grey)
+    np.testing.assert_array_equal(d, before)
+    np.testing.assert_array_equal(a, b)
+    assert rms((a - truth)[(a > 0) & ~near_edge(truth > 0)]) < rms((d - truth)[truth > 0])
+    off = df.DepthPreprocessor(FX, FY, CX, CY, df.DepthFilterConfig(mrf=False, flying_angle=0.0))(d)
+    np.testing.assert_array_equal(off, d)  # every stage off: the frame as it came
+
+
+@pytest.mark.parametrize(
+    ("section", "key", "expected"),
+    [
+        ({"min_range": 3.0, "max_range": 2.0}, "depth_filter.min_range", "less than max_range"),
+        ({"max_incidence": 2.0}, "depth_filter.max_incidence", "<= 1.5708"),
+        ({"registration": "yes"}, "depth_filter.registration", "true or false"),
+        ({"mrf_lambdas": 3.0}, "depth_filter.mrf_lambdas", "mrf_lambda"),
+    ],
+)
+def test_a_bad_depth_filter_section_is_one_clear_error(section, key, expected):
+    from tunnelbot.firmware_protocol.schema import from_mapping
+    from tunnelbot.recon.pipeline import ReconConfig
+
+    with pytest.raises(Exception) as err:
+        from_mapping(ReconConfig, {"depth_filter": section}, source="recon.yaml")
+    msg = str(err.value)
+    assert "\n" not in msg and key in msg and expected in msg, msg

@@ -176,6 +176,42 @@ def test_a_run_too_short_to_compare_with_the_ground_truth_is_still_a_map():
     assert len(res.fusion.point_cloud().points) > 1000
 
 
+def test_the_config_says_which_depth_is_filtered_and_the_metrics_say_it_back():
+    """Noisy depth of a corridor floor: by default only the frames registered are filtered (the
+    map is fused from the depth as it came); ``depth_filter.fusion`` smooths the map's floor too."""
+    from dataclasses import replace
+
+    from tunnelbot.recon.depth_filter import DepthFilterConfig
+
+    rng = np.random.default_rng(5)
+    r = Renderer(corridor(length=20.0, features=True))
+    t = np.arange(4) * 0.5
+    truth = [pose_x(0.1 * k) for k in range(4)]
+    frames = [
+        RGBDFrame(float(ti), r.depth(T, 15.0, rng), None, k) for k, (ti, T) in enumerate(zip(t, truth, strict=True))
+    ]
+    odo = Trajectory.from_lists(t, truth)
+    base = ReconConfig(
+        prior="odometry", cloud=CloudConfig(pixel_stride=2, source_stride=2), fusion=FusionConfig(weight_threshold=1.0)
+    )
+
+    def run(**where):
+        cfg = replace(base, depth_filter=DepthFilterConfig(**where))
+        res = reconstruct(lambda: iter(frames), Sensor(INTR, T_BASE_CAMERA), cfg, odometry=odo, fuse=True)
+        p = np.asarray(res.fusion.point_cloud().points)
+        floor = p[(np.abs(p[:, 2]) < 0.1) & (p[:, 0] > 1.0) & (p[:, 0] < 4.0) & (np.abs(p[:, 1]) < 0.6)]
+        return res.metrics["depth_filter"], float(np.sqrt(np.mean(floor[:, 2] ** 2)))
+
+    raw, rms_raw = run(registration=False)
+    default, rms_default = run()
+    both, rms_both = run(fusion=True)
+    assert raw == {"registration": False, "fusion": False, "median_ms": None}
+    assert default["registration"] is True and default["fusion"] is False and default["median_ms"] > 0
+    assert both["registration"] is True and both["fusion"] is True
+    assert rms_default == pytest.approx(rms_raw, rel=0.15)  # the same raw depth fused at (nearly) the same poses
+    assert rms_both < 0.8 * rms_raw, (rms_raw, rms_both)  # 0.66 here; unfiltered it is 1
+
+
 def _look_back_run(**registration):
     """Stop-and-scan 0 -> 5 m, a look-back at 5 m (the wheels turn 0.1 rad too far), pivot back, on to 6 m."""
     from dataclasses import replace
