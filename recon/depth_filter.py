@@ -117,27 +117,42 @@ def flying_pixel_mask(depth: np.ndarray, fx: float, fy: float, angle: float = np
     ray is a depth jump (|Δz| > z/f·cot(angle)). The interpolated pixels that a ToF camera
     leaves between foreground and background jump on both sides, and so do isolated spikes;
     a real edge pixel has a continuous neighbour on its own surface, so edges are kept.
-    The one-pixel image border is never flagged (it has no opposite neighbours).
+    An invalid neighbour (0) never causes a flag, and the one-pixel image border is never
+    flagged (it has no opposite neighbours). One compiled pass over the frame (numba): as
+    whole-array calls it was 16 passes and 5 ms of a 512x424 frame's memory traffic.
     """
     d = _check_depth(depth)
-    h, w = d.shape
-    fly = np.zeros((h, w), bool)
-    if h < 3 or w < 3:
-        return fly
-    c = d[1:-1, 1:-1]
-    core = fly[1:-1, 1:-1]
-    cot = 1.0 / np.tan(angle)
-    big = np.float32(1e6)
-    dd = np.where(d > 0, d, big)  # an invalid neighbour is "far": with min() below it never causes a flag
-    for dr, dc in _EDGES:
-        a = dd[1 + dr : h - 1 + dr, 1 + dc : w - 1 + dc]
-        b = dd[1 - dr : h - 1 - dr, 1 - dc : w - 1 - dc]
-        jump = cv2.min(cv2.absdiff(a, c), cv2.absdiff(b, c))
-        step = cv2.multiply(c, float(np.hypot(dc / fx, dr / fy) * cot))
-        far = (a >= big) | (b >= big)
-        core |= (jump > step) & ~far
-    fly &= d > 0
+    fly = np.zeros(d.shape, bool)
+    if d.shape[0] >= 3 and d.shape[1] >= 3:
+        cot = 1.0 / np.tan(angle)
+        k = np.array([np.hypot(dc / fx, dr / fy) * cot for dr, dc in _EDGES], np.float32)
+        _flying_kernel()(d, k, fly)
     return fly
+
+
+@functools.cache
+def _flying_kernel():
+    """The flying-pixel test's compiled loop (numba imported and compiled on first use)."""
+    from numba import njit
+
+    @njit(cache=True, nogil=True)
+    def flying(d, k, fly):  # pragma: no cover - compiled
+        h, w = d.shape
+        for r in range(1, h - 1):
+            for c in range(1, w - 1):
+                z = d[r, c]
+                if not z > 0:
+                    continue
+                flag = False
+                for e in range(4):
+                    dr, dc = (0, 1) if e == 0 else (1, 0) if e == 1 else (1, 1) if e == 2 else (1, -1)
+                    a = d[r + dr, c + dc]
+                    b = d[r - dr, c - dc]
+                    if a > 0 and b > 0 and min(abs(a - z), abs(b - z)) > z * k[e]:
+                        flag = True
+                fly[r, c] = flag
+
+    return flying
 
 
 def _robust_gradients(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

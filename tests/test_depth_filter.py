@@ -204,6 +204,43 @@ def test_mrf_matches_the_energy_written_plainly(seed, h, w, color, iters):
     np.testing.assert_allclose(out, _reference_mrf(d, g8, iters=iters), atol=2e-5)
 
 
+def _reference_flying(d, fx, fy, angle):
+    """The flying-pixel test written plainly (float64 numpy over the four grid lines): the oracle."""
+    z = np.where(np.isfinite(d) & (d > 0), d, 0.0).astype(np.float64)
+    h, w = z.shape
+    fly = np.zeros((h, w), bool)
+    if h < 3 or w < 3:
+        return fly
+    c = z[1:-1, 1:-1]
+    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        a = z[1 + dr : h - 1 + dr, 1 + dc : w - 1 + dc]
+        b = z[1 - dr : h - 1 - dr, 1 - dc : w - 1 - dc]
+        step = c * np.hypot(dc / fx, dr / fy) / np.tan(angle)
+        fly[1:-1, 1:-1] |= (a > 0) & (b > 0) & (np.minimum(np.abs(a - c), np.abs(b - c)) > step)
+    return fly & (z > 0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    h=st.integers(1, 30),
+    w=st.integers(1, 30),
+    angle=st.floats(np.deg2rad(3.0), np.deg2rad(40.0)),
+)
+def test_flying_pixels_match_the_test_written_plainly(seed, h, w, angle):
+    rng = np.random.default_rng(seed)
+    d = rng.uniform(0.8, 3.0, size=(h, w)).astype(np.float32)
+    d[rng.random(d.shape) < 0.2] += rng.uniform(-0.5, 0.5)  # steps and spikes
+    bad = rng.random(d.shape)
+    d[bad < 0.08] = 0.0
+    d[(bad >= 0.08) & (bad < 0.1)] = np.nan
+    d[(bad >= 0.1) & (bad < 0.11)] = -1.0
+    got = df.flying_pixel_mask(d, FX, FY, angle)
+    want = _reference_flying(d, FX, FY, angle)
+    # float32 against float64 may differ only where a jump equals its threshold to rounding
+    assert np.count_nonzero(got != want) <= 1, (np.argwhere(got != want), got.sum(), want.sum())
+
+
 def test_one_denoiser_over_many_frames_gives_each_the_result_of_a_fresh_one():
     rng = np.random.default_rng(8)
     m = df.MRFDenoiser()
