@@ -386,41 +386,99 @@ def _debris_budget(d: Path, P: np.ndarray, m) -> list[str]:
 
 
 def perfect_map_table(seeds: int) -> None:
-    """The debris error on perfect maps of ``seeds`` demo worlds: the part no map can remove."""
+    """The debris error on perfect and exact-ray maps of ``seeds`` demo worlds: what no fusion can remove."""
     from tunnelbot.firmware_protocol.schema import from_mapping
     from tunnelbot.hil_mocks.world import TunnelWorld, WorldConfig
     from tunnelbot.robot.demo import demo_world
 
-    print(f"\n## Debris volume on a perfect map of the 24 m demo world, seeds 1-{seeds} (% of the true volume)")
-    print("Every surface seen and exact but the floor under a pile, kriged from the floor around it.")
-    e, s = [], []
+    print(f"\n## Debris volume on perfect and exact-ray maps of the 24 m demo world, seeds 1-{seeds} (% of true)")
+    print("perfect: every surface seen and exact but the floor under a pile, kriged from the floor around it.")
+    print("exact rays: the Kinect's rays (every 2nd pixel, 0.5-4.5 m) from the demo's stops every 0.5 m, exact")
+    print("poses, no noise: forward only, or also looking back every 2 m from 6 m in (`--look-back 2`).")
+    print("'true floor': the same volumes measured against the world's floor under each pile.")
+    rows: dict[str, list] = {"perfect surface": [], "exact rays, forward": [], "exact rays, look-back every 2 m": []}
     for seed in range(1, seeds + 1):
         w = TunnelWorld(from_mapping(WorldConfig, demo_world(24.0, seed), source=f"demo world {seed}"))
-        for err, sig in _perfect_map_errors(w):
-            e.append(err)
-            s.append(sig)
-    e, s = np.array(e), np.array(s)
-    hdr = ("piles", "median abs error", "RMS", "mean", "worst", "within 5 %", "median 1σ", "beyond 2σ")
+        rows["perfect surface"] += _perfect_map_errors(w)
+        rows["exact rays, forward"] += _exact_ray_errors(w, look_back=None)
+        rows["exact rays, look-back every 2 m"] += _exact_ray_errors(w, look_back=2.0)
+    hdr = ("map", "piles", "median abs error", "mean", "worst", "within 5 %", "median 1σ", "beyond 2σ",
+           "true floor: median abs", "true floor: within 5 %")  # fmt: skip
     print("| " + " | ".join(hdr) + " |")
     print("|" + "---|" * len(hdr))
-    print(f"| {len(e)} | {np.median(np.abs(e)):.2f} % | {np.sqrt(np.mean(e**2)):.2f} % | {e.mean():+.2f} % | "
-          f"{e[np.argmax(np.abs(e))]:+.1f} % | {np.sum(np.abs(e) < 5)}/{len(e)} | {np.median(s):.2f} % | "
-          f"{np.sum(np.abs(e) > 2 * s)}/{len(e)} |")  # fmt: skip
+    for name, r in rows.items():
+        e, s, f = (np.array([x[k] for x in r]) for k in range(3))
+        print(f"| {name} | {len(e)} | {np.median(np.abs(e)):.2f} % | {e.mean():+.2f} % | "
+              f"{e[np.argmax(np.abs(e))]:+.1f} % | {np.sum(np.abs(e) < 5)}/{len(e)} | {np.median(s):.2f} % | "
+              f"{np.sum(np.abs(e) > 2 * s)}/{len(e)} | {np.median(np.abs(f)):.2f} % | "
+              f"{np.sum(np.abs(f) < 5)}/{len(f)} |")  # fmt: skip
 
 
-def _perfect_map_errors(w) -> list[tuple[float, float]]:
-    """(error %, 1σ %) of each of ``w``'s piles measured on its exact floor surface (1 cm grid, 3.6 m square)."""
+def _pile_errors(w, P: np.ndarray, path: np.ndarray | None) -> list[tuple[float, float, float]]:
+    """(error %, 1σ %, error % against the world's floor) of each of ``w``'s piles on the map ``P``."""
+    if path is None:
+        floor = me.fit_floor(P, np.array([0.0, 0.0, 1.0]))
+        line = None
+    else:
+        m = me.measure_tunnel(P, path=path)
+        floor, line = m.floor, m.line
+    grids: list[me.PileGrid] = []
+    objs = me.debris_piles(P, floor, line=line, cell=me.MeasureConfig().cell, grids=grids)
+    out = []
+    for pile, truth in zip(w.piles, w.debris, strict=True):
+        k = int(np.argmin([np.hypot(o.centre[0] - pile.cx, o.centre[1] - pile.cy) for o in objs]))
+        o, g = objs[k], grids[k]
+        xyz = g.world_points()
+        zf = w.floor_height(xyz[..., 0].ravel(), xyz[..., 1].ravel(), debris=False).reshape(xyz.shape[:2])
+        hf = g.plane.height(np.concatenate([xyz[..., :2], zf[..., None]], axis=-1))
+        floor_err = float(np.sum((g.floor - hf)[g.region])) * g.cell**2  # kriged minus true floor, summed
+        tv = truth["volume_m3"]
+        out.append((100 * (o.volume_m3 / tv - 1), 100 * (o.volume_sigma_m3 or float("nan")) / tv,
+                    100 * ((o.volume_m3 + floor_err) / tv - 1)))  # fmt: skip
+    return out
+
+
+def _perfect_map_errors(w) -> list[tuple[float, float, float]]:
+    """:func:`_pile_errors` of each pile measured on its exact floor surface (1 cm grid, 3.6 m square)."""
     out = []
     g = np.arange(-1.8, 1.8, 0.01)
     A, B = np.meshgrid(g, g)
-    for pile, truth in zip(w.piles, w.debris, strict=True):
+    for k, pile in enumerate(w.piles):
         x, y = pile.cx + A.ravel(), pile.cy + B.ravel()
         pts = np.column_stack([x, y, w.floor_height(x, y)])
-        objs = me.debris_piles(pts, me.fit_floor(pts, np.array([0.0, 0.0, 1.0])), cell=0.05)
-        o = min(objs, key=lambda o: np.hypot(o.centre[0] - pile.cx, o.centre[1] - pile.cy))
-        tv = truth["volume_m3"]
-        out.append((100 * (o.volume_m3 / tv - 1), 100 * (o.volume_sigma_m3 or float("nan")) / tv))
+        errs = _pile_errors(w, pts, None)
+        out.append(errs[k])  # the square may hold only this pile
     return out
+
+
+def _exact_ray_errors(w, look_back: float | None) -> list[tuple[float, float, float]]:
+    """:func:`_pile_errors` on the points the Kinect's rays hit from the demo's stops near each pile."""
+    from tunnelbot.hil_mocks.kinect_sim import DEFAULT_DEPTH_INTRINSICS as K
+    from tunnelbot.hil_mocks.simulation import SimConfig, _rpy_xyz
+
+    sc = SimConfig()
+    T_base_cam = _rpy_xyz(sc.kinect_xyz, sc.kinect_rpy)
+    u, v = np.meshgrid(np.arange(0, K.width, 2), np.arange(0, K.height, 2))
+    rays = np.column_stack([((u - K.cx) / K.fx).ravel(), ((v - K.cy) / K.fy).ravel(), np.ones(u.size)])
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    piles = [p.cfg.s for p in w.piles]
+    pts = []
+    for s in np.arange(0.5, w.length - 1.0, 0.5):
+        heads = [0.0] if any(-1.5 < p - s < 5.0 for p in piles) else []
+        back = look_back is not None and s >= 6.0 and abs(s / look_back - round(s / look_back)) < 1e-6
+        heads += [np.pi] if back and any(-5.0 < p - s < 1.5 for p in piles) else []
+        for h in heads:
+            T = w.centerline(float(s))
+            c, sn = np.cos(h), np.sin(h)
+            T[:3, :3] = T[:3, :3] @ np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
+            Tc = T @ T_base_cam
+            d = rays @ Tc[:3, :3].T
+            t, _ = w.raycast(np.broadcast_to(Tc[:3, 3], d.shape), d)
+            z = t * rays[:, 2]
+            ok = np.isfinite(t) & (z > 0.5) & (z < 4.5)
+            pts.append(Tc[:3, 3] + t[ok, None] * d[ok])
+    path = np.array([w.centerline(float(s))[:3, 3] for s in np.arange(0.0, w.length, 0.25)])
+    return _pile_errors(w, np.concatenate(pts), path)
 
 
 def _perfect_map_debris(world_yaml: Path) -> list[tuple[float, float, str]]:
@@ -433,7 +491,7 @@ def _perfect_map_debris(world_yaml: Path) -> list[tuple[float, float, str]]:
     from tunnelbot.hil_mocks.world import TunnelWorld, load_world
 
     w = TunnelWorld(load_world(world_yaml))
-    return [(t["s"], err, "%") for t, (err, _) in zip(w.debris, _perfect_map_errors(w), strict=True)]
+    return [(t["s"], err, "%") for t, (err, _, _) in zip(w.debris, _perfect_map_errors(w), strict=True)]
 
 
 def main(argv=None) -> int:
@@ -442,7 +500,7 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-measure", action="store_true")
     ap.add_argument("--demo", metavar="DIR", nargs="*", default=[], help="also measure these `tunnelbot demo` outputs")
     ap.add_argument("--perfect-seeds", type=int, default=16, metavar="N",
-                    help="debris on perfect maps of the demo worlds of seeds 1..N (0: skip)")  # fmt: skip
+                    help="debris on perfect and exact-ray maps of the demo worlds of seeds 1..N (0: skip)")  # fmt: skip
     args = ap.parse_args(argv)
     if not 0 <= args.perfect_seeds <= 1000:
         ap.error(f"--perfect-seeds: expected 0 to 1000 worlds, found {args.perfect_seeds}")
