@@ -23,6 +23,7 @@ __all__ = [
     "DepthPreprocessor",
     "MRFDenoiser",
     "bilateral_filter",
+    "describe_depth_filter",
     "flying_pixel_mask",
     "incidence_angle",
     "incidence_mask",
@@ -440,6 +441,21 @@ class DepthPreprocessor:
         if self._mrf is not None:
             d = self._mrf(d, color)
         return d
+
+
+def describe_depth_filter(info: dict | None) -> str | None:
+    """One phrase for ``metrics.json["depth_filter"]`` (the report and reconstruct's summary line):
+    where the chain ran and its time per registered frame; None for runs from before it was recorded."""
+    if not isinstance(info, dict):
+        return None
+    reg, fus = info.get("registration"), info.get("fusion")
+    if reg == "custom hook":
+        return "a preprocessing hook of the caller's"
+    where = [name for name, on in (("registered", reg), ("fused", fus)) if on is True]
+    if not where:
+        return "off (raw depth)"
+    ms = info.get("median_ms")
+    return "on the frames " + " and ".join(where) + (f", {ms:.1f} ms/frame" if isinstance(ms, (int, float)) else "")
 
 
 def preprocess_depth(

@@ -21,7 +21,7 @@ import numpy as np
 
 from . import enhance
 from . import measure as me
-from .depth_filter import MRFDenoiser
+from .depth_filter import MRFDenoiser, describe_depth_filter
 from .errors import InputDataError, ReconError
 from .priors import describe_tilt_bias
 
@@ -488,10 +488,9 @@ def build_report(
         tb = describe_tilt_bias(ins.metrics.get("tilt_bias"))
         if tb is not None:
             kpis.append((f"tilt sensor bias {tb[0]}", tb[1]))
-        df = ins.metrics.get("depth_filter")
-        if isinstance(df, dict):
-            ms = df.get("median_ms")
-            kpis.append(("depth filter", "on" + (f", {ms:.1f} ms/frame" if isinstance(ms, (int, float)) else "")))
+        dfd = describe_depth_filter(ins.metrics.get("depth_filter"))
+        if dfd is not None:
+            kpis.append(("depth filter", dfd))
 
     def img(p: Path | None, alt: str) -> str:
         if p is None:

@@ -187,6 +187,7 @@ def open_input(path: str, stride: int = 1, limit: int | None = None) -> _Source:
 def _run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from ..recon.depth_filter import describe_depth_filter
     from ..recon.pipeline import (
         ReconConfig,
         depth_preprocess,
@@ -276,8 +277,9 @@ def _run(args: argparse.Namespace) -> int:
         t = m["timing"]
         line += f", registration {t['registration_median_ms']:.1f} ms/frame (median)"
         line += f", {m['degenerate_frames']} degenerate, {m['loop_closures']} loop closures"
-        if (m.get("depth_filter") or {}).get("median_ms") is not None:
-            line += f", depth filter {m['depth_filter']['median_ms']:.1f} ms/frame"
+        dfd = describe_depth_filter(m.get("depth_filter"))
+        if dfd is not None:
+            line += f", depth filter {dfd}"
         tb = describe_tilt_bias(m.get("tilt_bias"))
         if tb is not None and m["tilt_bias"]["status"] == "removed":
             line += f", tilt bias {tb[1]} {tb[0]}"

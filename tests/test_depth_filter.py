@@ -310,3 +310,24 @@ def test_a_bad_depth_filter_section_is_one_clear_error(section, key, expected):
         from_mapping(ReconConfig, {"depth_filter": section}, source="recon.yaml")
     msg = str(err.value)
     assert "\n" not in msg and key in msg and expected in msg, msg
+
+
+@pytest.mark.parametrize(
+    ("info", "phrase"),
+    [
+        (None, None),
+        ({"registration": False, "fusion": False, "median_ms": None}, "off (raw depth)"),
+        ({"registration": True, "fusion": False, "median_ms": 10.94}, "on the frames registered, 10.9 ms/frame"),
+        (
+            {"registration": True, "fusion": True, "median_ms": 12.0},
+            "on the frames registered and fused, 12.0 ms/frame",
+        ),
+        ({"registration": False, "fusion": True, "median_ms": None}, "on the frames fused"),
+        (
+            {"registration": "custom hook", "fusion": "custom hook", "median_ms": None},
+            "a preprocessing hook of the caller's",
+        ),
+    ],
+)
+def test_the_metrics_phrase_says_where_the_filter_ran(info, phrase):
+    assert df.describe_depth_filter(info) == phrase

@@ -66,6 +66,9 @@ def test_reconstruct_writes_the_output_directory(tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert m["frames"] == 8 and m["ate_rmse_m"] < 0.01
     assert list((out / "samples").glob("*.depth.png"))
+    # the depth filter ran on the frames registered (the default), and both say so
+    assert m["depth_filter"]["registration"] is True and m["depth_filter"]["fusion"] is False
+    assert m["depth_filter"]["median_ms"] > 0 and "depth filter on the frames registered" in p.stdout
 
 
 def test_missing_input(capsys, tmp_path):

@@ -43,6 +43,7 @@ def write_recon(d, *, full=True):
                         "pairs": 6,
                         "spread_rad": 0.001,
                     },
+                    "depth_filter": {"registration": True, "fusion": False, "median_ms": 10.94},
                 }
             )
         )
@@ -93,6 +94,7 @@ def test_report_renders_every_section(tmp_path):
     assert len(vols) == 1 and vols[0] == pytest.approx(math.pi * 0.36 * 0.4 / 3, rel=0.06)
     assert "true volume" in html and "entropy" in html and "ate_rmse_m" in html
     assert "tilt sensor bias removed" in html and "pitch +4.2, roll -1.7 mrad (6 reversals)" in html
+    assert "on the frames registered, 10.9 ms/frame" in html
 
 
 @pytest.mark.slow
