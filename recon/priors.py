@@ -379,6 +379,18 @@ def describe_tilt_bias(info: dict | None) -> tuple[str, str] | None:
     )
 
 
+def tilt_mount_hint(info: dict | None) -> str | None:
+    """What to do with a removed ``metrics["tilt_bias"]`` estimate: it belongs in the sensor's mount
+    (``sensors.tilt.mount.rpy``), which the robot's odometry takes out of every reading live."""
+    if not info or info.get("status") != "removed":
+        return None
+    return (
+        f"the tilt sensor reads pitch {info['pitch_rad']:+.4f}, roll {info['roll_rad']:+.4f} rad high: add"
+        f" [{info['roll_rad']:+.4f}, {info['pitch_rad']:+.4f}, 0] to sensors.tilt.mount.rpy (roll, pitch, yaw)"
+        " in the robot's config, and its live odometry no longer carries it"
+    )
+
+
 def _stands(odometry: Trajectory, c: TiltBiasConfig) -> list[tuple[np.ndarray, float, float, float]]:
     """``(position, yaw, pitch, roll)`` of each time the body stood still for ``min_still``."""
     t = odometry.times

@@ -196,7 +196,7 @@ def _run(args: argparse.Namespace) -> int:
         truth_metrics,
         write_outputs,
     )
-    from ..recon.priors import describe_tilt_bias
+    from ..recon.priors import describe_tilt_bias, tilt_mount_hint
 
     if args.stride < 1:
         raise InputDataError(f"--stride: expected an integer >= 1, found {args.stride}")
@@ -281,9 +281,13 @@ def _run(args: argparse.Namespace) -> int:
         if dfd is not None:
             line += f", depth filter {dfd}"
         tb = describe_tilt_bias(m.get("tilt_bias"))
-        if tb is not None and m["tilt_bias"]["status"] == "removed":
+        removed = tb is not None and m["tilt_bias"]["status"] == "removed"
+        if removed:
             line += f", tilt bias {tb[1]} {tb[0]}"
         print(line)
+        hint = tilt_mount_hint(m.get("tilt_bias"))  # where it belongs, so the live odometry does not carry it
+        if hint is not None:
+            print(f"{out}: {hint}")
     if result.metrics.get("frames_outside_odometry"):
         log.warning(
             "%s: %d frame(s) outside the odometry's time span were left out (no prior to register them with)",

@@ -47,6 +47,14 @@ acceleration from the tracks, so :class:`TiltFilter` does what an AHRS without a
    (how far the true tilt can wander per metre driven), floored at ``tilt_noise^2`` (the
    sensor's stated accuracy; its bias is not averaged away).
 
+Mount. A tilt sensor reads its own frame's pitch and roll. Mounted off the body's axes
+(``sensors.tilt.mount.rpy``, its misalignment: 5 mrad of it reads every slope 5 mrad wrong),
+each reading is taken back to the body: the up direction it implies, ``(-sin p, sin r cos p,
+cos r cos p)`` in the sensor frame, is rotated by ``R_base_sensor`` and the body's pitch and
+roll read off it, before the acceleration compensation. ``reconstruct`` estimates what is
+left of that misalignment from the run's reversals (``recon.priors.estimate_tilt_bias``) and
+says what to add to the mount.
+
 Robustness. Encoder counts are i32 and wrap at 2^31: deltas are taken modulo 2^32. A board
 reset (the link reports a fresh HELLO, or ``board_time`` jumps backwards by more than
 ``late_tolerance``) restarts the counts at 0: the next sample becomes a new baseline, no
@@ -114,6 +122,17 @@ def wrap_i32_delta(new: int, old: int) -> int:
 def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """3x3 rotation ``Rz(yaw) Ry(pitch) Rx(roll)`` (the rotation block of the config's mount transform)."""
     return np.ascontiguousarray(rpy_xyz_to_matrix((0.0, 0.0, 0.0), (roll, pitch, yaw))[:3, :3])
+
+
+def tilt_in_base(pitch: float, roll: float, R_base_sensor: np.ndarray) -> tuple[float, float]:
+    """The body's (pitch, roll) from a tilt sensor's reading of its own, mounted ``R_base_sensor``."""
+    sp, cp, sr, cr = math.sin(pitch), math.cos(pitch), math.sin(roll), math.cos(roll)
+    R = R_base_sensor
+    u = (-sp, sr * cp, cr * cp)  # up, in the sensor frame
+    ux = R[0, 0] * u[0] + R[0, 1] * u[1] + R[0, 2] * u[2]
+    uy = R[1, 0] * u[0] + R[1, 1] * u[1] + R[1, 2] * u[2]
+    uz = R[2, 0] * u[0] + R[2, 1] * u[1] + R[2, 2] * u[2]
+    return math.atan2(-ux, math.hypot(uy, uz)), math.atan2(uy, uz)
 
 
 def matrix_to_quat(R: np.ndarray) -> np.ndarray:
@@ -358,8 +377,10 @@ class Odometry:
         clock: BoardClock | None = None,
         initial_yaw: float = 0.0,
         tilt: TiltFilter | None = None,
+        tilt_mount: np.ndarray | None = None,
     ) -> None:
-        """``tilt``: how tilt readings become pitch and roll (default :class:`TiltFilter`)."""
+        """``tilt``: how tilt readings become pitch and roll (default :class:`TiltFilter`);
+        ``tilt_mount``: the sensor's ``R_base_sensor`` (3x3; None: on the body's axes)."""
         self.kin = kinematics
         self.metres_per_tick = float(metres_per_tick)
         self.noise = noise or OdometryNoise()
@@ -369,6 +390,10 @@ class Odometry:
         self.stats = OdometryStats()
         self.tilt = tilt or TiltFilter()
         self._tilt = _TiltEstimator(self.tilt)
+        R = None if tilt_mount is None else np.asarray(tilt_mount, dtype=float)
+        if R is not None and (R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6)):
+            raise ValueError(f"odometry: tilt_mount must be a 3x3 rotation, got {R.tolist()}")
+        self._R_base_tilt = None if R is None or np.allclose(R, np.eye(3)) else R
         self._lock = threading.Lock()
         self._st = _State(yaw=initial_yaw)
         self._st.P[3, 3] = self._st.P[4, 4] = self.noise.tilt_noise**2
@@ -396,6 +421,8 @@ class Odometry:
         roll: float | None = None,
     ) -> Pose | None:
         """Integrate one telemetry sample; returns the new pose (None when the sample was dropped)."""
+        if self._R_base_tilt is not None and pitch is not None and roll is not None:
+            pitch, roll = tilt_in_base(pitch, roll, self._R_base_tilt)
         with self._lock:
             return self._update(board_time_us, host_rx_ns, left_ticks, right_ticks, pitch, roll)
 

@@ -95,6 +95,7 @@ class Robot:
             geo.metres_per_tick,
             noise=odometry_noise or OdometryNoise(tilt_noise=config.sensors.tilt.noise_std),
             max_speed=max(2 * lim.max_track_speed, 1.0),
+            tilt_mount=config.sensors.tilt.mount.matrix()[:3, :3],  # its misalignment is taken out of each reading
         )
         self.supervisor = Supervisor(lim, on_stop=self._on_stop)
         self.controller = DriveController(self.kinematics, lim, self.supervisor)

@@ -85,3 +85,44 @@ def test_sloped_drive_z_error_shrinks_with_compensation(make_sim):
     assert rms["comp"] < rms["raw"] / 3
     assert zmax["comp"] < 0.6 * zmax["raw"]
     assert robot.odometry.stats.tilt_rejected <= 0.05 * len(rows)  # the gate is not fighting normal driving
+
+
+@pytest.mark.slow
+def test_the_configured_tilt_mount_takes_the_twins_sensor_bias_out_of_the_live_odometry(make_sim):
+    """The twin's tilt sensor of seed 3 reads 10.0 mrad pitch and 9.2 mrad roll high. A robot whose
+    config gives that as the sensor's mount (``sensors.tilt.mount.rpy``, as ``reconstruct``
+    suggests) has the floor's pitch and roll in its live odometry; one fed the same telemetry
+    without it carries the bias."""
+    from dataclasses import replace
+
+    world = default_world_config(support_kind="none", width=8.0, section="rectangular", slope=0.0,
+                                 cross_slope=0.0, undulation=0.0, floor_roughness=0.0)  # fmt: skip
+    sim = make_sim(start_s=5.0, world=world, seed=3)
+    bias_p, bias_r = sim.vehicle.tilt_bias
+    assert abs(bias_p) > 0.008 and abs(bias_r) > 0.008  # the seed's bias, big enough to see
+    t = CFG.sensors.tilt
+    cfg = replace(CFG, sensors=replace(CFG.sensors, tilt=replace(t, mount=replace(t.mount, rpy=(bias_r, bias_p, 0.0)))))
+    geo = CFG.geometry
+    plain = Odometry(TrackKinematics.from_geometry(geo), geo.metres_per_tick,
+                     noise=OdometryNoise(tilt_noise=t.noise_std))  # fmt: skip
+    rows = []
+    with Robot.open(cfg, sim.serial_port) as robot:
+
+        def on_telemetry(s):
+            p = plain.update(board_time_us=s.board_time_us, host_rx_ns=s.host_time_ns, left_ticks=s.track_ticks[0],
+                             right_ticks=s.track_ticks[1], pitch=s.pitch, roll=s.roll)  # fmt: skip
+            rows.append((robot.odometry.latest(), p, sim.truth()))
+
+        robot.board.add_telemetry_callback(on_telemetry)
+        time.sleep(4.0)  # standing: the tilt filters settle
+    late = [r for r in rows[len(rows) // 2 :] if r[0] is not None and r[1] is not None]
+    assert len(late) > 50
+    err = {
+        name: (
+            np.median([r[k].pitch - r[2]["pitch"] for r in late]),
+            np.median([r[k].roll - r[2]["roll"] for r in late]),
+        )
+        for k, name in ((0, "mounted"), (1, "plain"))
+    }
+    assert err["plain"] == pytest.approx((bias_p, bias_r), abs=0.002)
+    assert np.abs(err["mounted"]).max() < 0.002, err

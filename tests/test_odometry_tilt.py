@@ -210,3 +210,51 @@ def test_any_speed_profile_keeps_pitch_on_the_slope(slope, accels, seed):
         profile.append((0.2, 0.0))
     _, rows = drive(profile, slope, seed=seed, tilt=TiltFilter(encoder_latency=0.0))
     assert max(abs(p.pitch + slope) for *_, p in rows) < 0.015
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    body=st.tuples(st.floats(-0.6, 0.6), st.floats(-0.6, 0.6)),
+    mount=st.tuples(st.floats(-0.1, 0.1), st.floats(-0.1, 0.1), st.floats(-math.pi, math.pi)),
+    yaw=st.floats(-math.pi, math.pi),
+)
+def test_a_mounted_sensors_reading_goes_back_to_the_body(body, mount, yaw):
+    """What a sensor mounted ``R_base_sensor`` reads of its own frame, taken back through the
+    mount, is the body's pitch and roll, whatever the heading and the mount's yaw."""
+    from scipy.spatial.transform import Rotation
+    from tunnelbot.robot.odometry import rpy_to_matrix, tilt_in_base
+
+    pitch, roll = body
+    R_bs = rpy_to_matrix(*mount)
+    R_ws = rpy_to_matrix(roll, pitch, yaw) @ R_bs
+    _, p_s, r_s = Rotation.from_matrix(R_ws).as_euler("ZYX")
+    got = tilt_in_base(float(p_s), float(r_s), R_bs)
+    assert got == pytest.approx((pitch, roll), abs=1e-9)
+
+
+def test_the_mount_takes_a_misaligned_sensors_bias_out_of_the_pose():
+    """A sensor mounted 8 mrad nose down and 5 mrad left up reads a level floor as (8, 5) mrad:
+    with its mount given, the odometry's pitch and roll are the floor's."""
+    from tunnelbot.robot.odometry import rpy_to_matrix
+
+    bias_p, bias_r = 0.008, 0.005
+    poses = {}
+    for name, mount in (("none", None), ("given", rpy_to_matrix(bias_r, bias_p, 0.0))):
+        odo = Odometry(KIN, MPT, noise=OdometryNoise(tilt_noise=TILT_NOISE), tilt_mount=mount)
+        rng = np.random.default_rng(1)
+        for j in range(2000):  # 20 s: the tilt filter settles from level
+            pose = odo.update(
+                board_time_us=1_000_000 + j * 10_000,
+                host_rx_ns=(1_000_000 + j * 10_000) * 1000,
+                left_ticks=0,
+                right_ticks=0,
+                pitch=bias_p + rng.normal(0, TILT_NOISE),
+                roll=bias_r + rng.normal(0, TILT_NOISE),
+            )
+        poses[name] = pose
+    assert poses["none"].pitch == pytest.approx(bias_p, abs=0.001)
+    assert poses["none"].roll == pytest.approx(bias_r, abs=0.001)
+    assert poses["given"].pitch == pytest.approx(0.0, abs=0.001)
+    assert poses["given"].roll == pytest.approx(0.0, abs=0.001)
+    with pytest.raises(ValueError, match="rotation"):
+        Odometry(KIN, MPT, tilt_mount=np.diag([1.0, 1.0, 2.0]))

@@ -226,3 +226,18 @@ def test_reconstruction_takes_the_bias_out_of_the_odometry_and_says_so():
     plain = reconstruct(lambda: iter(fwd_frames), sensor, ReconConfig(prior="odometry", cloud=cloud), odometry=fwd,
                         fuse=False)  # fmt: skip
     assert plain.metrics["tilt_bias"] == {"status": "not observable"}
+
+
+def test_a_removed_estimate_says_what_to_add_to_the_sensors_mount():
+    from tunnelbot.recon.priors import tilt_mount_hint
+    from tunnelbot.robot.odometry import rpy_to_matrix, tilt_in_base
+
+    info = {"status": "removed", "pitch_rad": -0.0098, "roll_rad": -0.0090, "pairs": 16, "spread_rad": 0.001}
+    hint = tilt_mount_hint(info)
+    assert "[-0.0090, -0.0098, 0] to sensors.tilt.mount.rpy" in hint
+    assert tilt_mount_hint({"status": "not observable"}) is None
+    assert tilt_mount_hint({**info, "status": "refused", "reason": "pairs disagree"}) is None
+    assert tilt_mount_hint(None) is None
+    # the mount it names takes the bias out: a level body read through that mount reads the bias
+    R = rpy_to_matrix(info["roll_rad"], info["pitch_rad"], 0.0)
+    assert tilt_in_base(info["pitch_rad"], info["roll_rad"], R) == pytest.approx((0.0, 0.0), abs=1e-6)
