@@ -44,8 +44,8 @@ class DepthFilterConfig:
     ``registration`` and ``fusion`` are what reconstruction reads (YAML key ``depth_filter``):
     where it runs the chain. On demo recordings of the simulated roadway, filtering the frames
     that are registered cut the trajectory error by a quarter to a third (and let the degeneracy
-    check see the featureless stretch that pixel noise had hidden) for about 11 ms a frame
-    (flying-pixel mask 5, MRF 6). Filtering the depth that is fused as well left the
+    check see the featureless stretch that pixel noise had hidden) for 7.5 ms a frame
+    (flying-pixel mask ~2.5, MRF ~5). Filtering the depth that is fused as well left the
     cross-sections as they were and made pile volumes 1–4 points worse, with more of each pile
     unseen (TSDF fusion already averages every voxel over the frames that saw it), so it is
     off. The incidence mask is off too: a roadway's floor, which every measurement stands on,
