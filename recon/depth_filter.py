@@ -1,4 +1,4 @@
-"""Depth preprocessing before fusion: masks for unreliable pixels and an edge-preserving MRF denoiser.
+"""Depth preprocessing before registration and fusion: masks for unreliable pixels and an MRF denoiser.
 
 Kinect depth is noisy (a few mm, growing with range), smears depth discontinuities into
 "flying pixels" between foreground and background, and is unreliable at grazing incidence.
@@ -45,11 +45,12 @@ class DepthFilterConfig:
     where it runs the chain. On demo recordings of the simulated roadway, filtering the frames
     that are registered cut the trajectory error by a quarter to a third (and let the degeneracy
     check see the featureless stretch that pixel noise had hidden) for 7.5 ms a frame
-    (flying-pixel mask ~2.5, MRF ~5). Filtering the depth that is fused as well left the
-    cross-sections as they were and made pile volumes 1–4 points worse, with more of each pile
-    unseen (TSDF fusion already averages every voxel over the frames that saw it), so it is
-    off. The incidence mask is off too: a roadway's floor, which every measurement stands on,
-    is seen at 70–85°.
+    (flying-pixel mask ~2.5, MRF ~5); on real 7-Scenes frames it lowered the RPE and kept the
+    ATE, and on a 62 m continuous simulated drive the ATE came out 14 % higher (README).
+    Filtering the depth that is fused as well left the cross-sections as they were and made
+    pile volumes 1–4 points worse, with more of each pile unseen (TSDF fusion already averages
+    every voxel over the frames that saw it), so it is off. The incidence mask is off too: a
+    roadway's floor, which every measurement stands on, is seen at 70–85°.
     """
 
     registration: bool = field(default=True, metadata={"doc": "filter every frame before it is registered"})
@@ -432,7 +433,7 @@ class DepthPreprocessor:
     def __call__(self, depth: np.ndarray, color: np.ndarray | None = None) -> np.ndarray:
         """Filtered depth (metres in, metres out, 0 = invalid); ``color`` registered to it, or None."""
         cfg = self.config
-        d = np.array(_check_depth(depth), dtype=np.float32)  # a copy: the caller's frame is kept
+        d = _check_depth(depth)  # a float32 copy: the caller's frame is kept
         d[~range_mask(d, cfg.min_range, cfg.max_range)] = 0.0
         if cfg.flying_angle > 0:
             d[flying_pixel_mask(d, self.fx, self.fy, cfg.flying_angle)] = 0.0
@@ -467,5 +468,8 @@ def preprocess_depth(
     color: np.ndarray | None = None,
     config: DepthFilterConfig | None = None,
 ) -> np.ndarray:
-    """One frame through :class:`DepthPreprocessor` (for a stream, keep one preprocessor instead)."""
+    """One frame through :class:`DepthPreprocessor` (for a stream, keep one preprocessor instead).
+
+    The default config has no incidence mask (``max_incidence`` pi/2); pass one to mask grazing
+    surfaces (the bench's "chain" row uses 80°)."""
     return DepthPreprocessor(fx, fy, cx, cy, config)(depth, color)

@@ -73,17 +73,23 @@ Preprocess = Callable[[np.ndarray, "np.ndarray | None"], np.ndarray]
 
 
 class _MillimetreFilter:
-    """:class:`~.depth_filter.DepthPreprocessor` (metres) as a :data:`Preprocess` (millimetres), timed."""
+    """:class:`~.depth_filter.DepthPreprocessor` (metres) as a :data:`Preprocess` (millimetres), timed.
 
-    def __init__(self, config: DepthFilterConfig, intrinsics: CameraIntrinsics):
+    ``use_color``: guide the MRF by the frame's colour. Only fusion frames carry colour
+    registered to their depth (a recording's are registered for fusion; a frame directory's,
+    such as 7-Scenes', need not be), so registration filters on depth alone.
+    """
+
+    def __init__(self, config: DepthFilterConfig, intrinsics: CameraIntrinsics, *, use_color: bool):
         i = intrinsics
         self.chain = DepthPreprocessor(i.fx, i.fy, i.cx, i.cy, config)
+        self.use_color = use_color
         self.ms: list[float] = []
 
     def __call__(self, depth_mm: np.ndarray, color: np.ndarray | None) -> np.ndarray:
         t0 = time.perf_counter()
-        if color is not None and color.shape[:2] != depth_mm.shape:
-            color = None  # not registered to this depth: the MRF then weighs depth jumps alone
+        if not self.use_color or (color is not None and color.shape[:2] != depth_mm.shape):
+            color = None  # the MRF then weighs depth jumps alone
         out = self.chain(np.asarray(depth_mm, dtype=np.float32) * np.float32(0.001), color) * np.float32(1000.0)
         self.ms.append((time.perf_counter() - t0) * 1e3)
         return out
@@ -94,7 +100,7 @@ def depth_preprocess(config: DepthFilterConfig, intrinsics: CameraIntrinsics, st
     "fusion"), or None when the config does not filter that stage."""
     if stage not in ("registration", "fusion"):
         raise ValueError(f"depth_preprocess: stage must be 'registration' or 'fusion', got {stage!r}")
-    return _MillimetreFilter(config, intrinsics) if getattr(config, stage) else None
+    return _MillimetreFilter(config, intrinsics, use_color=stage == "fusion") if getattr(config, stage) else None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -359,12 +365,17 @@ def _timing(stats: list[FrameStats]) -> dict:
     }
 
 
-def _depth_filter_info(preprocess: Preprocess | None, config: DepthFilterConfig, *, custom: bool) -> dict:
-    """What the metrics say of the depth filter: where it ran, and its time per registered frame."""
+def _depth_filter_info(preprocess: Preprocess | None, config: DepthFilterConfig, *, custom: bool, fused: bool) -> dict:
+    """What the metrics say of the depth filter: where it ran (``fused``: this call fuses the
+    map; a caller fusing on its own sets ``fusion`` when it does), and its time per registered frame."""
     if custom:
-        return {"registration": "custom hook", "fusion": "custom hook", "median_ms": None}
+        return {"registration": "custom hook", "fusion": "custom hook" if fused else False, "median_ms": None}
     ms = getattr(preprocess, "ms", None)
-    return {"registration": config.registration, "fusion": config.fusion, "median_ms": _median(ms) if ms else None}
+    return {
+        "registration": config.registration,
+        "fusion": config.fusion and fused,
+        "median_ms": _median(ms) if ms else None,
+    }
 
 
 def reconstruct(
@@ -451,7 +462,9 @@ def reconstruct(
         "frames_outside_odometry": outside_odometry,
         "timing": _timing(stats),
         "tilt_bias": tilt_bias_info,
-        "depth_filter": _depth_filter_info(registrar.preprocess, config.depth_filter, custom=preprocess is not None),
+        "depth_filter": _depth_filter_info(
+            registrar.preprocess, config.depth_filter, custom=preprocess is not None, fused=fuse
+        ),
     }
     if ground_truth is not None:
         metrics.update(truth_metrics(before, after, ground_truth, odometry_raw))

@@ -387,7 +387,8 @@ def tilt_mount_hint(info: dict | None) -> str | None:
     return (
         f"the tilt sensor reads pitch {info['pitch_rad']:+.4f}, roll {info['roll_rad']:+.4f} rad high: add"
         f" [{info['roll_rad']:+.4f}, {info['pitch_rad']:+.4f}, 0] to sensors.tilt.mount.rpy (roll, pitch, yaw)"
-        " in the robot's config, and its live odometry no longer carries it"
+        " in the robot's config (a mount with yaw 0; a yawed one takes Ry(pitch) Rx(roll) in front of its"
+        " rotation), and its live odometry no longer carries it"
     )
 
 

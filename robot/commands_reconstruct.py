@@ -263,6 +263,7 @@ def _run(args: argparse.Namespace) -> int:
             if k % config.fusion.every == 0:
                 depth = f.depth if preprocess is None else preprocess(f.depth, f.color)
                 fusion.integrate(depth, T_world_base @ src.sensor.T_base_camera, f.color)
+        result.metrics["depth_filter"]["fusion"] = preprocess is not None  # this loop is the fusion
         result.fusion = fusion
     write_outputs(out, result, odometry=src.odometry, ground_truth=gt, samples=samples, truth=src.truth)
     if not args.no_report:

@@ -390,8 +390,10 @@ class Odometry:
         self.stats = OdometryStats()
         self.tilt = tilt or TiltFilter()
         self._tilt = _TiltEstimator(self.tilt)
-        R = None if tilt_mount is None else np.asarray(tilt_mount, dtype=float)
-        if R is not None and (R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6)):
+        R = None if tilt_mount is None else np.array(tilt_mount, dtype=float)
+        if R is not None and (
+            R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) <= 0
+        ):
             raise ValueError(f"odometry: tilt_mount must be a 3x3 rotation, got {R.tolist()}")
         self._R_base_tilt = None if R is None or np.allclose(R, np.eye(3)) else R
         self._lock = threading.Lock()
@@ -421,10 +423,16 @@ class Odometry:
         roll: float | None = None,
     ) -> Pose | None:
         """Integrate one telemetry sample; returns the new pose (None when the sample was dropped)."""
-        if self._R_base_tilt is not None and pitch is not None and roll is not None:
-            pitch, roll = tilt_in_base(pitch, roll, self._R_base_tilt)
+        if pitch is not None and roll is not None:
+            pitch, roll = self.body_tilt(pitch, roll)
         with self._lock:
             return self._update(board_time_us, host_rx_ns, left_ticks, right_ticks, pitch, roll)
+
+    def body_tilt(self, pitch: float, roll: float) -> tuple[float, float]:
+        """A tilt reading (the sensor's own pitch, roll) as the body's: through the sensor's mount."""
+        if self._R_base_tilt is None:
+            return pitch, roll
+        return tilt_in_base(pitch, roll, self._R_base_tilt)
 
     def _rebaseline(self, P: np.ndarray, count_reset: bool) -> None:
         self._last_ticks = None

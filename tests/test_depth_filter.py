@@ -205,19 +205,24 @@ def test_mrf_matches_the_energy_written_plainly(seed, h, w, color, iters):
 
 
 def _reference_flying(d, fx, fy, angle):
-    """The flying-pixel test written plainly (float64 numpy over the four grid lines): the oracle."""
+    """The flying-pixel test written plainly (float64 numpy over the four grid lines): the oracle.
+    Also returns where a jump is within rounding of its threshold (float32 may decide those either way)."""
     z = np.where(np.isfinite(d) & (d > 0), d, 0.0).astype(np.float64)
     h, w = z.shape
     fly = np.zeros((h, w), bool)
+    tie = np.zeros((h, w), bool)
     if h < 3 or w < 3:
-        return fly
+        return fly, tie
     c = z[1:-1, 1:-1]
     for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
         a = z[1 + dr : h - 1 + dr, 1 + dc : w - 1 + dc]
         b = z[1 - dr : h - 1 - dr, 1 - dc : w - 1 - dc]
         step = c * np.hypot(dc / fx, dr / fy) / np.tan(angle)
-        fly[1:-1, 1:-1] |= (a > 0) & (b > 0) & (np.minimum(np.abs(a - c), np.abs(b - c)) > step)
-    return fly & (z > 0)
+        jump = np.minimum(np.abs(a - c), np.abs(b - c))
+        both = (a > 0) & (b > 0)
+        fly[1:-1, 1:-1] |= both & (jump > step)
+        tie[1:-1, 1:-1] |= both & (np.abs(jump - step) < 1e-5 * c)
+    return fly & (z > 0), tie
 
 
 @settings(max_examples=40, deadline=None)
@@ -236,9 +241,8 @@ def test_flying_pixels_match_the_test_written_plainly(seed, h, w, angle):
     d[(bad >= 0.08) & (bad < 0.1)] = np.nan
     d[(bad >= 0.1) & (bad < 0.11)] = -1.0
     got = df.flying_pixel_mask(d, FX, FY, angle)
-    want = _reference_flying(d, FX, FY, angle)
-    # float32 against float64 may differ only where a jump equals its threshold to rounding
-    assert np.count_nonzero(got != want) <= 1, (np.argwhere(got != want), got.sum(), want.sum())
+    want, tie = _reference_flying(d, FX, FY, angle)
+    assert not np.any((got != want) & ~tie), (np.argwhere((got != want) & ~tie), got.sum(), want.sum())
 
 
 def test_one_denoiser_over_many_frames_gives_each_the_result_of_a_fresh_one():

@@ -210,6 +210,10 @@ def test_the_config_says_which_depth_is_filtered_and_the_metrics_say_it_back():
     assert both["registration"] is True and both["fusion"] is True
     assert rms_default == pytest.approx(rms_raw, rel=0.15)  # the same raw depth fused at (nearly) the same poses
     assert rms_both < 0.8 * rms_raw, (rms_raw, rms_both)  # 0.66 here; unfiltered it is 1
+    # asked to filter fused depth, a run that fuses nothing does not say it did
+    cfg = replace(base, depth_filter=DepthFilterConfig(fusion=True))
+    res = reconstruct(lambda: iter(frames), Sensor(INTR, T_BASE_CAMERA), cfg, odometry=odo, fuse=False)
+    assert res.metrics["depth_filter"]["fusion"] is False and res.metrics["depth_filter"]["registration"] is True
 
 
 def _look_back_run(**registration):
