@@ -108,7 +108,10 @@ def _check_depth(depth: np.ndarray, name: str = "depth") -> np.ndarray:
 
 def range_mask(depth: np.ndarray, min_range: float = 0.5, max_range: float = 8.0) -> np.ndarray:
     """True where depth is inside the sensor's trustworthy range."""
-    d = _check_depth(depth)
+    return _in_range(_check_depth(depth), min_range, max_range)
+
+
+def _in_range(d: np.ndarray, min_range: float, max_range: float) -> np.ndarray:
     return (d >= min_range) & (d <= max_range)
 
 
@@ -123,7 +126,11 @@ def flying_pixel_mask(depth: np.ndarray, fx: float, fy: float, angle: float = np
     flagged (it has no opposite neighbours). One compiled pass over the frame (numba): as
     whole-array calls it was 16 passes and 5 ms of a 512x424 frame's memory traffic.
     """
-    d = _check_depth(depth)
+    return _flying(_check_depth(depth), fx, fy, angle)
+
+
+def _flying(d: np.ndarray, fx: float, fy: float, angle: float) -> np.ndarray:
+    """:func:`flying_pixel_mask` of depth already through :func:`_check_depth` (float32, 0 invalid)."""
     fly = np.zeros(d.shape, bool)
     if d.shape[0] >= 3 and d.shape[1] >= 3:
         cot = 1.0 / np.tan(angle)
@@ -147,6 +154,7 @@ def _flying_kernel():
                     continue
                 flag = False
                 for e in range(4):
+                    # _EDGES, written out: read from an array, the offsets cost 1.5x the time here
                     dr, dc = (0, 1) if e == 0 else (1, 0) if e == 1 else (1, 1) if e == 2 else (1, -1)
                     a = d[r + dr, c + dc]
                     b = d[r - dr, c - dc]
@@ -433,10 +441,10 @@ class DepthPreprocessor:
     def __call__(self, depth: np.ndarray, color: np.ndarray | None = None) -> np.ndarray:
         """Filtered depth (metres in, metres out, 0 = invalid); ``color`` registered to it, or None."""
         cfg = self.config
-        d = _check_depth(depth)  # a float32 copy: the caller's frame is kept
-        d[~range_mask(d, cfg.min_range, cfg.max_range)] = 0.0
+        d = _check_depth(depth)  # a float32 copy, sanitised once for the whole chain: the caller's frame is kept
+        d[~_in_range(d, cfg.min_range, cfg.max_range)] = 0.0
         if cfg.flying_angle > 0:
-            d[flying_pixel_mask(d, self.fx, self.fy, cfg.flying_angle)] = 0.0
+            d[_flying(d, self.fx, self.fy, cfg.flying_angle)] = 0.0
         if cfg.max_incidence < np.pi / 2:
             d[~incidence_mask(d, self.fx, self.fy, self.cx, self.cy, cfg.max_incidence)] = 0.0
         if self._mrf is not None:

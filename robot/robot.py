@@ -164,18 +164,22 @@ class Robot:
             roll=s.roll,
         )
         speed = pose.v if pose is not None else 0.5 * sum(s.track_velocity)
-        raw_tilt = (s.pitch, s.roll)  # without a pose: the reading, through the sensor's mount
-        if pose is None and s.pitch is not None and s.roll is not None:
-            raw_tilt = self.odometry.body_tilt(s.pitch, s.roll)
+        # the odometry's tilt is the reading less the body's own acceleration: braking is not a
+        # tilt, so the limits judge the compensated attitude; without a pose, the reading through
+        # the sensor's mount
+        if pose is not None:
+            pitch, roll = pose.pitch, pose.roll
+        elif s.pitch is not None and s.roll is not None:
+            pitch, roll = self.odometry.body_tilt(s.pitch, s.roll)
+        else:
+            pitch, roll = s.pitch, s.roll
         self.supervisor.update(
             SafetyInput(
                 host_time_ns=s.host_time_ns,
                 speed=speed,
                 range_m=s.range,
-                # the odometry's tilt is the reading less the body's own acceleration: braking
-                # is not a tilt, so the limits judge the compensated attitude when there is one
-                pitch=pose.pitch if pose is not None else raw_tilt[0],
-                roll=pose.roll if pose is not None else raw_tilt[1],
+                pitch=pitch,
+                roll=roll,
                 board_estop=s.estop,
                 board_watchdog_stop=s.watchdog_stop,
                 board_range_stop=s.range_stop,
