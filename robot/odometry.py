@@ -80,7 +80,7 @@ import bisect
 import math
 import threading
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -403,8 +403,12 @@ class Odometry:
         self._last_board_us: int | None = None
         self._pending_reset = False
         self._dt_typ_us: float | None = None
+        # WHY tuples: 60 000 Pose objects would all be tracked by the cyclic garbage collector, and
+        # a full collection walks them holding the GIL, which the heartbeat thread waits out; a
+        # tuple of numbers and arrays is untracked after its first collection
         self._times: deque[int] = deque(maxlen=history)
-        self._poses: deque[Pose] = deque(maxlen=history)
+        self._poses: deque[tuple] = deque(maxlen=history)
+        self._latest: Pose | None = None
 
     # -- feeding -----------------------------------------------------------------------
     def notify_reset(self) -> None:
@@ -508,7 +512,8 @@ class Odometry:
             t_ns = self._times[-1] + 1
             pose = Pose(**{**pose.__dict__, "t_ns": t_ns})
         self._times.append(t_ns)
-        self._poses.append(pose)
+        self._poses.append(_pack(pose))
+        self._latest = pose
         return pose
 
     def _tilt_plans(
@@ -606,12 +611,12 @@ class Odometry:
     def latest(self) -> Pose | None:
         """The newest pose (None before the first sample)."""
         with self._lock:
-            return self._poses[-1] if self._poses else None
+            return self._latest
 
     def history(self) -> list[Pose]:
         """All poses kept (oldest first)."""
         with self._lock:
-            return list(self._poses)
+            return [_unpack(p) for p in self._poses]
 
     def set_pose(self, T_world_base: np.ndarray) -> None:
         """Re-anchor the odometry (e.g. start of a route); covariance restarts at zero."""
@@ -632,7 +637,7 @@ class Odometry:
         :class:`PoseUnavailableError`.
         """
         with self._lock:
-            if not self._poses:
+            if self._latest is None:
                 raise PoseUnavailableError("no odometry yet: no telemetry received from the host board")
             times = self._times
             t_ns = int(t_ns)
@@ -641,7 +646,7 @@ class Odometry:
                     f"time {t_ns} ns is {(times[0] - t_ns) / 1e6:.1f} ms before the oldest odometry sample"
                 )
             if t_ns >= times[-1]:
-                last = self._poses[-1]
+                last = self._latest
                 ahead = (t_ns - times[-1]) * 1e-9
                 if ahead > max_extrapolation_s:
                     raise PoseUnavailableError(
@@ -652,9 +657,21 @@ class Odometry:
                     return last
                 return _extrapolate(last, ahead, t_ns)
             i = bisect.bisect_right(times, t_ns)  # times[i-1] <= t < times[i]
-            a, b = self._poses[i - 1], self._poses[i]
+            a, b = _unpack(self._poses[i - 1]), _unpack(self._poses[i])
         u = (t_ns - a.t_ns) / (b.t_ns - a.t_ns)
         return _interpolate(a, b, u, t_ns)
+
+
+_POSE_FIELDS = tuple(f.name for f in fields(Pose))
+
+
+def _pack(p: Pose) -> tuple:
+    """A pose as a plain tuple (what the history keeps; see ``Odometry.__init__``)."""
+    return tuple(getattr(p, k) for k in _POSE_FIELDS)
+
+
+def _unpack(t: tuple) -> Pose:
+    return Pose(**dict(zip(_POSE_FIELDS, t, strict=True)))
 
 
 def _interpolate(a: Pose, b: Pose, u: float, t_ns: int) -> Pose:

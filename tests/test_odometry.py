@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import itertools
 import math
 
@@ -225,3 +226,23 @@ def test_board_clock_lower_envelope(delays, true_off):
     for k in range(len(delays)):
         board_us = 1000 + k * 10_000
         assert clk.to_host_ns(board_us) - (board_us * 1000 + true_off) == least
+
+
+def test_history_adds_nothing_for_the_garbage_collector_to_walk():
+    """10 minutes of poses are kept; a full collection must not have to walk them (it holds the
+    GIL, and the heartbeat thread waits), yet every kept pose reads back as it was made."""
+    odo = Odometry(KIN, MPT)
+    vl, vr = KIN.to_tracks(0.5, 0.2)
+    gc.collect()
+    before = len(gc.get_objects())
+    feed(odo, 5000, vl, vr)
+    gc.collect()
+    grown = len(gc.get_objects()) - before
+    assert grown < 500  # one tracked Pose per sample would be 5000
+    hist = odo.history()
+    assert len(hist) == 5001
+    assert hist[-1].t_ns == odo.latest().t_ns
+    np.testing.assert_array_equal(hist[-1].T_world_base, odo.latest().T_world_base)
+    mid = hist[2500]
+    assert odo.pose_at(mid.t_ns).distance == mid.distance
+    np.testing.assert_array_equal(odo.pose_at(mid.t_ns).covariance, mid.covariance)
