@@ -18,6 +18,7 @@ only blocks forward motion while it is inside the stop distance.
 
 from __future__ import annotations
 
+import gc
 import logging
 import threading
 import time
@@ -37,7 +38,7 @@ from .odometry import Odometry, OdometryNoise, Pose
 from .robot_options import add_robot_options, config_from_args
 from .safety import SafetyEvent, SafetyInput, StopReason, Supervisor
 
-__all__ = ["Robot", "RobotStatus", "add_robot_options", "config_from_args"]
+__all__ = ["Robot", "RobotStatus", "add_robot_options", "config_from_args", "freeze_heap"]
 
 log = logging.getLogger(__name__)
 
@@ -57,6 +58,20 @@ class RobotStatus:
     command: DriveCommand | None
     hello: Any
     odometry_stats: dict[str, int]
+
+
+def freeze_heap() -> None:
+    """Take every object alive now out of later garbage collections (:func:`gc.freeze`).
+
+    WHY: CPython's cyclic collector holds the GIL while it walks every tracked object, and a
+    driving process holds some 55 000 of them after its imports (numpy, scipy, open3d,
+    rosbags). A full collection took 33 ms on an idle core here and up to 150 ms with the
+    twins busy: the heartbeat thread waited it out past the board's 100 ms watchdog, which
+    stopped the robot (``heartbeat_lost``). Objects made later are still collected, and a
+    frozen one is still freed when its last reference goes.
+    """
+    gc.collect()
+    gc.freeze()
 
 
 class Robot:
@@ -117,6 +132,9 @@ class Robot:
         return robot
 
     def start(self) -> Robot:
+        """Open the link, wait for telemetry, start the control thread; the heap is frozen first
+        (:func:`freeze_heap`), so no later collection stalls the heartbeats for long."""
+        freeze_heap()
         self.board.open()
         try:
             self.wait_for_telemetry(max(2.0, 2 * self.link.handshake_timeout))

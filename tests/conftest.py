@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -37,6 +38,31 @@ def run_cli(*args: str, timeout: float = 120, env: dict | None = None, **kw) -> 
         env=full_env,
         **kw,
     )
+
+
+def start_sim(*args: str) -> tuple[subprocess.Popen, dict[str, str]]:
+    """Start ``tunnelbot sim`` as a subprocess (the twins in a process of their own, as the real
+    boards are) and return it with what it printed (``serial=...``, ``can=...``) once ready."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tunnelbot.robot.cli", "sim", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    info: dict[str, str] = {}
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        line = line.strip()
+        if line == "ready":
+            return proc, info
+        key, _, value = line.partition("=")
+        info[key] = value
+    proc.kill()
+    out, err = proc.communicate()
+    raise AssertionError(f"tunnelbot sim did not get ready: {info} {out} {err}")
 
 
 @pytest.fixture

@@ -7,11 +7,15 @@ same :class:`Robot` a user runs against the real robot; only the address differs
 
 from __future__ import annotations
 
+import gc
 import math
+import signal
+import subprocess
 import time
 
 import numpy as np
 import pytest
+from conftest import start_sim
 from tunnelbot.drivers.can_driver import CanDriver
 from tunnelbot.drivers.serial_link import SerialLink
 from tunnelbot.firmware_protocol import messages as m
@@ -223,3 +227,35 @@ def test_can_sniffing_and_slave_params(make_hil_sim):
         s = can.stats()
         # udp_multicast is UDP: on a loaded machine a socket buffer can overflow; the counters must see it
         assert s["undecodable"] == 0 and s["lost"] <= 0.05 * s["decoded"]
+
+
+@pytest.mark.slow
+def test_a_full_garbage_collection_does_not_stall_the_heartbeats_past_the_watchdog():
+    """The twins in a process of their own, as the real boards are; this process holds a heap the
+    size of a large application's, made before the robot starts. Robot.start freezes it, so a
+    full collection while driving walks only what came later and the board keeps hearing the
+    heartbeats. Unfrozen, the same collection holds the GIL long enough that the board stops
+    the motors: the check that this test can see a stall at all."""
+    proc, info = start_sim("--seed", "7")
+    ballast = [[] for _ in range(3_000_000)]  # tracked by the collector, as module dicts and functions are
+    try:
+        with Robot.open(CFG, info["serial"]) as robot:
+            robot.drive(0.2, 0.0)
+            assert wait_for(lambda: (p := robot.pose()) is not None and p.v > 0.1, 5.0)
+            gc.collect()
+            time.sleep(0.3)
+            assert robot.supervisor.ok, robot.supervisor.describe()
+            assert not any(e.reason is StopReason.HEARTBEAT_LOST for e in robot.supervisor.events)
+            gc.unfreeze()
+            t0 = time.perf_counter()
+            gc.collect()
+            took = time.perf_counter() - t0
+            if took > 1.5 * CFG.limits.watchdog_timeout:  # a much faster machine walks 3 M objects in less
+                assert wait_for(lambda: any(e.reason is StopReason.HEARTBEAT_LOST for e in robot.supervisor.events))
+    finally:
+        del ballast
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()

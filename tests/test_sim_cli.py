@@ -5,14 +5,13 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import can
 import pytest
 import serial
-from conftest import run_cli
+from conftest import run_cli, start_sim
 from tunnelbot.firmware_protocol import codec
 from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.hil_mocks import can_bus
@@ -20,33 +19,10 @@ from tunnelbot.hil_mocks import can_bus
 pytestmark = pytest.mark.hil
 
 
-def _start(*args: str) -> tuple[subprocess.Popen, dict[str, str]]:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "tunnelbot.robot.cli", "sim", *args],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    info: dict[str, str] = {}
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        line = line.strip()
-        if line == "ready":
-            return proc, info
-        key, _, value = line.partition("=")
-        info[key] = value
-    proc.kill()
-    out, err = proc.communicate()
-    raise AssertionError(f"tunnelbot sim did not get ready: {info} {out} {err}")
-
-
 @pytest.mark.slow
 def test_sim_prints_its_ports_serves_them_and_stops_on_sigint(tmp_path):
     gt = tmp_path / "run.gt.csv"
-    proc, info = _start("--seed", "3", "--ground-truth", str(gt))
+    proc, info = start_sim("--seed", "3", "--ground-truth", str(gt))
     try:
         assert set(info) >= {"serial", "serial_device", "can", "ground_truth", "baudrate"}
         assert info["can"].startswith("udp_multicast:239.")
@@ -91,7 +67,7 @@ def test_sim_prints_its_ports_serves_them_and_stops_on_sigint(tmp_path):
 
 
 def test_sim_stops_cleanly_on_sigterm_and_keeps_the_ground_truth_it_printed():
-    proc, info = _start("--faster")
+    proc, info = start_sim("--faster")
     gt = Path(info["ground_truth"])  # no --ground-truth: a temp file, the user's to read afterwards
     try:
         proc.send_signal(signal.SIGTERM)
