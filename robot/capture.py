@@ -217,11 +217,30 @@ class CaptureResult:
     truth_samples: int = 0
     faults_cleared: int = 0
     look_backs: int = 0  # scans looking back (stop-and-scan with look_back_every)
+    link: dict | None = None  # the serial link's LinkStats at the end, and the board's watchdog_timeout_s
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["path"] = str(self.path)
         return d
+
+
+def describe_link(link: dict | None) -> str | None:
+    """A run's serial link in words: the PC's longest gap between heartbeats (its own stalls)
+    against the board's watchdog, and what the line lost."""
+    if not link or link.get("heartbeat_gap_max") is None:
+        return None
+    gap, wd = link["heartbeat_gap_max"], link.get("watchdog_timeout_s")
+    text = f"heartbeats: longest gap {1e3 * gap:.0f} ms"
+    if wd:
+        text += f" against the board's {1e3 * wd:.0f} ms watchdog"
+    text += (
+        f", {link.get('heartbeats_late', 0)} sent late (more than 3 periods after the one before);"
+        f" {link.get('lost_frames', 0)} frame(s) lost, {link.get('crc_errors', 0)} CRC error(s)"
+    )
+    if wd and gap >= wd:
+        text += ": this PC stalled long enough for the board to stop the motors"
+    return text
 
 
 def format_progress(p: CaptureProgress) -> str:
@@ -873,6 +892,10 @@ class Capture:
             camera_dropped=getattr(self.camera, "dropped", None),
             truth_samples=self.truth_samples,
             faults_cleared=self.faults_cleared,
+            link={
+                **dataclasses.asdict(self.robot.link.stats()),
+                "watchdog_timeout_s": self.robot.config.limits.watchdog_timeout,
+            },
         )
 
     def _finish(self, error: BaseException | None = None) -> None:

@@ -106,7 +106,7 @@ def _world_truth(path: str) -> dict:
 def _scan(args: argparse.Namespace) -> int:
     from ..drivers.camera import open_camera
     from ..drivers.recording import MIB
-    from .capture import Capture, CaptureOptions, check_recording_path, open_writer
+    from .capture import Capture, CaptureOptions, check_recording_path, describe_link, open_writer
     from .robot import Robot
     from .route import load_route
 
@@ -168,4 +168,6 @@ def _scan(args: argparse.Namespace) -> int:
             print(f"  {result.end_message}")
         if result.frames_without_pose:
             print(f"  {result.frames_without_pose} frame(s) recorded without an odometry pose (telemetry late)")
+        if (link := describe_link(result.link)) is not None:
+            print(f"  {link}")
     return 0 if result.completed or result.ended_by == "obstacle" else 1

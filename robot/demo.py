@@ -622,6 +622,7 @@ def _summarise(out: Path, result, truth: dict, timings: dict, tilt_bias: tuple[f
             "look_backs": result.look_backs,
             "safety_events": result.safety_events,
             "board_faults_cleared": result.faults_cleared,
+            "link": result.link,
             "recording_bytes": result.bytes,
         },
         "accuracy": {
@@ -653,6 +654,8 @@ def _stop_counts(events: list[str]) -> str:
 
 def format_summary(summary: dict, out: Path) -> str:
     """The demo's final summary as text."""
+    from .capture import describe_link
+
     m, a, t = summary["mission"], summary["accuracy"], summary["timings_s"]
 
     def cm(x) -> str:
@@ -666,6 +669,7 @@ def format_summary(summary: dict, out: Path) -> str:
         + (f" ({m['look_backs']} looking back)" if m.get("look_backs") else "")
         + f"; {m['end_message']}",
         f"  safety      stops: {_stop_counts(m['safety_events'])}; {m['board_faults_cleared']} board fault(s) cleared",
+        *([f"  link        {link}"] if (link := describe_link(m.get("link"))) else []),
         f"  trajectory  ATE {cm(a['ate_rmse_m'])} RMSE (max {cm(a['ate_max_m'])}) over {a['distance_m'] or 0:.1f} m;"
         f" wheel odometry alone {cm(a['odometry_ate_rmse_m'])}; {a['degenerate_frames']} degenerate frame(s)",
     ]

@@ -9,7 +9,14 @@ import pytest
 from tunnelbot.drivers.camera import KinectFrame, open_camera
 from tunnelbot.drivers.recording import RecordingError, RecordingFullError, RecordingReader
 from tunnelbot.firmware_protocol.schema import from_mapping
-from tunnelbot.robot.capture import Capture, CaptureOptions, FrameClock, check_recording_path, open_writer
+from tunnelbot.robot.capture import (
+    Capture,
+    CaptureOptions,
+    FrameClock,
+    check_recording_path,
+    describe_link,
+    open_writer,
+)
 from tunnelbot.robot.config import load_config
 from tunnelbot.robot.demo import GroundTruthTail, Twins, demo_world
 from tunnelbot.robot.errors import RobotError
@@ -79,6 +86,18 @@ def test_options_follow_the_route_and_overrides():
     r = from_mapping(Route, {"waypoints": [[0, 0], [1, 0]], "look_back_every": 2.5, "look_back_angle": 2.0})
     o = CaptureOptions.from_route(r)
     assert (o.look_back_every, o.look_back_angle) == (2.5, 2.0)
+
+
+def test_link_description_says_when_the_pc_stalled_past_the_watchdog():
+    base = {"heartbeat_gap_max": 0.031, "heartbeats_late": 0, "lost_frames": 2, "crc_errors": 1,
+            "watchdog_timeout_s": 0.1}  # fmt: skip
+    ok = describe_link(base)
+    assert ok.startswith("heartbeats: longest gap 31 ms against the board's 100 ms watchdog, 0 sent late")
+    assert "2 frame(s) lost, 1 CRC error(s)" in ok and "stalled" not in ok
+    assert describe_link({**base, "heartbeat_gap_max": 0.169, "heartbeats_late": 3}).endswith(
+        "this PC stalled long enough for the board to stop the motors"
+    )
+    assert describe_link(None) is None and describe_link({**base, "heartbeat_gap_max": None}) is None
 
 
 def test_output_is_checked_before_any_device(tmp_path):
@@ -161,6 +180,10 @@ def test_stop_and_scan_records_each_station_at_a_standstill(twins, tmp_path):
     assert res.completed and res.ended_by is None
     assert res.stations == 3 and res.frames == 3 and res.frames_without_pose == 0
     assert res.distance_m == pytest.approx(1.6, abs=0.2)
+    # the link's health over the run: the PC's heartbeats were timed, against the board's watchdog
+    assert res.link["watchdog_timeout_s"] == load_config().limits.watchdog_timeout
+    assert 0.5 * load_config().limits.heartbeat_period < res.link["heartbeat_gap_max"] < 10.0
+    assert res.link["heartbeats_rx"] > 0 and "against the board's 100 ms watchdog" in describe_link(res.link)
     with RecordingReader(rec) as r:
         s = r.summary()
         assert s["closed_cleanly"] and s["frames"] == 3
