@@ -226,21 +226,21 @@ class CaptureResult:
 
 
 def describe_link(link: dict | None) -> str | None:
-    """A run's serial link in words: the PC's longest gap between heartbeats (its own stalls)
-    against the board's watchdog, and what the line lost."""
+    """A run's serial link in words: the PC's longest gap between heartbeats sent (its own
+    stalls) against the board's watchdog, and what the line lost.
+
+    The board times the heartbeats as they arrive, so a gap near the watchdog may or may not
+    have stopped it: the safety stops (``heartbeat_lost``) say whether it did.
+    """
     if not link or link.get("heartbeat_gap_max") is None:
         return None
-    gap, wd = link["heartbeat_gap_max"], link.get("watchdog_timeout_s")
+    gap, wd, period = link["heartbeat_gap_max"], link.get("watchdog_timeout_s"), link.get("heartbeat_period_s")
     text = f"heartbeats: longest gap {1e3 * gap:.0f} ms"
     if wd:
-        text += f" against the board's {1e3 * wd:.0f} ms watchdog"
-    text += (
-        f", {link.get('heartbeats_late', 0)} sent late (more than 3 periods after the one before);"
-        f" {link.get('lost_frames', 0)} frame(s) lost, {link.get('crc_errors', 0)} CRC error(s)"
-    )
-    if wd and gap >= wd:
-        text += ": this PC stalled long enough for the board to stop the motors"
-    return text
+        text += f" against the board's {1e3 * wd:.0f} ms watchdog" + (": LONGER" if gap >= wd else "")
+    late = link.get("heartbeats_late", 0)
+    text += f", {late} sent more than {3e3 * period:.0f} ms apart" if period else f", {late} sent late"
+    return text + f"; {link.get('lost_frames', 0)} frame(s) lost, {link.get('crc_errors', 0)} CRC error(s)"
 
 
 def format_progress(p: CaptureProgress) -> str:
@@ -895,6 +895,7 @@ class Capture:
             link={
                 **dataclasses.asdict(self.robot.link.stats()),
                 "watchdog_timeout_s": self.robot.config.limits.watchdog_timeout,
+                "heartbeat_period_s": self.robot.link.heartbeat_period,
             },
         )
 

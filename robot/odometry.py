@@ -616,7 +616,8 @@ class Odometry:
     def history(self) -> list[Pose]:
         """All poses kept (oldest first)."""
         with self._lock:
-            return [_unpack(p) for p in self._poses]
+            kept = list(self._poses)
+        return [_unpack(p) for p in kept]
 
     def set_pose(self, T_world_base: np.ndarray) -> None:
         """Re-anchor the odometry (e.g. start of a route); covariance restarts at zero."""

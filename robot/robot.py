@@ -63,15 +63,39 @@ class RobotStatus:
 def freeze_heap() -> None:
     """Take every object alive now out of later garbage collections (:func:`gc.freeze`).
 
-    WHY: CPython's cyclic collector holds the GIL while it walks every tracked object, and a
-    driving process holds some 55 000 of them after its imports (numpy, scipy, open3d,
-    rosbags). A full collection took 33 ms on an idle core here and up to 150 ms with the
-    twins busy: the heartbeat thread waited it out past the board's 100 ms watchdog, which
-    stopped the robot (``heartbeat_lost``). Objects made later are still collected, and a
-    frozen one is still freed when its last reference goes.
+    WHY: CPython's cyclic collector holds the GIL while it walks every tracked object, so no
+    other Python thread runs, and a driving process holds some 55 000 of them after its
+    imports (numpy, scipy, open3d, rosbags). A full collection took 33 ms on an idle core here
+    and up to 150 ms with the twins busy: the heartbeat thread waited it out past the board's
+    100 ms watchdog, which stopped the robot (``heartbeat_lost``). Objects made later are
+    still collected. A frozen object is freed when its last reference goes, but a frozen
+    reference cycle is not collected until :func:`gc.unfreeze`. The ``gc.collect()`` before
+    the freeze is itself one full pause, so call this before anything time-critical runs.
     """
     gc.collect()
     gc.freeze()
+
+
+_heap_lock = threading.Lock()
+_heap_holders = 0  # running Robots: the first freezes the heap, the last to close unfreezes it
+
+
+def _hold_heap() -> None:
+    global _heap_holders
+    with _heap_lock:
+        if _heap_holders == 0:
+            freeze_heap()
+        _heap_holders += 1
+
+
+def _release_heap() -> None:
+    # WHY unfreeze: a closed Robot is a reference cycle (its board calls back into it), and one
+    # still referenced at the next freeze, as in a reconnect loop, would never be collected
+    global _heap_holders
+    with _heap_lock:
+        _heap_holders -= 1
+        if _heap_holders == 0:
+            gc.unfreeze()
 
 
 class Robot:
@@ -118,6 +142,7 @@ class Robot:
         self.last_command: DriveCommand | None = None
         self._running = False
         self._thread: threading.Thread | None = None
+        self._holds_heap = False  # this robot counts in _heap_holders
         self._stopped_sent = False
         self.board.add_telemetry_callback(self._on_telemetry)
         self.board.add_state_callback(self._on_link)
@@ -132,14 +157,22 @@ class Robot:
         return robot
 
     def start(self) -> Robot:
-        """Open the link, wait for telemetry, start the control thread; the heap is frozen first
-        (:func:`freeze_heap`), so no later collection stalls the heartbeats for long."""
-        freeze_heap()
-        self.board.open()
+        """Open the link, wait for telemetry, start the control thread.
+
+        The heap is frozen first (:func:`freeze_heap`), so no later collection stalls the
+        heartbeats for long; the last running Robot to close unfreezes it.
+        """
+        _hold_heap()
+        self._holds_heap = True
         try:
-            self.wait_for_telemetry(max(2.0, 2 * self.link.handshake_timeout))
-        except RobotError:
-            self.board.close()
+            self.board.open()
+            try:
+                self.wait_for_telemetry(max(2.0, 2 * self.link.handshake_timeout))
+            except RobotError:
+                self.board.close()
+                raise
+        except BaseException:
+            self._let_heap_go()
             raise
         self.supervisor.link_changed(True)
         self._running = True
@@ -160,6 +193,12 @@ class Robot:
         except DriverError as err:
             log.debug("final stop not sent: %s", err)
         self.board.close()
+        self._let_heap_go()
+
+    def _let_heap_go(self) -> None:
+        if self._holds_heap:
+            self._holds_heap = False
+            _release_heap()
 
     def __enter__(self) -> Robot:
         return self

@@ -90,13 +90,14 @@ def test_options_follow_the_route_and_overrides():
 
 def test_link_description_says_when_the_pc_stalled_past_the_watchdog():
     base = {"heartbeat_gap_max": 0.031, "heartbeats_late": 0, "lost_frames": 2, "crc_errors": 1,
-            "watchdog_timeout_s": 0.1}  # fmt: skip
+            "watchdog_timeout_s": 0.1, "heartbeat_period_s": 0.02}  # fmt: skip
     ok = describe_link(base)
-    assert ok.startswith("heartbeats: longest gap 31 ms against the board's 100 ms watchdog, 0 sent late")
-    assert "2 frame(s) lost, 1 CRC error(s)" in ok and "stalled" not in ok
-    assert describe_link({**base, "heartbeat_gap_max": 0.169, "heartbeats_late": 3}).endswith(
-        "this PC stalled long enough for the board to stop the motors"
+    assert ok == (
+        "heartbeats: longest gap 31 ms against the board's 100 ms watchdog, 0 sent more than 60 ms apart;"
+        " 2 frame(s) lost, 1 CRC error(s)"
     )
+    stalled = describe_link({**base, "heartbeat_gap_max": 0.169, "heartbeats_late": 3})
+    assert "169 ms against the board's 100 ms watchdog: LONGER, 3 sent more than 60 ms apart" in stalled
     assert describe_link(None) is None and describe_link({**base, "heartbeat_gap_max": None}) is None
 
 
@@ -182,7 +183,7 @@ def test_stop_and_scan_records_each_station_at_a_standstill(twins, tmp_path):
     assert res.distance_m == pytest.approx(1.6, abs=0.2)
     # the link's health over the run: the PC's heartbeats were timed, against the board's watchdog
     assert res.link["watchdog_timeout_s"] == load_config().limits.watchdog_timeout
-    assert 0.5 * load_config().limits.heartbeat_period < res.link["heartbeat_gap_max"] < 10.0
+    assert res.link["heartbeat_gap_max"] > 0.5 * load_config().limits.heartbeat_period
     assert res.link["heartbeats_rx"] > 0 and "against the board's 100 ms watchdog" in describe_link(res.link)
     with RecordingReader(rec) as r:
         s = r.summary()

@@ -232,14 +232,16 @@ def test_can_sniffing_and_slave_params(make_hil_sim):
 @pytest.mark.slow
 def test_a_full_garbage_collection_does_not_stall_the_heartbeats_past_the_watchdog():
     """The twins in a process of their own, as the real boards are; this process holds a heap the
-    size of a large application's, made before the robot starts. Robot.start freezes it, so a
-    full collection while driving walks only what came later and the board keeps hearing the
-    heartbeats. Unfrozen, the same collection holds the GIL long enough that the board stops
-    the motors: the check that this test can see a stall at all."""
+    size of a large application's (3 M empty lists, about 240 MB), made before the robot starts.
+    Robot.start freezes it, so a full collection while driving walks only what came later and
+    the board keeps hearing the heartbeats; closing the robot unfreezes it. Unfrozen, the same
+    collection holds the GIL long enough that the board stops the motors: where it takes over
+    1.5 watchdog periods (it does on this 2-core machine), that shows the test can see a stall."""
     proc, info = start_sim("--seed", "7")
     ballast = [[] for _ in range(3_000_000)]  # tracked by the collector, as module dicts and functions are
     try:
         with Robot.open(CFG, info["serial"]) as robot:
+            assert gc.get_freeze_count() >= len(ballast)
             robot.drive(0.2, 0.0)
             assert wait_for(lambda: (p := robot.pose()) is not None and p.v > 0.1, 5.0)
             gc.collect()
@@ -250,9 +252,11 @@ def test_a_full_garbage_collection_does_not_stall_the_heartbeats_past_the_watchd
             t0 = time.perf_counter()
             gc.collect()
             took = time.perf_counter() - t0
-            if took > 1.5 * CFG.limits.watchdog_timeout:  # a much faster machine walks 3 M objects in less
+            if took > 1.5 * CFG.limits.watchdog_timeout:
                 assert wait_for(lambda: any(e.reason is StopReason.HEARTBEAT_LOST for e in robot.supervisor.events))
+        assert gc.get_freeze_count() == 0  # the last robot to close lets the heap go
     finally:
+        gc.unfreeze()
         del ballast
         proc.send_signal(signal.SIGINT)
         try:
