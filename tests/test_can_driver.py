@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import queue
 import threading
 import time
 
@@ -85,11 +86,15 @@ def test_params_and_decoding(bus_pair):
 
 def test_counter_gaps_counted_and_unknown_frames_kept(bus_pair):
     drv, peer = bus_pair
+    undecoded: queue.Queue = queue.Queue()
+    # listening before the frames go out: wait_for() after the send could miss a frame the
+    # reader thread had already handled (it did once in CI)
+    drv.add_listener(lambda f: undecoded.put(f) if f.msg is None else None)
     enc = m.SlaveEncoders(encoder=(100, -100), state=m.SlaveState.RUNNING)
     for c in (0, 1, 2, 5, 6):  # 3 and 4 lost on the "bus"
         peer.send(enc, 2, c)
     peer.bus.send(can.Message(arbitration_id=0x7F0, data=b"\x01\x02", is_extended_id=False))
-    f = drv.wait_for(lambda f: f.msg is None, 2.0)
+    f = undecoded.get(timeout=2.0)
     assert "0x7f0" in f.error.lower()
     deadline = time.monotonic() + 2
     while drv.stats()["lost"] < 2 and time.monotonic() < deadline:
