@@ -414,8 +414,11 @@ def perfect_map_table(seeds: int) -> None:
               f"{np.sum(np.abs(f) < 5)}/{len(f)} |")  # fmt: skip
 
 
-def _pile_errors(w, P: np.ndarray, path: np.ndarray | None) -> list[tuple[float, float, float]]:
-    """(error %, 1σ %, error % against the world's floor) of each of ``w``'s piles on the map ``P``."""
+def _pile_errors(
+    w, P: np.ndarray, path: np.ndarray | None, only: int | None = None
+) -> list[tuple[float, float, float]]:
+    """(error %, 1σ %, error % against the world's floor) of each of ``w``'s piles on the map ``P``
+    (of pile ``only`` alone, when given)."""
     if path is None:
         floor = me.fit_floor(P, np.array([0.0, 0.0, 1.0]))
         line = None
@@ -425,7 +428,9 @@ def _pile_errors(w, P: np.ndarray, path: np.ndarray | None) -> list[tuple[float,
     grids: list[me.PileGrid] = []
     objs = me.debris_piles(P, floor, line=line, cell=me.MeasureConfig().cell, grids=grids)
     out = []
-    for pile, truth in zip(w.piles, w.debris, strict=True):
+    for i, (pile, truth) in enumerate(zip(w.piles, w.debris, strict=True)):
+        if only is not None and i != only:
+            continue
         k = int(np.argmin([np.hypot(o.centre[0] - pile.cx, o.centre[1] - pile.cy) for o in objs]))
         o, g = objs[k], grids[k]
         xyz = g.world_points()
@@ -446,8 +451,7 @@ def _perfect_map_errors(w) -> list[tuple[float, float, float]]:
     for k, pile in enumerate(w.piles):
         x, y = pile.cx + A.ravel(), pile.cy + B.ravel()
         pts = np.column_stack([x, y, w.floor_height(x, y)])
-        errs = _pile_errors(w, pts, None)
-        out.append(errs[k])  # the square may hold only this pile
+        out += _pile_errors(w, pts, None, only=k)  # the square may hold only this pile
     return out
 
 

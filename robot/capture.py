@@ -217,7 +217,7 @@ class CaptureResult:
     truth_samples: int = 0
     faults_cleared: int = 0
     look_backs: int = 0  # scans looking back (stop-and-scan with look_back_every)
-    link: dict | None = None  # the serial link's LinkStats at the end, and the board's watchdog_timeout_s
+    link: dict | None = None  # the serial link's LinkStats at the end, with watchdog_timeout_s and heartbeat_period_s
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)

@@ -282,8 +282,7 @@ def _run(args: argparse.Namespace) -> int:
         if dfd is not None:
             line += f", depth filter {dfd}"
         tb = describe_tilt_bias(m.get("tilt_bias"))
-        removed = tb is not None and m["tilt_bias"]["status"] == "removed"
-        if removed:
+        if tb is not None and m["tilt_bias"]["status"] == "removed":
             line += f", tilt bias {tb[1]} {tb[0]}"
         print(line)
         hint = tilt_mount_hint(m.get("tilt_bias"))  # where it belongs, so the live odometry does not carry it
