@@ -411,8 +411,9 @@ def reconstruct(
             tilt_bias_info = tb.as_dict(refused=why)
         else:
             log.info(
-                "%s: tilt sensor bias pitch %+.1f, roll %+.1f mrad (from %d reversals, spread %.1f mrad): removed",
-                source, 1e3 * tb.pitch, 1e3 * tb.roll, tb.pairs, 1e3 * tb.spread,
+                "%s: tilt sensor bias pitch %+.1f, roll %+.1f mrad (%d spots faced both ways, spread %.1f mrad)"
+                " removed",
+                source, 1e3 * tb.pitch, 1e3 * tb.roll, tb.spots, 1e3 * tb.spread,
             )  # fmt: skip
             tilt_bias_info = tb.as_dict()
             odometry = tb.corrected(odometry)

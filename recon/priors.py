@@ -283,9 +283,16 @@ class TiltBiasConfig:
     headings ``phi`` apart (a look-back pivot, a return trip), the floor's slope seen in the
     body frame turns by ``phi`` while the bias does not, so the two readings separate them:
     ``[pitch, roll] = [[-u^T], [v^T]] s + b`` per stand (``u`` the heading, ``v`` its left, ``s``
-    the floor's gradient there), four equations in ``s`` and ``b``, best conditioned at
-    ``phi = pi``. The median over all such pairs is the bias; without any (a forward-only run)
-    it is not observable and nothing is changed.
+    the floor's gradient there): two stands give four equations in ``s`` and ``b``, best
+    conditioned at ``phi = pi``, and every stand on the spot joins them in one least-squares
+    solve. Each spot is one estimate and the median over the spots is the bias; without any
+    (a forward-only run) it is not observable and nothing is changed.
+
+    Why spots and not pairs: a look-back stands three times on its spot (before, facing back,
+    after), which makes two pairs sharing the stand facing back. If that stand rested on a
+    stone or a sagging flipper arm, both pairs are off by the same amount and agree with each
+    other, so their agreement is no evidence. Spots are independent patches of floor, and
+    they are what ``min_spots`` counts and ``max_spread`` compares.
     """
 
     enabled: bool = True
@@ -303,16 +310,16 @@ class TiltBiasConfig:
         metadata={"unit": "rad", "gt": 0.0, "doc": "a stand whose tilt wanders more than this (median) is left out"},
     )
     max_distance: float = field(
-        default=0.15, metadata={"unit": "m", "gt": 0.0, "doc": "two stands this close stand on one patch of floor"}
+        default=0.15, metadata={"unit": "m", "gt": 0.0, "doc": "stands this close to a spot's first stand are on it"}
     )
     min_turn: float = field(default=2.0, metadata={"unit": "rad", "gt": 0.0, "le": 3.1416})
-    min_pairs: int = field(default=2, metadata={"ge": 1})
+    min_spots: int = field(default=2, metadata={"ge": 1, "doc": "fewer spots faced both ways: not observable"})
     max_bias: float = field(
         default=0.05, metadata={"unit": "rad", "gt": 0.0, "doc": "an estimate beyond this is refused, not applied"}
     )
     max_spread: float = field(
         default=0.003,
-        metadata={"unit": "rad", "gt": 0.0, "doc": "pairs disagreeing more (median deviation): refused, not applied"},
+        metadata={"unit": "rad", "gt": 0.0, "doc": "spots disagreeing more (median deviation): refused, not applied"},
     )
 
 
@@ -322,23 +329,23 @@ class TiltBias:
 
     pitch: float
     roll: float
-    pairs: int  # pairs of opposite stands it was found from
-    spread: float  # rad, median absolute deviation of the pair estimates (both axes)
+    spots: int  # spots of floor stood on facing (about) opposite ways, one estimate each
+    spread: float  # rad, median absolute deviation of the spots' estimates (both axes)
 
     def refusal(self, config: TiltBiasConfig) -> str | None:
-        """Why this estimate should not be applied, or None. A few pairs on a rough floor can
+        """Why this estimate should not be applied, or None. A few spots on a rough floor can
         disagree by more than the bias itself (the chassis settles differently at each stand)."""
         if max(abs(self.pitch), abs(self.roll)) > config.max_bias:
             return f"beyond {1e3 * config.max_bias:.0f} mrad: no mounting error is that large"
         if self.spread > config.max_spread:
             lim = 1e3 * config.max_spread
-            return f"its {self.pairs} pairs disagree by {1e3 * self.spread:.1f} mrad (max {lim:.1f})"
+            return f"its {self.spots} spots disagree by {1e3 * self.spread:.1f} mrad (max {lim:.1f})"
         return None
 
     def as_dict(self, refused: str | None = None) -> dict:
         """For ``metrics.json``: status "removed", or "refused" with the reason."""
         out = {"status": "refused" if refused else "removed", "pitch_rad": self.pitch, "roll_rad": self.roll,
-               "pairs": self.pairs, "spread_rad": self.spread}  # fmt: skip
+               "spots": self.spots, "spread_rad": self.spread}  # fmt: skip
         if refused:
             out["reason"] = refused
         return out
@@ -375,7 +382,8 @@ def describe_tilt_bias(info: dict | None) -> tuple[str, str] | None:
     what = "removed" if info["status"] == "removed" else f"not applied ({info.get('reason', 'refused')})"
     return (
         what,
-        f"pitch {1e3 * info['pitch_rad']:+.1f}, roll {1e3 * info['roll_rad']:+.1f} mrad ({info['pairs']} reversals)",
+        f"pitch {1e3 * info['pitch_rad']:+.1f}, roll {1e3 * info['roll_rad']:+.1f} mrad"
+        f" ({info['spots']} spots faced both ways)",
     )
 
 
@@ -392,7 +400,10 @@ def tilt_mount_hint(info: dict | None) -> str | None:
     )
 
 
-def _stands(odometry: Trajectory, c: TiltBiasConfig) -> list[tuple[np.ndarray, float, float, float]]:
+_Stand = tuple[np.ndarray, float, float, float]  # position, yaw, pitch, roll
+
+
+def _stands(odometry: Trajectory, c: TiltBiasConfig) -> list[_Stand]:
     """``(position, yaw, pitch, roll)`` of each time the body stood still for ``min_still``."""
     t = odometry.times
     P = odometry.poses
@@ -424,28 +435,49 @@ def _stands(odometry: Trajectory, c: TiltBiasConfig) -> list[tuple[np.ndarray, f
 
 
 def estimate_tilt_bias(odometry: Trajectory, config: TiltBiasConfig = TiltBiasConfig()) -> TiltBias | None:
-    """The tilt sensor's bias from pairs of stands on one spot at headings ``min_turn`` or more
-    apart (see :class:`TiltBiasConfig`); None when fewer than ``min_pairs`` such pairs exist."""
-    stands = _stands(odometry, config)
-    est = []
-    if len(stands) >= 2:
-        xy = np.array([s[0][:2] for s in stands])
-        for i, j in sorted(cKDTree(xy).query_pairs(config.max_distance)):  # a long mission stands thousands of times
-            (_, ya, pia, ra), (_, yb, pib, rb) = stands[i], stands[j]
-            if abs(np.angle(np.exp(1j * (yb - ya)))) < config.min_turn:
-                continue
-            rows = []
-            for y in (ya, yb):
-                u, v = np.array([np.cos(y), np.sin(y)]), np.array([-np.sin(y), np.cos(y)])
-                rows += [[-u[0], -u[1], 1.0, 0.0], [v[0], v[1], 0.0, 1.0]]
-            x = np.linalg.solve(np.array(rows), np.array([pia, ra, pib, rb]))
-            est.append(x[2:])
-    if len(est) < config.min_pairs:
+    """The tilt sensor's bias from the spots of floor stood on at headings ``min_turn`` or more
+    apart (see :class:`TiltBiasConfig`); None when fewer than ``min_spots`` such spots exist."""
+    est = [_spot_bias(spot) for spot in _spots(_stands(odometry, config), config)]
+    if len(est) < config.min_spots:
         return None
     E = np.array(est)
     b = np.median(E, axis=0)
     spread = float(np.median(np.abs(E - b)))
     return TiltBias(float(b[0]), float(b[1]), len(E), spread)
+
+
+def _spots(stands: list[_Stand], c: TiltBiasConfig) -> list[list[_Stand]]:
+    """The stands grouped by spot, each spot faced at least two ways ``min_turn`` apart.
+
+    A spot is the stands within ``max_distance`` of its first (in time) stand still unclaimed:
+    at most ``2 max_distance`` across, so a run that stood often cannot chain metres of floor
+    into one slope.
+    """
+    if len(stands) < 2:
+        return []
+    xy = np.array([s[0][:2] for s in stands])
+    tree = cKDTree(xy)  # a long mission stands thousands of times
+    free = np.ones(len(stands), dtype=bool)
+    out = []
+    for i in range(len(stands)):
+        if not free[i]:
+            continue
+        members = [j for j in sorted(tree.query_ball_point(xy[i], c.max_distance)) if free[j]]
+        free[members] = False
+        yaw = np.array([stands[j][1] for j in members])
+        if np.abs(np.angle(np.exp(1j * (yaw[:, None] - yaw[None, :])))).max() >= c.min_turn:
+            out.append([stands[j] for j in members])
+    return out
+
+
+def _spot_bias(spot: list[_Stand]) -> np.ndarray:
+    """(pitch, roll) bias from one spot's stands: least squares in the floor's gradient and the bias."""
+    rows, rhs = [], []
+    for _, y, pitch, roll in spot:
+        u, v = (np.cos(y), np.sin(y)), (-np.sin(y), np.cos(y))
+        rows += [[-u[0], -u[1], 1.0, 0.0], [v[0], v[1], 0.0, 1.0]]
+        rhs += [pitch, roll]
+    return np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)[0][2:]
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -17,6 +17,9 @@ Two ways to scan:
   what lies behind it — the far side of a debris pile, which a forward camera never sees —
   and pivots back before it drives on. Not within ``LOOK_BACK_MIN`` of the route start:
   the registration needs the forward frames to have mapped what the look-back sees.
+  Raise the flippers clear of the floor for it (the route's ``flippers``; the demo does):
+  its stands facing both ways are what ``reconstruct`` finds the tilt sensor's bias from,
+  and an arm resting on the floor props the chassis differently facing each way.
 
 Clocks. The recording is stamped on one clock, the host's ``time.monotonic_ns()``:
 frames at their (receive) time, telemetry and the odometry stream at the time each

@@ -11,7 +11,7 @@ from test_capture import _capture, _straight_route
 from tunnelbot.drivers.recording import RecordingReader
 from tunnelbot.recon.priors import TiltBiasConfig, estimate_tilt_bias
 from tunnelbot.recon.trajectory import Trajectory
-from tunnelbot.robot.demo import Twins, demo_world
+from tunnelbot.robot.demo import FLIPPERS_RAISED, Twins, demo_world
 
 
 @pytest.mark.slow
@@ -22,8 +22,10 @@ def test_look_back_pivots_scans_behind_and_drives_on_facing_the_route(tmp_path, 
     monkeypatch.setattr(capture_mod, "LOOK_BACK_MIN", 2.0)  # (6 m in a roadway; shorter here to keep the test quick)
     with Twins(demo_world(12.0, seed=3), seed=3, workdir=tmp_path, color=False) as tw:  # tilt bias -10, -9 mrad
         yaw = math.atan2(tw.T_world_base0[1, 0], tw.T_world_base0[0, 0])
-        # look back every 0.7 m, but not at 0.7 and 1.4 (within LOOK_BACK_MIN): at 2.1, then 2.8
-        route = _straight_route(tw, 2.8, capture="stop-and-scan", scan_spacing=0.7, speed=0.5, look_back_every=0.7)
+        # look back every 0.7 m, but not at 0.7 and 1.4 (within LOOK_BACK_MIN): at 2.1, then 2.8; the
+        # flippers raised clear of the floor as the demo has them
+        keys = {"capture": "stop-and-scan", "scan_spacing": 0.7, "speed": 0.5, "look_back_every": 0.7}
+        route = _straight_route(tw, 2.8, flippers=list(FLIPPERS_RAISED), **keys)
         rec = tmp_path / "rec"
         res = _capture(tw, route, rec)
     assert res.completed and res.ended_by is None
@@ -44,16 +46,16 @@ def test_look_back_pivots_scans_behind_and_drives_on_facing_the_route(tmp_path, 
     with RecordingReader(rec) as r:
         o = r.odometry()
     est = estimate_tilt_bias(Trajectory.from_lists(o.t, o.T))
-    # (out and back at each of two look-backs; a stand where the chassis still rocks after the pivot is left out).
-    # On the twin's rough floor the chassis settles 1-4 mrad differently each time it stands, and now and then
-    # a pair is off by more than the bias: two look-backs' pairs then disagree and reconstruction refuses the
-    # estimate. One it would apply takes at least half of this 14 mrad bias out (a demo run's 14 pairs: < 1 mrad)
+    # Two spots faced both ways (each look-back's stands: before, facing back, after; a stand where the
+    # chassis still rocks after the pivot is left out). The pivot turns 176 degrees where the wheels say
+    # 180 and puts the tracks on floor a few cm off, so each spot's estimate is 1-2 mrad off the twin's
+    # bias (8 runs: 1.4-2.1 mrad from the 14 mrad). With the flippers down an arm sagging onto the floor
+    # propped the chassis differently facing each way: 4 runs in 11 were refused, and applied ones were
+    # up to 6 mrad off.
     true = np.array(tw.tilt_bias)
-    assert est is not None and est.pairs >= 2 and np.linalg.norm(true) > 0.012
-    why = est.refusal(TiltBiasConfig())
-    assert why is None or "disagree" in why, why
-    if why is None:
-        assert np.linalg.norm([est.pitch, est.roll] - true) < 0.5 * np.linalg.norm(true), (est, true)
+    assert est is not None and est.spots == 2 and np.linalg.norm(true) > 0.012
+    assert est.refusal(TiltBiasConfig()) is None, est
+    assert np.linalg.norm([est.pitch, est.roll] - true) < 0.3 * np.linalg.norm(true), (est, true)
 
 
 @pytest.mark.slow

@@ -40,7 +40,7 @@ def write_recon(d, *, full=True):
                         "status": "removed",
                         "pitch_rad": 0.0042,
                         "roll_rad": -0.0017,
-                        "pairs": 6,
+                        "spots": 3,
                         "spread_rad": 0.001,
                     },
                     "depth_filter": {"registration": True, "fusion": False, "median_ms": 10.94},
@@ -93,7 +93,7 @@ def test_report_renders_every_section(tmp_path):
     vols = [o["volume_m3"] for o in m["floor_objects"]]
     assert len(vols) == 1 and vols[0] == pytest.approx(math.pi * 0.36 * 0.4 / 3, rel=0.06)
     assert "true volume" in html and "entropy" in html and "ate_rmse_m" in html
-    assert "tilt sensor bias removed" in html and "pitch +4.2, roll -1.7 mrad (6 reversals)" in html
+    assert "tilt sensor bias removed" in html and "pitch +4.2, roll -1.7 mrad (3 spots faced both ways)" in html
     assert "on the frames registered, 10.9 ms/frame" in html
 
 

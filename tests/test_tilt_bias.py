@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 from test_recon_scenes import INTR, T_BASE_CAMERA, Renderer, corridor
 from tunnelbot.recon.pipeline import ReconConfig, RGBDFrame, Sensor, reconstruct
 from tunnelbot.recon.pointcloud import CloudConfig
-from tunnelbot.recon.priors import TiltBiasConfig, estimate_tilt_bias
+from tunnelbot.recon.priors import TiltBiasConfig, _spots, _stands, estimate_tilt_bias
 from tunnelbot.recon.trajectory import Trajectory
 
 RATE = 100.0  # Hz, the odometry stream
@@ -82,7 +82,7 @@ def _run(bias, *, turns=(np.pi,), stations=(0.0, 1.5, 3.0, 4.5), yaw_slip=0.0, n
 def test_bias_found_from_look_back_pivots_on_a_sloping_floor(bias):
     odo, _ = _run(bias)
     est = estimate_tilt_bias(odo)
-    assert est is not None and est.pairs >= 8  # two per station: out and back
+    assert est is not None and est.spots == 4  # one per station, stood on facing both ways
     # the floor pitches and rolls by 20-50 mrad at the stands; the bias comes out within 0.5 mrad
     assert est.pitch == pytest.approx(bias[0], abs=5e-4) and est.roll == pytest.approx(bias[1], abs=5e-4)
 
@@ -100,21 +100,21 @@ def test_a_quarter_turn_is_not_a_reversal_unless_allowed_and_then_still_separate
     assert est.pitch == pytest.approx(0.008, abs=1e-3) and est.roll == pytest.approx(-0.005, abs=1e-3)
 
 
-def test_stands_apart_are_not_paired():
+def test_stands_apart_are_not_one_spot():
     """Two stands facing opposite ways on different floor say nothing about the bias."""
     odo, _ = _run((0.01, 0.0), turns=(np.pi,), stations=(0.0,))
-    assert estimate_tilt_bias(odo, TiltBiasConfig(min_pairs=1)) is not None
+    assert estimate_tilt_bias(odo, TiltBiasConfig(min_spots=1)) is not None
     P = odo.poses.copy()
     yaw = Rotation.from_matrix(P[:, :3, :3]).as_euler("ZYX")[:, 0]
     P[np.abs(yaw) > 2.0, 0, 3] += 0.5  # it stood 0.5 m further on when it faced back
     moved = Trajectory(odo.times, P)
-    assert estimate_tilt_bias(moved, TiltBiasConfig(min_pairs=1)) is None
-    assert estimate_tilt_bias(moved, TiltBiasConfig(min_pairs=1, max_distance=0.6)) is not None
+    assert estimate_tilt_bias(moved, TiltBiasConfig(min_spots=1)) is None
+    assert estimate_tilt_bias(moved, TiltBiasConfig(min_spots=1, max_distance=0.6)) is not None
 
 
 def test_a_stand_where_the_body_still_rocks_is_left_out():
     """After a pivot the tracks hunt and the chassis rocks by several mrad while the wheels barely turn:
-    such a stand would pull its pairs off by as much, so it is not used."""
+    such a stand would pull its spot off by as much, so it is not used."""
     bias = (0.006, -0.004)
     odo, _ = _run(bias, stations=(0.0, 1.5, 3.0), noise=0.0)
     P = odo.poses.copy()
@@ -126,14 +126,14 @@ def test_a_stand_where_the_body_still_rocks_is_left_out():
     P[first, :3, :3] = Rotation.from_euler("ZYX", ypr[first]).as_matrix()
     rocking = Trajectory(odo.times, P)
     est = estimate_tilt_bias(rocking)
-    assert est.pairs == estimate_tilt_bias(odo).pairs - 2  # its two pairs (out, back) are gone
+    assert est.spots == estimate_tilt_bias(odo).spots - 1  # its spot was no longer faced back
     assert est.pitch == pytest.approx(bias[0], abs=5e-4)
     kept = estimate_tilt_bias(rocking, TiltBiasConfig(max_rocking=1.0))
     assert abs(kept.pitch - bias[0]) > abs(est.pitch - bias[0])
 
 
-def test_pairs_that_disagree_are_refused_not_averaged():
-    """Two stations, one of them on a stand that settled 15 mrad off: the median of its four pairs is
+def test_spots_that_disagree_are_refused_not_averaged():
+    """Two stations, one of them on a stand that settled 30 mrad off: the median of two spots is
     no bias but a coin toss, and the spread says so."""
     odo, _ = _run((0.006, -0.004), stations=(0.0, 1.5), noise=0.0)
     P = odo.poses.copy()
@@ -143,9 +143,30 @@ def test_pairs_that_disagree_are_refused_not_averaged():
     ypr[first, 1] += 0.03  # settled on a stone: steady, so no rocking to drop it by
     P[first, :3, :3] = Rotation.from_euler("ZYX", ypr[first]).as_matrix()
     est = estimate_tilt_bias(Trajectory(odo.times, P))
-    assert est.pairs == 4 and est.spread > TiltBiasConfig().max_spread
+    assert est.spots == 2 and est.spread > TiltBiasConfig().max_spread
     assert "disagree" in est.refusal(TiltBiasConfig())
     assert estimate_tilt_bias(odo).refusal(TiltBiasConfig()) is None
+
+
+def test_two_pairs_sharing_one_bad_stand_do_not_outvote_a_good_spot():
+    """A look-back stands three times on its spot, so its stand facing back is in two pairs: when that
+    stand rested on a stone, both pairs are off alike and agree. Counted as pairs, they outvote a good
+    look-back whose first stand was lost (here: still rocking) and the median takes the stone's
+    error with no spread to show it. Counted as spots, the two disagree and the estimate is refused."""
+    bias = (0.006, -0.004)
+    odo, _ = _run(bias, stations=(0.0, 1.5), noise=0.0)
+    P = odo.poses.copy()
+    ypr = Rotation.from_matrix(P[:, :3, :3]).as_euler("ZYX")
+    back = np.flatnonzero(np.abs(ypr[:, 0]) > 3.0)
+    first_before = np.flatnonzero(odo.times < odo.times[back[0]] - 3.0)  # stood at the first station
+    ypr[first_before, 1] += 0.012 * np.sin(np.arange(len(first_before)) * 0.7)  # still rocking: left out
+    second_back = back[back > back[0] + 300]  # the second look-back's stand facing back
+    ypr[second_back, 1] += 0.03  # on a stone
+    P[:, :3, :3] = Rotation.from_euler("ZYX", ypr).as_matrix()
+    est = estimate_tilt_bias(Trajectory(odo.times, P))
+    spots = _spots(_stands(Trajectory(odo.times, P), TiltBiasConfig()), TiltBiasConfig())
+    assert [len(spot) for spot in spots] == [2, 3]  # the first lost its stand before; the second has all three
+    assert est.spots == 2 and "disagree" in est.refusal(TiltBiasConfig())
 
 
 @settings(max_examples=25, deadline=None)
@@ -203,7 +224,7 @@ def test_reconstruction_takes_the_bias_out_of_the_odometry_and_says_so():
     cloud = CloudConfig(pixel_stride=2, source_stride=2)
     on = reconstruct(lambda: iter(frames), sensor, ReconConfig(prior="odometry", cloud=cloud), odometry=odo, fuse=False)
     got = on.metrics["tilt_bias"]
-    assert got["status"] == "removed" and got["pairs"] >= 4
+    assert got["status"] == "removed" and got["spots"] == 2
     assert got["pitch_rad"] == pytest.approx(bias[0], abs=5e-4) and got["roll_rad"] == pytest.approx(bias[1], abs=5e-4)
     # the map starts at the corrected attitude, not the biased one
     e0 = Rotation.from_matrix(on.before.poses[0, :3, :3]).as_euler("ZYX")
@@ -232,11 +253,11 @@ def test_a_removed_estimate_says_what_to_add_to_the_sensors_mount():
     from tunnelbot.recon.priors import tilt_mount_hint
     from tunnelbot.robot.odometry import rpy_to_matrix, tilt_in_base
 
-    info = {"status": "removed", "pitch_rad": -0.0098, "roll_rad": -0.0090, "pairs": 16, "spread_rad": 0.001}
+    info = {"status": "removed", "pitch_rad": -0.0098, "roll_rad": -0.0090, "spots": 8, "spread_rad": 0.001}
     hint = tilt_mount_hint(info)
     assert "[-0.0090, -0.0098, 0] to sensors.tilt.mount.rpy" in hint
     assert tilt_mount_hint({"status": "not observable"}) is None
-    assert tilt_mount_hint({**info, "status": "refused", "reason": "pairs disagree"}) is None
+    assert tilt_mount_hint({**info, "status": "refused", "reason": "spots disagree"}) is None
     assert tilt_mount_hint(None) is None
     # the mount it names takes the bias out: a level body read through that mount reads the bias
     R = rpy_to_matrix(info["roll_rad"], info["pitch_rad"], 0.0)
