@@ -230,14 +230,14 @@ def test_can_sniffing_and_slave_params(make_hil_sim):
 
 
 @pytest.mark.slow
-def test_a_full_garbage_collection_does_not_stall_the_heartbeats_past_the_watchdog():
+def test_a_full_garbage_collection_does_not_stall_the_heartbeats_past_the_watchdog(tmp_path):
     """The twins in a process of their own, as the real boards are; this process holds a heap the
     size of a large application's (3 M empty lists, about 240 MB), made before the robot starts.
     Robot.start freezes it, so a full collection while driving walks only what came later and
     the board keeps hearing the heartbeats; closing the robot unfreezes it. Unfrozen, the same
     collection holds the GIL long enough that the board stops the motors: where it takes over
     1.5 watchdog periods (it does on this 2-core machine), that shows the test can see a stall."""
-    proc, info = start_sim("--seed", "7")
+    proc, info = start_sim("--seed", "7", "--ground-truth", str(tmp_path / "sim.gt.csv"))  # not left in /tmp
     ballast = [[] for _ in range(3_000_000)]  # tracked by the collector, as module dicts and functions are
     try:
         with Robot.open(CFG, info["serial"]) as robot:
