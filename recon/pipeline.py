@@ -60,6 +60,7 @@ __all__ = [
     "ReconResult",
     "Sensor",
     "depth_preprocess",
+    "fuse_frames",
     "make_prior",
     "reconstruct",
 ]
@@ -473,14 +474,43 @@ def reconstruct(
     if fuse:
         if preprocess is None:  # a hook given is used for both stages; else the config says
             preprocess = depth_preprocess(config.depth_filter, sensor.intrinsics, "fusion")
-        fusion = TSDFFusion(sensor.intrinsics, config.fusion, color=True)
-        for k, (frame, T_world_base) in enumerate(registered_frames(frames(), after)):
-            if k % config.fusion.every:
-                continue
-            depth = preprocess(frame.depth, frame.color) if preprocess is not None else frame.depth
-            color = frame.color if frame.color is not None and frame.color.shape[:2] == depth.shape else None
-            fusion.integrate(depth, T_world_base @ sensor.T_base_camera, color)
+        fusion = fuse_frames(frames(), after, sensor, config, preprocess, source=source)
     return ReconResult(before=before, after=after, loops=loops, stats=stats, metrics=metrics, fusion=fusion)
+
+
+def fuse_frames(
+    frames: Iterable[RGBDFrame],
+    trajectory: Trajectory,
+    sensor: Sensor,
+    config: ReconConfig,
+    preprocess: Preprocess | None = None,
+    *,
+    source: str = "frames",
+) -> TSDFFusion:
+    """The TSDF map of ``frames`` at their poses in ``trajectory`` (every ``fusion.every``-th
+    registered frame), each depth through ``preprocess`` first.
+
+    Colour is fused only where it has the depth's size. Colour of another size is another
+    camera's image (a 1080p Kinect v2 frame beside its 512x424 depth), and projecting it
+    through the depth's intrinsics would paint the map with the wrong pixels; such frames
+    are fused without colour, and a warning says so once.
+    """
+    fusion = TSDFFusion(sensor.intrinsics, config.fusion, color=True)
+    dropped = 0
+    for k, (frame, T_world_base) in enumerate(registered_frames(frames, trajectory)):
+        if k % config.fusion.every:
+            continue
+        depth = frame.depth if preprocess is None else preprocess(frame.depth, frame.color)
+        color = frame.color
+        if color is not None and color.shape[:2] != depth.shape:
+            if not dropped:
+                log.warning("%s: frame %d: %dx%d colour is not registered to its %dx%d depth; the map is fused"
+                            " without colour where it is not", source, frame.index, color.shape[1], color.shape[0],
+                            depth.shape[1], depth.shape[0])  # fmt: skip
+            dropped += 1
+            color = None
+        fusion.integrate(depth, T_world_base @ sensor.T_base_camera, color)
+    return fusion
 
 
 def truth_metrics(

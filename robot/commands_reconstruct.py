@@ -191,8 +191,8 @@ def _run(args: argparse.Namespace) -> int:
     from ..recon.pipeline import (
         ReconConfig,
         depth_preprocess,
+        fuse_frames,
         reconstruct,
-        registered_frames,
         truth_metrics,
         write_outputs,
     )
@@ -250,21 +250,14 @@ def _run(args: argparse.Namespace) -> int:
         if "odometry_not_compared" in result.metrics:
             log.info("odometry not comparable with the ground truth: %s", result.metrics["odometry_not_compared"])
     if not args.no_fusion:
-        from ..recon.fusion import TSDFFusion
-
-        fusion = TSDFFusion(src.sensor.intrinsics, config.fusion, color=True)
         preprocess = depth_preprocess(config.depth_filter, src.sensor.intrinsics, "fusion")
         it = src.frames(fusion=True)
         if not args.quiet:
             from tqdm import tqdm
 
             it = tqdm(it, total=src.count, desc="fusing", unit="frame", file=sys.stderr, dynamic_ncols=True)
-        for k, (f, T_world_base) in enumerate(registered_frames(it, result.after)):
-            if k % config.fusion.every == 0:
-                depth = f.depth if preprocess is None else preprocess(f.depth, f.color)
-                fusion.integrate(depth, T_world_base @ src.sensor.T_base_camera, f.color)
+        result.fusion = fuse_frames(it, result.after, src.sensor, config, preprocess, source=src.name)
         result.metrics["depth_filter"]["fusion"] = preprocess is not None  # this loop is the fusion
-        result.fusion = fusion
     write_outputs(out, result, odometry=src.odometry, ground_truth=gt, samples=samples, truth=src.truth)
     if not args.no_report:
         from ..recon.report import build_report

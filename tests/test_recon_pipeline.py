@@ -253,3 +253,36 @@ def test_a_look_back_registers_against_the_forward_map_and_the_run_goes_on_from_
     # without the yaw search the look-back frame stays off by about the wheels' error
     _, yaw_off, _ = _look_back_run(yaw_search_sigma=0.0)
     assert yaw_off(k) > np.radians(2), np.degrees(yaw_off(k))
+
+
+def test_fusion_paints_registered_colour_and_leaves_another_cameras_out_saying_so(caplog):
+    """Colour the depth's size is fused; colour of another size (a 1080p frame beside 512x424 depth)
+    is another camera's image: those frames are fused without colour and one warning says so."""
+    from tunnelbot.recon.pipeline import fuse_frames
+
+    rng = np.random.default_rng(3)
+    r = Renderer(corridor(length=8.0, features=True))
+    poses = [pose_x(0.1 * k) for k in range(4)]
+    traj = Trajectory.from_lists([float(k) for k in range(4)], poses)
+    depth = [r.depth(T, 1.0, rng) for T in poses]
+    h, w = depth[0].shape
+    red = np.zeros((h, w, 3), np.uint8)
+    red[..., 2] = 255  # BGR
+    green_big = np.zeros((2 * h, 2 * w, 3), np.uint8)
+    green_big[..., 1] = 255
+    sensor = Sensor(INTR, T_BASE_CAMERA)
+    cfg = ReconConfig()
+
+    def colours(frames) -> np.ndarray:
+        fusion = fuse_frames(frames, traj, sensor, cfg, source="test")
+        pcd = fusion.point_cloud()
+        assert len(pcd.points) > 1000  # every frame's depth was fused either way
+        return np.asarray(pcd.colors)
+
+    c = colours([RGBDFrame(float(k), d, red, k) for k, d in enumerate(depth)])
+    assert np.median(c[:, 0]) > 0.9 and np.median(c[:, 1]) < 0.1  # red where the map was painted
+    with caplog.at_level("WARNING", logger="tunnelbot.recon.pipeline"):
+        c = colours([RGBDFrame(float(k), d, green_big, k) for k, d in enumerate(depth)])
+    assert np.max(c[:, 1], initial=0.0) < 0.1  # no green: the other camera's pixels stayed out
+    warned = [rec.getMessage() for rec in caplog.records if "not registered" in rec.getMessage()]
+    assert len(warned) == 1 and f"{2 * w}x{2 * h} colour" in warned[0] and f"{w}x{h} depth" in warned[0], warned
