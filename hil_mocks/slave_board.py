@@ -14,7 +14,8 @@ A slave is the firmware of one motor board, run against the shared :class:`~.mot
   each with its own rolling 8-bit counter.
 * **Safety.** Without targets for ``host_timeout`` the slave holds its motors at zero speed
   and raises ``host_timeout``; sustained current at the limit raises ``overcurrent``; a
-  driven motor whose encoder does not move raises ``encoder_fault``.
+  motor driven hard for ``ENCODER_FAULT_TIME`` while its encoder does not move (and its
+  current says it is not stalled) raises ``encoder_fault``.
 
 Targets are in the motor's own sense of rotation (the host applies the wiring inversion).
 """
@@ -105,7 +106,8 @@ class Channel:
     speed: float = 0.0  # filtered measured speed (unit/s)
     last_count: int = 0
     stuck_count: int | None = None
-    still_since: float = 0.0
+    still_since: float = 0.0  # s, when the encoder count last changed
+    driven_since: float | None = None  # s, since when the drive has been hard (None: it is not)
     at_limit_since: float | None = None
     faults: int = 0  # m.SlaveFaults bits raised by this channel
 
@@ -320,7 +322,15 @@ class SlaveBoard:
         # a turning motor's back-EMF keeps its current well below the stall current V/R, while
         # an arm pressed against the floor (a stall, not a fault) draws close to V/R (or the limit).
         stall_current = min(abs(v) / float(self.bank.R[ch.motor]), float(self.bank.i_max[ch.motor]))
-        if abs(v) > 0.3 * self.supply and t - ch.still_since > self.ENCODER_FAULT_TIME and i < 0.5 * stall_current:
+        # Timed from the later of the last tick and the start of the hard drive: an arm held still
+        # for a second and then told to rise has not been "driven and still" for that second (it
+        # tripped at every demo start, when the raise's first step met 1 A of a current still rising).
+        if abs(v) <= 0.3 * self.supply:
+            ch.driven_since = None
+        elif ch.driven_since is None:
+            ch.driven_since = t
+        driven_still = 0.0 if ch.driven_since is None else t - max(ch.still_since, ch.driven_since)
+        if driven_still > self.ENCODER_FAULT_TIME and i < 0.5 * stall_current:
             if not ch.faults & enc_bit:
                 log.info("slave %d: motor %d driven but its encoder does not move", self.slave_id, ch.motor)
             ch.faults |= enc_bit

@@ -424,11 +424,33 @@ def test_a_stalled_arm_is_not_an_encoder_fault():
     slave = SlaveBoard(2, (stalled, dead), bank, None)
     bank.current[:] = [0.95 * bank.i_max[0], 0.2]  # at the current limit vs no-load current
     t = slave.ENCODER_FAULT_TIME + 0.1
-    slave._diagnose(stalled, t, 24.0)
-    slave._diagnose(dead, t, 24.0)
+    for ch in (stalled, dead):  # driven hard from 0 s, with no tick since
+        slave._diagnose(ch, 0.0, 24.0)
+        slave._diagnose(ch, t, 24.0)
     enc = int(m.SlaveFaults.ENCODER_FAULT)
     assert not stalled.faults & enc
     assert dead.faults & enc
+
+
+def test_an_arm_held_still_and_then_driven_is_timed_from_the_drive_not_from_its_last_tick():
+    """A flipper that held still for seconds and is then told to rise draws little current on its first
+    steps (the current is still rising) and has not ticked yet: no fault until it has been driven hard,
+    and still, for ENCODER_FAULT_TIME. Every demo start tripped on this when the flippers were raised."""
+    from tunnelbot.hil_mocks.motor import MotorBank, flipper_motor
+    from tunnelbot.hil_mocks.slave_board import Channel, SlaveBoard
+
+    bank = MotorBank([flipper_motor(), flipper_motor()])
+    arm, other = (Channel(motor=i, kind="flipper", unit_per_rad=1 / 160, ticks_per_unit=52150.0) for i in (0, 1))
+    slave = SlaveBoard(2, (arm, other), bank, None)
+    bank.current[:] = [1.2, 0.0]  # the first milliseconds of the drive: well below the stall current
+    enc = int(m.SlaveFaults.ENCODER_FAULT)
+    t0 = 5.0  # the encoder last ticked at 0 s
+    slave._diagnose(arm, t0 - 0.5, 3.0)  # held at rest: a small holding voltage
+    slave._diagnose(arm, t0, 11.5)  # told to rise
+    slave._diagnose(arm, t0 + 0.5 * slave.ENCODER_FAULT_TIME, 11.5)
+    assert not arm.faults & enc
+    slave._diagnose(arm, t0 + 1.5 * slave.ENCODER_FAULT_TIME, 11.5)  # driven hard, no tick, little current
+    assert arm.faults & enc  # a dead encoder is still found
 
 
 def test_waiting_frames_drains_without_blocking_and_counts_a_receive_error():
