@@ -276,6 +276,7 @@ class SlaveBoard:
             if booting or mode == m.ControlMode.OFF:
                 ch.integral = 0.0
                 ch.setpoint = pos if ch.kind == "flipper" else ch.speed
+                ch.driven_since = None  # not driven: the encoder-fault timer starts afresh
                 voltage[ch.motor] = 0.0
                 continue
             hold = self.host_timed_out

@@ -492,24 +492,27 @@ def fuse_frames(
 
     Colour is fused only where it has the depth's size. Colour of another size is another
     camera's image (a 1080p Kinect v2 frame beside its 512x424 depth), and projecting it
-    through the depth's intrinsics would paint the map with the wrong pixels; such frames
-    are fused without colour, and a warning says so once.
+    through the depth's intrinsics would paint the map with the wrong pixels: such frames are
+    filtered and fused on their depth alone, and a warning after the loop says how many.
     """
     fusion = TSDFFusion(sensor.intrinsics, config.fusion, color=True)
-    dropped = 0
+    fused, unregistered, sizes = 0, 0, ""
     for k, (frame, T_world_base) in enumerate(registered_frames(frames, trajectory)):
         if k % config.fusion.every:
             continue
-        depth = frame.depth if preprocess is None else preprocess(frame.depth, frame.color)
         color = frame.color
-        if color is not None and color.shape[:2] != depth.shape:
-            if not dropped:
-                log.warning("%s: frame %d: %dx%d colour is not registered to its %dx%d depth; the map is fused"
-                            " without colour where it is not", source, frame.index, color.shape[1], color.shape[0],
-                            depth.shape[1], depth.shape[0])  # fmt: skip
-            dropped += 1
+        if color is not None and color.shape[:2] != frame.depth.shape[:2]:
+            if not unregistered:
+                (ch, cw), (dh, dw) = color.shape[:2], frame.depth.shape[:2]
+                sizes = f"{cw}x{ch} colour beside {dw}x{dh} depth"
+            unregistered += 1
             color = None
+        depth = frame.depth if preprocess is None else preprocess(frame.depth, color)
         fusion.integrate(depth, T_world_base @ sensor.T_base_camera, color)
+        fused += 1
+    if unregistered:
+        log.warning("%s: %d of %d fused frames had %s (not registered to it): fused without colour",
+                    source, unregistered, fused, sizes)  # fmt: skip
     return fusion
 
 

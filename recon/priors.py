@@ -313,7 +313,9 @@ class TiltBiasConfig:
         default=0.15, metadata={"unit": "m", "gt": 0.0, "doc": "stands this close to a spot's first stand are on it"}
     )
     min_turn: float = field(default=2.0, metadata={"unit": "rad", "gt": 0.0, "le": 3.1416})
-    min_spots: int = field(default=2, metadata={"ge": 1, "doc": "fewer spots faced both ways: not observable"})
+    min_spots: int = field(
+        default=2, metadata={"ge": 1, "doc": "fewer spots faced both ways: refused (none to check one against)"}
+    )
     max_bias: float = field(
         default=0.05, metadata={"unit": "rad", "gt": 0.0, "doc": "an estimate beyond this is refused, not applied"}
     )
@@ -335,6 +337,9 @@ class TiltBias:
     def refusal(self, config: TiltBiasConfig) -> str | None:
         """Why this estimate should not be applied, or None. A few spots on a rough floor can
         disagree by more than the bias itself (the chassis settles differently at each stand)."""
+        if self.spots < config.min_spots:
+            return (f"{self.spots} spot(s) faced both ways, {config.min_spots} needed to check them against each"
+                    " other (each look-back or return trip stands on one)")  # fmt: skip
         if max(abs(self.pitch), abs(self.roll)) > config.max_bias:
             return f"beyond {1e3 * config.max_bias:.0f} mrad: no mounting error is that large"
         if self.spread > config.max_spread:
@@ -380,11 +385,9 @@ def describe_tilt_bias(info: dict | None) -> tuple[str, str] | None:
     if info["status"] == "not observable":
         return "not observable", "no reversals (a look-back or a return trip gives some)"
     what = "removed" if info["status"] == "removed" else f"not applied ({info.get('reason', 'refused')})"
-    return (
-        what,
-        f"pitch {1e3 * info['pitch_rad']:+.1f}, roll {1e3 * info['roll_rad']:+.1f} mrad"
-        f" ({info['spots']} spots faced both ways)",
-    )
+    # metrics written before the estimate went by spots counted pairs of stands
+    n = f"{info['spots']} spots faced both ways" if "spots" in info else f"{info.get('pairs', '?')} pairs of stands"
+    return what, f"pitch {1e3 * info['pitch_rad']:+.1f}, roll {1e3 * info['roll_rad']:+.1f} mrad ({n})"
 
 
 def tilt_mount_hint(info: dict | None) -> str | None:
@@ -436,9 +439,11 @@ def _stands(odometry: Trajectory, c: TiltBiasConfig) -> list[_Stand]:
 
 def estimate_tilt_bias(odometry: Trajectory, config: TiltBiasConfig = TiltBiasConfig()) -> TiltBias | None:
     """The tilt sensor's bias from the spots of floor stood on at headings ``min_turn`` or more
-    apart (see :class:`TiltBiasConfig`); None when fewer than ``min_spots`` such spots exist."""
+    apart (see :class:`TiltBiasConfig`); None when there is no such spot. Fewer than
+    ``min_spots`` give an estimate that :meth:`TiltBias.refusal` refuses, so the report can
+    still show what it was."""
     est = [_spot_bias(spot) for spot in _spots(_stands(odometry, config), config)]
-    if len(est) < config.min_spots:
+    if not est:
         return None
     E = np.array(est)
     b = np.median(E, axis=0)

@@ -257,7 +257,7 @@ def _run(args: argparse.Namespace) -> int:
 
             it = tqdm(it, total=src.count, desc="fusing", unit="frame", file=sys.stderr, dynamic_ncols=True)
         result.fusion = fuse_frames(it, result.after, src.sensor, config, preprocess, source=src.name)
-        result.metrics["depth_filter"]["fusion"] = preprocess is not None  # this loop is the fusion
+        result.metrics["depth_filter"]["fusion"] = preprocess is not None  # fused here, not by reconstruct()
     write_outputs(out, result, odometry=src.odometry, ground_truth=gt, samples=samples, truth=src.truth)
     if not args.no_report:
         from ..recon.report import build_report

@@ -52,8 +52,8 @@ Mount. A tilt sensor reads its own frame's pitch and roll. Mounted off the body'
 each reading is taken back to the body: the up direction it implies, ``(-sin p, sin r cos p,
 cos r cos p)`` in the sensor frame, is rotated by ``R_base_sensor`` and the body's pitch and
 roll read off it, before the acceleration compensation. ``reconstruct`` estimates what is
-left of that misalignment from the run's reversals (``recon.priors.estimate_tilt_bias``) and
-says what to add to the mount.
+left of that misalignment from the spots the run stood on facing both ways
+(``recon.priors.estimate_tilt_bias``) and says what to add to the mount.
 
 Robustness. Encoder counts are i32 and wrap at 2^31: deltas are taken modulo 2^32. A board
 reset (the link reports a fresh HELLO, or ``board_time`` jumps backwards by more than

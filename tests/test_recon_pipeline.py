@@ -285,4 +285,4 @@ def test_fusion_paints_registered_colour_and_leaves_another_cameras_out_saying_s
         c = colours([RGBDFrame(float(k), d, green_big, k) for k, d in enumerate(depth)])
     assert np.max(c[:, 1], initial=0.0) < 0.1  # no green: the other camera's pixels stayed out
     warned = [rec.getMessage() for rec in caplog.records if "not registered" in rec.getMessage()]
-    assert len(warned) == 1 and f"{2 * w}x{2 * h} colour" in warned[0] and f"{w}x{h} depth" in warned[0], warned
+    assert len(warned) == 1 and f"4 of 4 fused frames had {2 * w}x{2 * h} colour beside {w}x{h} depth" in warned[0]

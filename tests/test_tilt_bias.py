@@ -103,13 +103,13 @@ def test_a_quarter_turn_is_not_a_reversal_unless_allowed_and_then_still_separate
 def test_stands_apart_are_not_one_spot():
     """Two stands facing opposite ways on different floor say nothing about the bias."""
     odo, _ = _run((0.01, 0.0), turns=(np.pi,), stations=(0.0,))
-    assert estimate_tilt_bias(odo, TiltBiasConfig(min_spots=1)) is not None
+    assert estimate_tilt_bias(odo) is not None
     P = odo.poses.copy()
     yaw = Rotation.from_matrix(P[:, :3, :3]).as_euler("ZYX")[:, 0]
     P[np.abs(yaw) > 2.0, 0, 3] += 0.5  # it stood 0.5 m further on when it faced back
     moved = Trajectory(odo.times, P)
-    assert estimate_tilt_bias(moved, TiltBiasConfig(min_spots=1)) is None
-    assert estimate_tilt_bias(moved, TiltBiasConfig(min_spots=1, max_distance=0.6)) is not None
+    assert estimate_tilt_bias(moved) is None
+    assert estimate_tilt_bias(moved, TiltBiasConfig(max_distance=0.6)) is not None
 
 
 def test_a_stand_where_the_body_still_rocks_is_left_out():
@@ -130,6 +130,18 @@ def test_a_stand_where_the_body_still_rocks_is_left_out():
     assert est.pitch == pytest.approx(bias[0], abs=5e-4)
     kept = estimate_tilt_bias(rocking, TiltBiasConfig(max_rocking=1.0))
     assert abs(kept.pitch - bias[0]) > abs(est.pitch - bias[0])
+
+
+def test_one_look_back_gives_an_estimate_that_is_shown_but_not_applied():
+    """One spot faced both ways has nothing to be checked against: its estimate is refused with the
+    count, so the report shows the numbers and why they were not used; min_spots 1 accepts it."""
+    bias = (0.006, -0.004)
+    odo, _ = _run(bias, stations=(0.0,), noise=0.0)
+    est = estimate_tilt_bias(odo)
+    assert est.spots == 1 and est.pitch == pytest.approx(bias[0], abs=5e-4)
+    why = est.refusal(TiltBiasConfig())
+    assert why.startswith("1 spot(s) faced both ways, 2 needed"), why
+    assert est.refusal(TiltBiasConfig(min_spots=1)) is None
 
 
 def test_spots_that_disagree_are_refused_not_averaged():
@@ -262,3 +274,12 @@ def test_a_removed_estimate_says_what_to_add_to_the_sensors_mount():
     # the mount it names takes the bias out: a level body read through that mount reads the bias
     R = rpy_to_matrix(info["roll_rad"], info["pitch_rad"], 0.0)
     assert tilt_in_base(info["pitch_rad"], info["roll_rad"], R) == pytest.approx((0.0, 0.0), abs=1e-6)
+
+
+def test_metrics_written_before_spots_still_describe_their_evidence():
+    from tunnelbot.recon.priors import describe_tilt_bias
+
+    old = {"status": "removed", "pitch_rad": 0.0042, "roll_rad": -0.0017, "pairs": 6, "spread_rad": 0.001}
+    assert describe_tilt_bias(old) == ("removed", "pitch +4.2, roll -1.7 mrad (6 pairs of stands)")
+    new = {**{k: v for k, v in old.items() if k != "pairs"}, "spots": 3}
+    assert describe_tilt_bias(new)[1] == "pitch +4.2, roll -1.7 mrad (3 spots faced both ways)"

@@ -8,6 +8,7 @@ import statistics
 import time
 
 import can
+import numpy as np
 import pytest
 from tunnelbot.firmware_protocol import codec
 from tunnelbot.firmware_protocol import messages as m
@@ -451,6 +452,38 @@ def test_an_arm_held_still_and_then_driven_is_timed_from_the_drive_not_from_its_
     assert not arm.faults & enc
     slave._diagnose(arm, t0 + 1.5 * slave.ENCODER_FAULT_TIME, 11.5)  # driven hard, no tick, little current
     assert arm.faults & enc  # a dead encoder is still found
+
+
+def test_an_arm_switched_off_and_driven_again_is_timed_afresh():
+    """Through the control loop: driven hard, switched OFF (as the host does to clear a fault), then
+    driven again. Its encoder never ticks (the motors are not stepped here): the second drive must
+    run ENCODER_FAULT_TIME before it is a fault, not trip on its first step."""
+    from tunnelbot.hil_mocks.motor import MotorBank, flipper_motor
+    from tunnelbot.hil_mocks.slave_board import Channel, SlaveBoard
+
+    bank = MotorBank([flipper_motor(), flipper_motor()])
+    arm, other = (Channel(motor=i, kind="flipper", unit_per_rad=1 / 160, ticks_per_unit=52150.0) for i in (0, 1))
+    slave = SlaveBoard(2, (arm, other), bank, None)
+    enc, dt, volts = int(m.SlaveFaults.ENCODER_FAULT), 0.001, np.zeros(2)
+    t = slave.boot_t + slave.boot_time + 1.0
+
+    def run(until: float) -> None:
+        nonlocal t
+        while t < until:
+            slave.last_targets_t = t  # the host keeps sending targets
+            slave.control(t, dt, volts)
+            t += dt
+
+    arm.mode, arm.target = m.ControlMode.POSITION, 1.0  # rise: the loop drives it hard
+    run(t + 0.5 * slave.ENCODER_FAULT_TIME)
+    assert abs(volts[0]) > 0.3 * slave.supply and not arm.faults & enc
+    arm.mode = m.ControlMode.OFF
+    run(t + 1.0)
+    arm.mode = m.ControlMode.POSITION
+    run(t + 0.5 * slave.ENCODER_FAULT_TIME)
+    assert abs(volts[0]) > 0.3 * slave.supply and not arm.faults & enc
+    run(t + slave.ENCODER_FAULT_TIME)
+    assert arm.faults & enc  # still no tick after a full ENCODER_FAULT_TIME of drive: a fault
 
 
 def test_waiting_frames_drains_without_blocking_and_counts_a_receive_error():
