@@ -45,6 +45,9 @@ __all__ = ["CommandRejectedError", "LinkEvent", "LinkStats", "SerialLink", "open
 
 log = logging.getLogger(__name__)
 
+#: a heartbeat sent more than this many periods after the previous one counts as late (LinkStats)
+HEARTBEAT_LATE_PERIODS = 3.0
+
 Listener = Callable[[Any, int, int], None]  # (msg, seq, host_rx_ns)
 
 
@@ -88,7 +91,7 @@ class LinkStats:
     timeouts: int
     heartbeats_rx: int
     heartbeat_gap_max: float | None  # longest time between two heartbeats sent (s): the PC's own stalls
-    heartbeats_late: int  # sent more than three periods after the previous one
+    heartbeats_late: int  # sent more than HEARTBEAT_LATE_PERIODS after the previous one
     rtt_last: float | None  # heartbeat echo age: round trip + up to one PC heartbeat period of waiting
     rtt_median: float | None
     ack_median: float | None  # command write -> ACK receive
@@ -616,7 +619,7 @@ class SerialLink:
                 if last_sent is not None:
                     gap = now - last_sent
                     self._hb_gap_max = max(self._hb_gap_max or 0.0, gap)
-                    if gap > 3.0 * self.heartbeat_period:
+                    if gap > HEARTBEAT_LATE_PERIODS * self.heartbeat_period:
                         self._c["hb_late"] += 1
                         log.debug("%s: heartbeat sent %.0f ms after the previous one", self.address, gap * 1e3)
                 last_sent = now

@@ -73,6 +73,7 @@ import yaml
 from ..drivers.camera import Camera, EndOfStream, KinectFrame
 from ..drivers.errors import DeviceTimeoutError, DriverError
 from ..drivers.recording import MIB, RecordingError, RecordingWriter, check_recording_path
+from ..drivers.serial_link import HEARTBEAT_LATE_PERIODS
 from ..firmware_protocol.schema import to_mapping
 from .drive import RouteFollower, wrap_angle
 from .errors import RobotError
@@ -242,7 +243,8 @@ def describe_link(link: dict | None) -> str | None:
     if wd:
         text += f" against the board's {1e3 * wd:.0f} ms watchdog" + (": LONGER" if gap >= wd else "")
     late = link.get("heartbeats_late", 0)
-    text += f", {late} sent more than {3e3 * period:.0f} ms apart" if period else f", {late} sent late"
+    late_ms = 1e3 * HEARTBEAT_LATE_PERIODS * period if period else None
+    text += f", {late} sent more than {late_ms:.0f} ms apart" if late_ms else f", {late} sent late"
     return text + f"; {link.get('lost_frames', 0)} frame(s) lost, {link.get('crc_errors', 0)} CRC error(s)"
 
 
