@@ -414,15 +414,20 @@ def test_a_stalled_twin_slips_instead_of_bursting_and_keeps_the_watchdog_quiet(m
         assert s.time - sim0 <= wall - slipped + s.config.realtime_max_lag + 2 * s.tick_steps * s.dt
 
 
-def test_a_stalled_arm_is_not_an_encoder_fault():
-    """An arm pushed against the floor draws stall current with a still encoder; a turning motor with a
-    dead encoder draws little. Only the second is an encoder fault (the first tripped demos at random)."""
+def _flipper_slave():
+    """A flipper slave board on its own, no bus or motor physics: (slave, its motor bank, its two channels)."""
     from tunnelbot.hil_mocks.motor import MotorBank, flipper_motor
     from tunnelbot.hil_mocks.slave_board import Channel, SlaveBoard
 
     bank = MotorBank([flipper_motor(), flipper_motor()])
-    stalled, dead = (Channel(motor=i, kind="flipper", unit_per_rad=1 / 160, ticks_per_unit=52150.0) for i in (0, 1))
-    slave = SlaveBoard(2, (stalled, dead), bank, None)
+    chans = tuple(Channel(motor=i, kind="flipper", unit_per_rad=1 / 160, ticks_per_unit=52150.0) for i in (0, 1))
+    return SlaveBoard(2, chans, bank, None), bank, chans
+
+
+def test_a_stalled_arm_is_not_an_encoder_fault():
+    """An arm pushed against the floor draws stall current with a still encoder; a turning motor with a
+    dead encoder draws little. Only the second is an encoder fault (the first tripped demos at random)."""
+    slave, bank, (stalled, dead) = _flipper_slave()
     bank.current[:] = [0.95 * bank.i_max[0], 0.2]  # at the current limit vs no-load current
     t = slave.ENCODER_FAULT_TIME + 0.1
     for ch in (stalled, dead):  # driven hard from 0 s, with no tick since
@@ -437,12 +442,7 @@ def test_an_arm_held_still_and_then_driven_is_timed_from_the_drive_not_from_its_
     """A flipper that held still for seconds and is then told to rise draws little current on its first
     steps (the current is still rising) and has not ticked yet: no fault until it has been driven hard,
     and still, for ENCODER_FAULT_TIME. Every demo start tripped on this when the flippers were raised."""
-    from tunnelbot.hil_mocks.motor import MotorBank, flipper_motor
-    from tunnelbot.hil_mocks.slave_board import Channel, SlaveBoard
-
-    bank = MotorBank([flipper_motor(), flipper_motor()])
-    arm, other = (Channel(motor=i, kind="flipper", unit_per_rad=1 / 160, ticks_per_unit=52150.0) for i in (0, 1))
-    slave = SlaveBoard(2, (arm, other), bank, None)
+    slave, bank, (arm, _) = _flipper_slave()
     bank.current[:] = [1.2, 0.0]  # the first milliseconds of the drive: well below the stall current
     enc = int(m.SlaveFaults.ENCODER_FAULT)
     t0 = 5.0  # the encoder last ticked at 0 s
@@ -458,12 +458,7 @@ def test_an_arm_switched_off_and_driven_again_is_timed_afresh():
     """Through the control loop: driven hard, switched OFF (as the host does to clear a fault), then
     driven again. Its encoder never ticks (the motors are not stepped here): the second drive must
     run ENCODER_FAULT_TIME before it is a fault, not trip on its first step."""
-    from tunnelbot.hil_mocks.motor import MotorBank, flipper_motor
-    from tunnelbot.hil_mocks.slave_board import Channel, SlaveBoard
-
-    bank = MotorBank([flipper_motor(), flipper_motor()])
-    arm, other = (Channel(motor=i, kind="flipper", unit_per_rad=1 / 160, ticks_per_unit=52150.0) for i in (0, 1))
-    slave = SlaveBoard(2, (arm, other), bank, None)
+    slave, _, (arm, _) = _flipper_slave()
     enc, dt, volts = int(m.SlaveFaults.ENCODER_FAULT), 0.001, np.zeros(2)
     t = slave.boot_t + slave.boot_time + 1.0
 
