@@ -864,8 +864,11 @@ class Capture:
         self._listening = True
         lat = self.robot.odometry.latest()
         self._distance0 = None if lat is None else lat.distance
+        cautions = self.route.cautions()
+        for c in cautions:
+            log.warning("%s", c)
         self.event("route_start", f"{self.route.name or 'route'}: {self.route.length:.2f} m, {self.options.mode}",
-                   length=self.route.length, mode=self.options.mode)  # fmt: skip
+                   length=self.route.length, mode=self.options.mode, cautions=cautions)  # fmt: skip
         self._thread = threading.Thread(target=self._capture_loop, name="capture", daemon=True)
         self._thread.start()
         try:

@@ -79,3 +79,6 @@ def test_a_stop_during_a_look_back_pivot_ends_the_route_and_keeps_the_recording(
     with RecordingReader(rec) as r:
         assert r.summary()["closed_cleanly"] and r.summary()["frames"] == 2
         assert any(e["kind"] == "route_blocked" and e.get("reason") == "turn" for e in r.events())
+        (start,) = [e for e in r.events() if e["kind"] == "route_start"]
+    # this route leaves the flippers unset: the capture said so, and the recording keeps it
+    assert len(start["cautions"]) == 1 and "look_back_every without flippers" in start["cautions"][0]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -137,3 +138,14 @@ def test_with_options_revalidates(tmp_path):
     assert r.with_options(speed=0.2, capture=None).speed == 0.2
     with pytest.raises(SchemaError, match="speed"):
         r.with_options(speed=-3.0)
+
+
+def test_a_look_back_with_the_flippers_unset_is_cautioned_and_one_with_them_set_is_not(tmp_path):
+    """Valid but costly: the arms wherever they are (on the twin, resting on the floor) spoil the
+    tilt bias found from the look-backs; capture logs and records each caution before driving."""
+    looking = load_route(write(tmp_path, GOOD)).with_options(look_back_every=2.0)
+    assert looking.cautions() == []  # GOOD sets its flippers
+    unset = replace(looking, flippers=None)
+    (c,) = unset.cautions()
+    assert "east drive" in c and "look_back_every without flippers" in c and "tilt" in c
+    assert replace(unset, look_back_every=None).cautions() == []  # no look-back, no caution
