@@ -47,6 +47,7 @@ from .priors import (
     SlipCalibration,
     TiltBiasConfig,
     estimate_tilt_bias,
+    pivot_turn_ratio,
 )
 from .registration import LocalMap, RegistrationConfig, RegistrationResult, register
 from .trajectory import Trajectory, invert, rotation_angle, write_tum
@@ -468,6 +469,10 @@ def reconstruct(
             registrar.preprocess, config.depth_filter, custom=preprocess is not None, fused=fuse
         ),
     }
+    if odometry is not None and prior.kind == "odometry":
+        # the pivots as registered against the odometry's count: the skid-steer's slip at the pivot's rate
+        turn = pivot_turn_ratio(odometry, after, reliable=[not (s.gated or s.degenerate) for s in stats])
+        metrics["pivot_turn"] = None if turn is None else turn.as_dict()
     if ground_truth is not None:
         metrics.update(truth_metrics(before, after, ground_truth, odometry_raw))
     fusion = None

@@ -30,8 +30,12 @@ __all__ = [
     "SlipCalibration",
     "TiltBias",
     "TiltBiasConfig",
+    "TurnRatio",
+    "describe_pivot_turn",
     "describe_tilt_bias",
     "estimate_tilt_bias",
+    "pivot_turn_ratio",
+    "steering_hint",
 ]
 
 PriorKind = Literal["odometry", "constant-velocity", "none"]
@@ -483,6 +487,96 @@ def _spot_bias(spot: list[_Stand]) -> np.ndarray:
         rows += [[-u[0], -u[1], 1.0, 0.0], [v[0], v[1], 0.0, 1.0]]
         rhs += [pitch, roll]
     return np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)[0][2:]
+
+
+@dataclass(frozen=True)
+class TurnRatio:
+    """How far the robot really turned in its pivots on the spot, per radian its odometry counted.
+
+    A skid-steer's tracks slip sideways as it turns, and by how much depends on the turn rate
+    and the floor: the config's ``geometry.steering_efficiency`` is right at one rate. Each
+    pivot between two registered frames measures it at the pivot's rate: registered turn /
+    odometry turn. The median over the pivots is the ratio; ``sigma`` its standard error (from
+    the median absolute deviation; None below 3 pivots).
+    """
+
+    ratio: float
+    sigma: float | None
+    pivots: int
+
+    def as_dict(self) -> dict:
+        return {"ratio": self.ratio, "sigma": self.sigma, "pivots": self.pivots}
+
+
+#: rad: a frame-to-frame turn of at least this (by the odometry) is a pivot for :func:`pivot_turn_ratio`
+PIVOT_MEASURED = 1.0
+
+
+def _unwrapped_yaw(traj: Trajectory) -> np.ndarray:
+    return np.unwrap(Rotation.from_matrix(traj.poses[:, :3, :3]).as_euler("ZYX")[:, 0])
+
+
+def pivot_turn_ratio(
+    odometry: Trajectory,
+    registered: Trajectory,
+    *,
+    reliable: np.ndarray | None = None,
+    min_turn: float = PIVOT_MEASURED,
+) -> TurnRatio | None:
+    """The pivots' registered turn per odometry turn (see :class:`TurnRatio`); None without pivots.
+
+    A pivot is a pair of consecutive registered frames between which the odometry (its dense
+    samples, unwrapped, so a half turn is not confused with its negative) turned ``min_turn`` or
+    more. The registered turn is taken on the same branch as the odometry's. ``reliable`` (per
+    registered frame) leaves out pairs with a frame at either end the geometry did not pin down
+    (there the registered pose is the prior's, and the ratio would come out 1 whatever the tracks did).
+    """
+    t = registered.times
+    if len(t) < 2 or len(odometry) < 2:
+        return None
+    inside = (t >= odometry.times[0]) & (t <= odometry.times[-1])
+    d_odo = np.diff(np.interp(t, odometry.times, _unwrapped_yaw(odometry)))
+    d_reg = np.diff(_unwrapped_yaw(registered))
+    d_reg = d_reg + 2 * np.pi * np.round((d_odo - d_reg) / (2 * np.pi))
+    use = (np.abs(d_odo) >= min_turn) & inside[1:] & inside[:-1]
+    if reliable is not None:
+        ok = np.asarray(reliable, dtype=bool)
+        use &= ok[1:] & ok[:-1]  # both ends: a look-back left at its prior spoils the pivot there and back
+    if not use.any():
+        return None
+    r = d_reg[use] / d_odo[use]
+    med = float(np.median(r))
+    sigma = float(1.4826 * np.median(np.abs(r - med)) * 1.2533 / np.sqrt(len(r))) if len(r) >= 3 else None
+    return TurnRatio(med, sigma, len(r))
+
+
+def describe_pivot_turn(info: dict | None) -> str | None:
+    """A ``metrics["pivot_turn"]`` entry as one phrase for summaries and the report."""
+    if not info:
+        return None
+    pm = "" if info.get("sigma") is None else f" ± {info['sigma']:.4f}"
+    return f"{info['ratio']:.4f}{pm} × what the odometry counted ({info['pivots']} pivot(s))"
+
+
+def steering_hint(info: dict | None, steering_efficiency: float | None = None) -> str | None:
+    """What to change in the robot's config so the live odometry counts pivots as they turned;
+    None when the pivots agree with it (within 0.5 %, or within 3 sigma) or there is too little
+    evidence (under 3 pivots)."""
+    if not info or info.get("sigma") is None or info["pivots"] < 3:
+        return None
+    k, sg = info["ratio"], info["sigma"]
+    if abs(k - 1.0) <= max(0.005, 3.0 * sg):
+        return None
+    how = f"multiply geometry.steering_efficiency by {k:.4f}"
+    if steering_efficiency is not None:
+        new = steering_efficiency * k
+        how += f" ({steering_efficiency:.4f} → {new:.4f})"
+        if new > 1.0:
+            how += ", which is beyond 1: the config's track_gauge is likely too wide"
+    return (
+        f"the pivots turned {k:.4f} × what the odometry counted ({info['pivots']} pivots): {how} in the robot's"
+        " config for its live odometry to count pivots at this rate right (curves, at other rates, slip differently)"
+    )
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -23,7 +23,7 @@ from . import enhance
 from . import measure as me
 from .depth_filter import MRFDenoiser, describe_depth_filter
 from .errors import InputDataError, ReconError
-from .priors import describe_tilt_bias
+from .priors import describe_pivot_turn, describe_tilt_bias
 
 __all__ = ["ReportInputs", "build_report", "read_recon_dir", "read_tum"]
 
@@ -488,6 +488,9 @@ def build_report(
         tb = describe_tilt_bias(ins.metrics.get("tilt_bias"))
         if tb is not None:
             kpis.append((f"tilt sensor bias {tb[0]}", tb[1]))
+        pt = describe_pivot_turn(ins.metrics.get("pivot_turn"))
+        if pt is not None:
+            kpis.append(("pivots turned", pt))
         dfd = describe_depth_filter(ins.metrics.get("depth_filter"))
         if dfd is not None:
             kpis.append(("depth filter", dfd))

@@ -62,6 +62,7 @@ class _Source:
     odometry_covariances: np.ndarray | None
     ground_truth: Callable[[], Trajectory | None]
     truth: dict | None
+    steering_efficiency: float | None = None  # the robot config's, when the input recorded it
 
 
 def _open_directory(path: Path, stride: int, limit: int | None) -> _Source:
@@ -165,7 +166,20 @@ def _open_recording(path: Path, stride: int, limit: int | None) -> _Source:
     n = len(reader) // max(1, stride)
     world = reader.truth()
     world_truth = world.get("world") if world else None
-    return _Source(str(path), sensor, frames, min(n, limit or n), odometry, None, ground_truth, world_truth)
+    return _Source(str(path), sensor, frames, min(n, limit or n), odometry, None, ground_truth, world_truth,
+                   _steering_efficiency(reader.config_yaml()))  # fmt: skip
+
+
+def _steering_efficiency(config_yaml: str | None) -> float | None:
+    """``geometry.steering_efficiency`` of a recorded robot config (None when absent or unreadable:
+    the hint then says by how much to change it, not to what)."""
+    import yaml
+
+    try:
+        v = (yaml.safe_load(config_yaml or "") or {}).get("geometry", {}).get("steering_efficiency")
+    except (yaml.YAMLError, AttributeError):
+        return None
+    return float(v) if isinstance(v, (int, float)) else None
 
 
 def open_input(path: str, stride: int = 1, limit: int | None = None) -> _Source:
@@ -196,7 +210,7 @@ def _run(args: argparse.Namespace) -> int:
         truth_metrics,
         write_outputs,
     )
-    from ..recon.priors import describe_tilt_bias, tilt_mount_hint
+    from ..recon.priors import describe_pivot_turn, describe_tilt_bias, steering_hint, tilt_mount_hint
 
     if args.stride < 1:
         raise InputDataError(f"--stride: expected an integer >= 1, found {args.stride}")
@@ -277,8 +291,14 @@ def _run(args: argparse.Namespace) -> int:
         tb = describe_tilt_bias(m.get("tilt_bias"))
         if tb is not None and m["tilt_bias"]["status"] == "removed":
             line += f", tilt bias {tb[1]} {tb[0]}"
+        pt = describe_pivot_turn(m.get("pivot_turn"))
+        if pt is not None:
+            line += f", pivots turned {pt}"
         print(line)
         hint = tilt_mount_hint(m.get("tilt_bias"))  # where it belongs, so the live odometry does not carry it
+        if hint is not None:
+            print(f"{out}: {hint}")
+        hint = steering_hint(m.get("pivot_turn"), src.steering_efficiency)
         if hint is not None:
             print(f"{out}: {hint}")
     if result.metrics.get("frames_outside_odometry"):

@@ -634,12 +634,26 @@ def _summarise(out: Path, result, truth: dict, timings: dict, tilt_bias: tuple[f
             "distance_m": metrics.get("distance_travelled_m"),
             "tilt_bias": metrics.get("tilt_bias"),
             "tilt_bias_true_rad": None if tilt_bias is None else list(tilt_bias),
+            "pivot_turn": metrics.get("pivot_turn"),
+            "pivot_turn_true": _true_pivot_turn(out),
         },
         "debris": debris,
         "sections": sections,
         "timings_s": timings,
         "files": sorted(p.name for p in out.iterdir()),
     }
+
+
+def _true_pivot_turn(out: Path) -> dict | None:
+    """The pivots' true turn per odometry turn: the twin's ground truth at the frames in place of
+    the registered poses (what ``metrics["pivot_turn"]`` estimates)."""
+    from ..recon.priors import pivot_turn_ratio
+    from ..recon.trajectory import read_tum
+
+    if not ((out / "odometry.tum").is_file() and (out / "groundtruth.tum").is_file()):
+        return None
+    turn = pivot_turn_ratio(read_tum(out / "odometry.tum"), read_tum(out / "groundtruth.tum"))
+    return None if turn is None else turn.as_dict()
 
 
 def _stop_counts(events: list[str]) -> str:
@@ -679,6 +693,11 @@ def format_summary(summary: dict, out: Path) -> str:
     if tb is not None:
         true = "" if tb_true is None else f"; the twin's: {1e3 * tb_true[0]:+.1f}, {1e3 * tb_true[1]:+.1f} mrad"
         lines.append(f"  tilt        sensor bias {tb[0]}: {tb[1]}{true}")
+    from ..recon.priors import describe_pivot_turn
+
+    if (pt := describe_pivot_turn(a.get("pivot_turn"))) is not None:
+        tt = a.get("pivot_turn_true")
+        lines.append(f"  pivots      turned {pt}" + ("" if not tt else f"; the twin's: {tt['ratio']:.4f}"))
     for i, d in enumerate(summary["debris"]):
         if d["measured_volume_m3"] is None:
             lines.append(

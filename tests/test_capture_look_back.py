@@ -3,15 +3,17 @@ two sets of twins on two cores delay the simulated Kinect by seconds)."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 import pytest
 from test_capture import _capture, _straight_route
 from tunnelbot.drivers.recording import RecordingReader
-from tunnelbot.recon.priors import TiltBiasConfig, estimate_tilt_bias
+from tunnelbot.recon.priors import TiltBiasConfig, estimate_tilt_bias, pivot_turn_ratio
 from tunnelbot.recon.trajectory import Trajectory
-from tunnelbot.robot.demo import FLIPPERS_RAISED, Twins, demo_world
+from tunnelbot.robot.cli import main
+from tunnelbot.robot.demo import FLIPPERS_RAISED, Twins, demo_world, recon_config
 
 
 @pytest.mark.slow
@@ -47,8 +49,8 @@ def test_look_back_pivots_scans_behind_and_drives_on_facing_the_route(tmp_path, 
         o = r.odometry()
     est = estimate_tilt_bias(Trajectory.from_lists(o.t, o.T))
     # Two spots faced both ways (each look-back's stands: before, facing back, after; a stand where the
-    # chassis still rocks after the pivot is left out). The pivot turns 176 degrees where the wheels say
-    # 180 and puts the tracks on floor a few cm off, so each spot's estimate is 1-2 mrad off the twin's
+    # chassis still rocks after the pivot is left out). The pivot turns 184 degrees where the wheels say
+    # 181 and puts the tracks on floor a few cm off, so each spot's estimate is 1-2 mrad off the twin's
     # bias (8 runs: 1.4-2.1 mrad from the 14 mrad). With the flippers down an arm sagging onto the floor
     # propped the chassis differently facing each way: 4 runs in 11 were refused, and applied ones were
     # up to 6 mrad off.
@@ -56,6 +58,22 @@ def test_look_back_pivots_scans_behind_and_drives_on_facing_the_route(tmp_path, 
     assert est is not None and est.spots == 2 and np.linalg.norm(true) > 0.012
     assert est.refusal(TiltBiasConfig()) is None, est
     assert np.linalg.norm([est.pitch, est.roll] - true) < 0.3 * np.linalg.norm(true), (est, true)
+    # the reconstruction measures the pivots' slip: the registered turn per odometry turn, against the
+    # twin's true turn at the same frames (its tracks turn about 1.8 % further than the odometry counts)
+    out, cfg = tmp_path / "recon", tmp_path / "reconstruct.yaml"
+    cfg.write_text(recon_config(1, look_back=True))  # the demo's: the look-backs register to what was seen
+    assert main(["-q", "reconstruct", str(rec), "--out", str(out), "--config", str(cfg), "--no-fusion"]) == 0
+    measured = json.loads((out / "metrics.json").read_text())["pivot_turn"]
+    with RecordingReader(rec) as r:
+        frames = [(f.host_time, f.T_world_base) for f, _p, _c in r.frames(ir=False, color=False)]
+    truth = pivot_turn_ratio(Trajectory.from_lists(o.t, o.T), Trajectory.from_lists(*zip(*frames, strict=True)))
+    # at 2.1 m there and back, at 2.8 m there (the route ends facing back: no frame after it)
+    assert truth is not None and truth.pivots == 3 and abs(truth.ratio - 1.0) > 0.005
+    # The look-backs of this short route see little the three forward frames mapped: when one is left at
+    # its prior (gated), the pivots to and from it are no evidence and are not counted (they would read
+    # 1.000). What is counted must agree with the twin.
+    if measured is not None:
+        assert measured["ratio"] == pytest.approx(truth.ratio, abs=0.003), (measured, truth)
 
 
 @pytest.mark.slow

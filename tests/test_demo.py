@@ -67,6 +67,8 @@ def test_demo_end_to_end_on_a_short_roadway(tmp_path):
     # driving forward only, the tilt sensor's bias cannot be told from the floor's slope: said, not guessed
     assert a["tilt_bias"] == {"status": "not observable"} and len(a["tilt_bias_true_rad"]) == 2
     assert "sensor bias" in res.stdout and "not observable" in res.stdout
+    # no look-back, no pivot: no slip measured at the pivot's rate, and no line for it
+    assert a["pivot_turn"] is None and a["pivot_turn_true"] is None and "pivots      turned" not in res.stdout
     sec = s["sections"]  # cross-sections of the fused map against the world's truth, where the camera saw them
     assert sec["stations"] >= 2 and abs(sec["worst_error_percent"]) < 5.0, sec
     truth = json.loads((out / "truth.json").read_text())

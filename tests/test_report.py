@@ -44,6 +44,7 @@ def write_recon(d, *, full=True):
                         "spread_rad": 0.001,
                     },
                     "depth_filter": {"registration": True, "fusion": False, "median_ms": 10.94},
+                    "pivot_turn": {"ratio": 1.0183, "sigma": 0.0002, "pivots": 12},
                 }
             )
         )
@@ -95,6 +96,7 @@ def test_report_renders_every_section(tmp_path):
     assert "true volume" in html and "entropy" in html and "ate_rmse_m" in html
     assert "tilt sensor bias removed" in html and "pitch +4.2, roll -1.7 mrad (3 spots faced both ways)" in html
     assert "on the frames registered, 10.9 ms/frame" in html
+    assert "pivots turned" in html and "1.0183 ± 0.0002 × what the odometry counted (12 pivot(s))" in html
 
 
 @pytest.mark.slow

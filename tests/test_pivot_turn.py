@@ -1,0 +1,77 @@
+"""The pivots' real turn against the odometry's count (skid-steer slip at the pivot's rate), and the config hint."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_tilt_bias import _run
+from tunnelbot.recon.priors import describe_pivot_turn, pivot_turn_ratio, steering_hint
+from tunnelbot.recon.trajectory import Trajectory
+
+
+def _frames_at_stands(true: Trajectory) -> Trajectory:
+    """One 'registered' frame in the middle of each stand of :func:`_run` (its truth there)."""
+    t, P = true.times, true.poses
+    speed = np.r_[0.0, np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1)] * 100.0
+    yaw = np.unwrap(np.arctan2(P[:, 1, 0], P[:, 0, 0]))
+    turn = np.r_[0.0, np.abs(np.diff(yaw))] * 100.0
+    still = (speed < 1e-3) & (turn < 1e-3)
+    edges = np.flatnonzero(np.diff(np.r_[0, still.astype(np.int8), 0]))
+    mids = [(a + b) // 2 for a, b in zip(edges[::2], edges[1::2], strict=True) if b - a > 50]
+    return Trajectory(t[mids].copy(), P[mids].copy())
+
+
+@pytest.mark.parametrize(("true_turn", "slip"), [(np.pi, -0.02), (np.pi, 0.03), (1.018 * np.pi, 1 / 1.018 - 1)])
+def test_half_turn_pivots_measured_against_the_odometry_whichever_way_the_angle_wraps(true_turn, slip):
+    """Each look-back pivots and back: 4 stations, 8 pivots. The odometry counts (1 + slip) of each turn.
+    The frames (the truth at the stands) turn pi, or 183 degrees while the odometry says 180 (the twin's
+    pivots): a wrapped yaw reads that as -177, the wrong way round."""
+    odo, true = _run((0.0, 0.0), turns=(true_turn,), yaw_slip=slip, noise=0.0)
+    frames = _frames_at_stands(true)
+    turn = pivot_turn_ratio(odo, frames)
+    assert turn is not None and turn.pivots == 8
+    assert turn.ratio == pytest.approx(1.0 / (1.0 + slip), abs=1e-4)
+    assert turn.sigma is not None and turn.sigma < 1e-3
+
+
+def test_frames_the_geometry_did_not_pin_down_are_left_out():
+    """A frame registered from the prior alone turns what the odometry said: no evidence, nor are the
+    pivots to and from it (a look-back left at its prior spoils the pivot there and the pivot back)."""
+    odo, true = _run((0.0, 0.0), yaw_slip=0.02, noise=0.0)
+    frames = _frames_at_stands(true)
+    T = frames.poses.copy()
+    yaw = np.arctan2(T[:, 1, 0], T[:, 0, 0])
+    looking = np.flatnonzero(np.abs(yaw) > 1.0)[:2]  # the first two look-back frames: left at the odometry's pose
+    reliable = np.ones(len(T), dtype=bool)
+    for k in looking:
+        T[k] = odo.interpolate(frames.times[k])
+        reliable[k] = False
+    fooled = Trajectory(frames.times.copy(), T)
+    turn = pivot_turn_ratio(odo, fooled, reliable=reliable)
+    assert turn.pivots == 4 and turn.ratio == pytest.approx(1 / 1.02, abs=1e-4)
+    # counted, the four pivots touching them pull the median off the slip
+    unmasked = pivot_turn_ratio(odo, fooled)
+    assert unmasked.pivots == 8 and abs(unmasked.ratio - 1 / 1.02) > 2e-3
+
+
+def test_a_run_without_pivots_has_no_ratio_and_no_hint():
+    odo, true = _run((0.0, 0.0), turns=(), noise=0.0)
+    assert pivot_turn_ratio(odo, _frames_at_stands(true)) is None
+    assert describe_pivot_turn(None) is None and steering_hint(None) is None
+    # a quarter turn is no pivot by default (1 rad), but is one when asked
+    odo, true = _run((0.0, 0.0), turns=(np.pi / 2,), yaw_slip=0.05, noise=0.0)
+    assert pivot_turn_ratio(odo, _frames_at_stands(true), min_turn=2.0) is None
+    assert pivot_turn_ratio(odo, _frames_at_stands(true)).ratio == pytest.approx(1 / 1.05, abs=1e-4)
+
+
+def test_the_hint_says_what_to_set_and_only_when_the_evidence_says_so():
+    info = {"ratio": 1.018, "sigma": 0.0002, "pivots": 11}
+    hint = steering_hint(info, 0.8)
+    assert "multiply geometry.steering_efficiency by 1.0180" in hint and "0.8000 → 0.8144" in hint
+    assert "11 pivots" in hint and "beyond 1" not in hint
+    assert "0.8000" not in steering_hint(info)  # no config recorded: by how much, not to what
+    assert "beyond 1" in steering_hint(info, 0.99)  # an efficiency over 1: the gauge is wrong
+    assert steering_hint({**info, "ratio": 1.004}, 0.8) is None  # within 0.5 %: leave the config alone
+    assert steering_hint({**info, "sigma": 0.01}, 0.8) is None  # within 3 sigma of 1
+    assert steering_hint({"ratio": 1.05, "sigma": None, "pivots": 2}, 0.8) is None  # too few to check
+    assert describe_pivot_turn(info) == "1.0180 ± 0.0002 × what the odometry counted (11 pivot(s))"
