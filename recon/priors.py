@@ -8,6 +8,7 @@ decides where it constrains the motion and the prior where it does not.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
@@ -510,6 +511,8 @@ class TurnRatio:
 
 #: rad: a frame-to-frame turn of at least this (by the odometry) is a pivot for :func:`pivot_turn_ratio`
 PIVOT_MEASURED = 1.0
+#: m: an odometry step that turns about a point this close to the body's origin turns on the spot
+PIVOT_RADIUS = 0.1
 
 
 def _unwrapped_yaw(traj: Trajectory) -> np.ndarray:
@@ -520,25 +523,37 @@ def pivot_turn_ratio(
     odometry: Trajectory,
     registered: Trajectory,
     *,
-    reliable: np.ndarray | None = None,
+    reliable: Sequence[bool] | np.ndarray | None = None,
     min_turn: float = PIVOT_MEASURED,
+    on_the_spot: float = 0.9,
 ) -> TurnRatio | None:
     """The pivots' registered turn per odometry turn (see :class:`TurnRatio`); None without pivots.
 
     A pivot is a pair of consecutive registered frames between which the odometry (its dense
     samples, unwrapped, so a half turn is not confused with its negative) turned ``min_turn`` or
-    more. The registered turn is taken on the same branch as the odometry's. ``reliable`` (per
-    registered frame) leaves out pairs with a frame at either end the geometry did not pin down
-    (there the registered pose is the prior's, and the ratio would come out 1 whatever the tracks did).
+    more, ``on_the_spot`` of it on the spot (samples turning about a point within
+    ``PIVOT_RADIUS``): a curve or a junction driven through between two sparse frames turns at
+    another rate and slips differently. The registered turn is taken on the same branch as the
+    odometry's. ``reliable`` (one per registered frame) leaves out pairs with a frame at either
+    end the geometry did not pin down (there the registered pose is the prior's, and the ratio
+    would come out 1 whatever the tracks did).
     """
     t = registered.times
+    if reliable is not None and len(reliable) != len(t):
+        raise ValueError(f"pivot_turn_ratio: {len(reliable)} reliability flags for {len(t)} registered frames")
     if len(t) < 2 or len(odometry) < 2:
         return None
+    yaw = _unwrapped_yaw(odometry)
+    dy = np.abs(np.diff(yaw))
+    ds = np.linalg.norm(np.diff(odometry.poses[:, :3, 3], axis=0), axis=1)
+    spot = np.concatenate([[0.0], np.cumsum(np.where(ds <= PIVOT_RADIUS * dy, dy, 0.0))])
+    turned = np.concatenate([[0.0], np.cumsum(dy)])
+    at = lambda c: np.diff(np.interp(t, odometry.times, c))  # noqa: E731  (per pair of frames)
     inside = (t >= odometry.times[0]) & (t <= odometry.times[-1])
-    d_odo = np.diff(np.interp(t, odometry.times, _unwrapped_yaw(odometry)))
+    d_odo = at(yaw)
     d_reg = np.diff(_unwrapped_yaw(registered))
     d_reg = d_reg + 2 * np.pi * np.round((d_odo - d_reg) / (2 * np.pi))
-    use = (np.abs(d_odo) >= min_turn) & inside[1:] & inside[:-1]
+    use = (np.abs(d_odo) >= min_turn) & (at(spot) >= on_the_spot * at(turned)) & inside[1:] & inside[:-1]
     if reliable is not None:
         ok = np.asarray(reliable, dtype=bool)
         use &= ok[1:] & ok[:-1]  # both ends: a look-back left at its prior spoils the pivot there and back
@@ -570,9 +585,10 @@ def steering_hint(info: dict | None, steering_efficiency: float | None = None) -
     how = f"multiply geometry.steering_efficiency by {k:.4f}"
     if steering_efficiency is not None:
         new = steering_efficiency * k
-        how += f" ({steering_efficiency:.4f} → {new:.4f})"
-        if new > 1.0:
-            how += ", which is beyond 1: the config's track_gauge is likely too wide"
+        if new > 1.0:  # no track turns faster than a no-slip one: the gauge is what is off
+            how = f"set geometry.steering_efficiency to 1 and divide geometry.track_gauge by {new:.4f}"
+        else:
+            how += f" ({steering_efficiency:.4f} → {new:.4f})"
     return (
         f"the pivots turned {k:.4f} × what the odometry counted ({info['pivots']} pivots): {how} in the robot's"
         " config for its live odometry to count pivots at this rate right (curves, at other rates, slip differently)"

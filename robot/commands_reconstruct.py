@@ -179,7 +179,7 @@ def _steering_efficiency(config_yaml: str | None) -> float | None:
         v = (yaml.safe_load(config_yaml or "") or {}).get("geometry", {}).get("steering_efficiency")
     except (yaml.YAMLError, AttributeError):
         return None
-    return float(v) if isinstance(v, (int, float)) else None
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
 
 
 def open_input(path: str, stride: int = 1, limit: int | None = None) -> _Source:

@@ -646,7 +646,8 @@ def _summarise(out: Path, result, truth: dict, timings: dict, tilt_bias: tuple[f
 
 def _true_pivot_turn(out: Path) -> dict | None:
     """The pivots' true turn per odometry turn: the twin's ground truth at the frames in place of
-    the registered poses (what ``metrics["pivot_turn"]`` estimates)."""
+    the registered poses (what ``metrics["pivot_turn"]`` estimates). Over every pivot between two
+    frames: the estimate leaves out those with a frame the geometry did not pin down."""
     from ..recon.priors import pivot_turn_ratio
     from ..recon.trajectory import read_tum
 
@@ -687,14 +688,12 @@ def format_summary(summary: dict, out: Path) -> str:
         f"  trajectory  ATE {cm(a['ate_rmse_m'])} RMSE (max {cm(a['ate_max_m'])}) over {a['distance_m'] or 0:.1f} m;"
         f" wheel odometry alone {cm(a['odometry_ate_rmse_m'])}; {a['degenerate_frames']} degenerate frame(s)",
     ]
-    from ..recon.priors import describe_tilt_bias
+    from ..recon.priors import describe_pivot_turn, describe_tilt_bias
 
     tb, tb_true = describe_tilt_bias(a.get("tilt_bias")), a.get("tilt_bias_true_rad")
     if tb is not None:
         true = "" if tb_true is None else f"; the twin's: {1e3 * tb_true[0]:+.1f}, {1e3 * tb_true[1]:+.1f} mrad"
         lines.append(f"  tilt        sensor bias {tb[0]}: {tb[1]}{true}")
-    from ..recon.priors import describe_pivot_turn
-
     if (pt := describe_pivot_turn(a.get("pivot_turn"))) is not None:
         tt = a.get("pivot_turn_true")
         lines.append(f"  pivots      turned {pt}" + ("" if not tt else f"; the twin's: {tt['ratio']:.4f}"))

@@ -146,9 +146,10 @@ class Route:
         """What in this route is valid but likely to cost the map, one line each (capture logs
         and records them at the route's start, before the robot moves)."""
         out = []
+        who = f"route {self.name}" if self.name else "route"
         if self.look_back_every is not None and self.flippers is None:
             out.append(
-                f"route {self.name or ''}: look_back_every without flippers: the arms stay where they are,"
+                f"{who}: look_back_every without flippers: the arms stay where they are,"
                 " and one resting on the floor props the chassis differently facing each way, which"
                 " spoils the tilt sensor's bias that reconstruct finds from the look-backs; set flippers"
                 " (e.g. [0.35, 0.35, 0.35, 0.35]) unless they are already clear of the floor"

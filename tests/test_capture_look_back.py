@@ -63,7 +63,8 @@ def test_look_back_pivots_scans_behind_and_drives_on_facing_the_route(tmp_path, 
     out, cfg = tmp_path / "recon", tmp_path / "reconstruct.yaml"
     cfg.write_text(recon_config(1, look_back=True))  # the demo's: the look-backs register to what was seen
     assert main(["-q", "reconstruct", str(rec), "--out", str(out), "--config", str(cfg), "--no-fusion"]) == 0
-    measured = json.loads((out / "metrics.json").read_text())["pivot_turn"]
+    metrics = json.loads((out / "metrics.json").read_text())
+    measured = metrics["pivot_turn"]
     with RecordingReader(rec) as r:
         frames = [(f.host_time, f.T_world_base) for f, _p, _c in r.frames(ir=False, color=False)]
     truth = pivot_turn_ratio(Trajectory.from_lists(o.t, o.T), Trajectory.from_lists(*zip(*frames, strict=True)))
@@ -71,8 +72,10 @@ def test_look_back_pivots_scans_behind_and_drives_on_facing_the_route(tmp_path, 
     assert truth is not None and truth.pivots == 3 and abs(truth.ratio - 1.0) > 0.005
     # The look-backs of this short route see little the three forward frames mapped: when one is left at
     # its prior (gated), the pivots to and from it are no evidence and are not counted (they would read
-    # 1.000). What is counted must agree with the twin.
+    # 1.000). So none may be left, but only if frames were gated; what is counted must agree with the twin.
+    assert measured is not None or metrics["gated_frames"] > 0, metrics
     if measured is not None:
+        assert measured["pivots"] <= truth.pivots
         assert measured["ratio"] == pytest.approx(truth.ratio, abs=0.003), (measured, truth)
 
 
