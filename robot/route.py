@@ -133,7 +133,7 @@ class Route:
         """Arc lengths (m) of the stop-and-scan stations: 0, spacing, 2·spacing, ..., and the end."""
         step = float(spacing if spacing is not None else self.scan_spacing)
         if not step > 0:
-            raise RobotError(f"route {self.name or ''}: scan spacing must be > 0 m, found {step}")
+            raise RobotError(f"{self._who}: scan spacing must be > 0 m, found {step}")
         L = self.length
         if L <= 0.0:
             return np.zeros(1)
@@ -142,14 +142,18 @@ class Route:
             s = s[:-1]
         return np.append(s, L)
 
+    @property
+    def _who(self) -> str:
+        """How messages name the route: "route NAME", or "route" when it has none."""
+        return f"route {self.name}" if self.name else "route"
+
     def cautions(self) -> list[str]:
         """What in this route is valid but likely to cost the map, one line each (capture logs
         and records them at the route's start, before the robot moves)."""
         out = []
-        who = f"route {self.name}" if self.name else "route"
         if self.look_back_every is not None and self.flippers is None:
             out.append(
-                f"{who}: look_back_every without flippers: the arms stay where they are,"
+                f"{self._who}: look_back_every without flippers: the arms stay where they are,"
                 " and one resting on the floor props the chassis differently facing each way, which"
                 " spoils the tilt sensor's bias that reconstruct finds from the look-backs; set flippers"
                 " (e.g. [0.35, 0.35, 0.35, 0.35]) unless they are already clear of the floor"

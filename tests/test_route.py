@@ -149,3 +149,5 @@ def test_a_look_back_with_the_flippers_unset_is_cautioned_and_one_with_them_set_
     (c,) = unset.cautions()
     assert "east drive" in c and "look_back_every without flippers" in c and "tilt" in c
     assert replace(unset, look_back_every=None).cautions() == []  # no look-back, no caution
+    (c,) = replace(unset, name="").cautions()
+    assert c.startswith("route: look_back_every")  # an unnamed route reads "route:", not "route :"
