@@ -172,7 +172,13 @@ class RouteFollower:
         return self.points[i] + u * (self.points[i + 1] - self.points[i])
 
     def _project(self, p: np.ndarray) -> float:
-        """Arc length of the closest route point within a window ahead of the progress."""
+        """Arc length of the closest route point at or ahead of the progress, within a window.
+
+        WHY the progress bounds each segment's projection (rather than dropping projections behind
+        it): a robot that settles a few mm back after a stop projects just behind its progress;
+        dropped, the nearest point left would be the next waypoint, and the progress (and the
+        stations it triggers) would jump there.
+        """
         best_s, best_d = self.progress, math.inf
         for i, L in enumerate(self._seglen):
             if (
@@ -182,11 +188,11 @@ class RouteFollower:
             ):
                 continue
             a, b = self.points[i], self.points[i + 1]
-            u = _clamp(float(np.dot(p - a, b - a)) / (L * L), 0.0, 1.0)
+            u_min = _clamp((self.progress - self._cum[i]) / L, 0.0, 1.0)
+            u = _clamp(float(np.dot(p - a, b - a)) / (L * L), u_min, 1.0)
             d = float(np.hypot(*(a + u * (b - a) - p)))
-            s = self._cum[i] + u * L
-            if d < best_d and s >= self.progress - 1e-9:
-                best_s, best_d = s, d
+            if d < best_d:
+                best_s, best_d = max(self.progress, self._cum[i] + u * L), d
         return best_s
 
     def command(self, x: float, y: float, yaw: float) -> tuple[float, float, bool]:

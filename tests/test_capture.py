@@ -163,23 +163,26 @@ def _capture(twins, route: Route, out, *, on_progress=None, **opts):
         camera.close()
 
 
-def _straight_route(twins, length: float, **keys) -> Route:
-    """A route ``length`` m straight ahead of the twins' true start pose, anchored there (route keys in ``keys``)."""
+def _straight_route(twins, length: float, *, waypoints: int = 2, **keys) -> Route:
+    """A route ``length`` m straight ahead of the twins' true start pose, anchored there, through
+    ``waypoints`` evenly spaced waypoints (route keys in ``keys``)."""
     T0 = twins.T_world_base0
     yaw = math.atan2(T0[1, 0], T0[0, 0])
-    ahead = T0[:2, 3] + length * np.array([math.cos(yaw), math.sin(yaw)])
+    ahead = np.outer(np.linspace(0.0, length, waypoints), [math.cos(yaw), math.sin(yaw)]) + T0[:2, 3]
     start = {"x": float(T0[0, 3]), "y": float(T0[1, 3]), "z": float(T0[2, 3]), "yaw": yaw}
-    return from_mapping(Route, {"waypoints": [T0[:2, 3].tolist(), ahead.tolist()], "start": start, **keys})
+    return from_mapping(Route, {"waypoints": ahead.tolist(), "start": start, **keys})
 
 
 @pytest.mark.slow
 def test_stop_and_scan_records_each_station_at_a_standstill(twins, tmp_path):
-    """Anchored at the true start pose: each frame's odometry pose matches where the renderer really was."""
-    route = _straight_route(twins, 1.6, capture="stop-and-scan", scan_spacing=0.8, speed=0.5)
+    """Anchored at the true start pose: each frame's odometry pose matches where the renderer really
+    was, and the stations are where the route puts them (waypoints at the stations: a robot settling
+    back after a stop once made the next station fire where it stood)."""
+    route = _straight_route(twins, 1.6, waypoints=5, capture="stop-and-scan", scan_spacing=0.4, speed=0.5)
     rec = tmp_path / "rec"
     res = _capture(twins, route, rec)
     assert res.completed and res.ended_by is None
-    assert res.stations == 3 and res.frames == 3 and res.frames_without_pose == 0
+    assert res.stations == 5 and res.frames == 5 and res.frames_without_pose == 0
     assert res.distance_m == pytest.approx(1.6, abs=0.2)
     # the link's health over the run: the PC's heartbeats were timed, against the board's watchdog
     assert res.link["watchdog_timeout_s"] == load_config().limits.watchdog_timeout
@@ -187,7 +190,7 @@ def test_stop_and_scan_records_each_station_at_a_standstill(twins, tmp_path):
     assert res.link["heartbeats_rx"] > 0 and "against the board's 100 ms watchdog" in describe_link(res.link)
     with RecordingReader(rec) as r:
         s = r.summary()
-        assert s["closed_cleanly"] and s["frames"] == 3
+        assert s["closed_cleanly"] and s["frames"] == 5
         errs = []
         for frame, pose, cov in r.frames(ir=False):
             assert pose is not None and cov is not None and frame.T_world_base is not None
@@ -195,10 +198,14 @@ def test_stop_and_scan_records_each_station_at_a_standstill(twins, tmp_path):
         # exposed at a standstill: only odometry drift over ~1.6 m separates them (a frame exposed while
         # moving at 0.5 m/s would be off by the render time x speed, 10-50 cm)
         assert max(errs) < 0.05, errs
+        where = np.array([frame.T_world_base[:3, 3] for frame, _, _ in r.frames(ir=False)])
+        steps = np.linalg.norm(np.diff(where, axis=0), axis=1)
+        # one station each 0.4 m (each stop overshoots by up to 10 cm; the route ends within 10 cm of its end)
+        assert np.all(np.abs(steps - 0.4) < 0.2), steps  # none twice at one spot
         ev = [e["kind"] for e in r.events()]
-        assert ev.count("scan") == 3 and "route_start" in ev and "route_end" in ev
+        assert ev.count("scan") == 5 and "route_start" in ev and "route_end" in ev
         assert r.truth()["world"]["debris"] and len(r.truth()["t"]) > 10
-    _check_standard_readers(rec, frames=3)
+    _check_standard_readers(rec, frames=5)
 
 
 def _check_standard_readers(rec, frames: int) -> None:

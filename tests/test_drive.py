@@ -97,3 +97,41 @@ def test_route_closed_loop_tracks_the_polyline():
 def test_route_needs_points():
     with pytest.raises(ValueError, match="waypoint"):
         RouteFollower(np.zeros((0, 2)), max_v=1, max_omega=1)
+
+
+def test_a_robot_settling_back_after_a_stop_keeps_its_progress():
+    """Seen on the twins: stopped 8 cm past a waypoint, the robot settles 1 mm back; the progress
+    jumped to the next waypoint, 42 cm on, and the capture scanned the next station where it stood."""
+    f = RouteFollower([(1.0, 0.0), (1.5, 0.0), (2.0, 0.0), (2.5, 0.0)], max_v=0.5, max_omega=1.0)
+    f.command(1.582, 0.0, 0.0)
+    assert f.progress == pytest.approx(0.582)
+    f.command(1.581, 0.0, 0.0)
+    assert f.progress == pytest.approx(0.582)  # was 1.0
+    f.command(1.7, 0.01, 0.0)
+    assert f.progress == pytest.approx(0.7)
+
+
+@settings(deadline=None, max_examples=60)
+@given(
+    spacing=st.floats(0.2, 3.0),
+    bend=st.floats(-0.3, 0.3),
+    steps=st.lists(st.tuples(st.floats(-0.05, 0.3), st.floats(-0.05, 0.05)), min_size=1, max_size=60),
+)
+def test_progress_follows_the_robot_along_the_route(spacing, bend, steps):
+    """Whatever the waypoints' spacing, moving back and forth near the route never puts the progress
+    ahead of the farthest point the robot came near (nor lets it fall back)."""
+    s_way = np.arange(0.0, 20.0 + spacing, spacing)
+    heading = bend * s_way / 20.0  # a gentle curve
+    pts = np.column_stack([np.cumsum(np.cos(heading)) * spacing, np.cumsum(np.sin(heading)) * spacing])
+    f = RouteFollower(pts, max_v=0.5, max_omega=1.0, lookahead=0.5)
+    along, reached, last = 0.0, 0.0, 0.0
+    for ds, lateral in steps:
+        along = min(max(0.0, along + ds), f.length - 1.0)
+        a = f._point_at(along)
+        b = f._point_at(along + 1e-3)
+        t = (b - a) / np.linalg.norm(b - a)
+        f.command(*(a + lateral * np.array([-t[1], t[0]])), 0.0)
+        reached = max(reached, along)
+        assert f.progress >= last - 1e-9
+        assert f.progress <= reached + 0.1, (f.progress, reached)
+        last = f.progress
