@@ -137,6 +137,9 @@ class Robot:
             tilt_mount=config.sensors.tilt.mount.matrix()[:3, :3],  # its misalignment is taken out of each reading
         )
         self.supervisor = Supervisor(lim, on_stop=self._on_stop)
+        #: monotonic ns: the safety events up to here came before start() returned or are in a
+        #: recording already (a Capture replays the later ones it was not yet listening for)
+        self.safety_recorded_ns = 0
         self.controller = DriveController(self.kinematics, lim, self.supervisor)
         self.control_rate = control_rate
         self.last_command: DriveCommand | None = None
@@ -157,7 +160,8 @@ class Robot:
         return robot
 
     def start(self) -> Robot:
-        """Open the link, wait for telemetry, start the control thread.
+        """Open the link, wait for telemetry (and for a watchdog stop the board was left in to
+        clear), start the control thread.
 
         The heap is frozen first (:func:`freeze_heap`), so no later collection stalls the
         heartbeats for long; the last running Robot to close unfreezes it.
@@ -175,6 +179,12 @@ class Robot:
             self._let_heap_go()
             raise
         self.supervisor.link_changed(True)
+        # a board the last PC session left reports its watchdog stop until our heartbeats reach it:
+        # that stop is the board's past, not this session's, so it is waited out and not replayed
+        deadline = time.monotonic() + max(0.5, 5 * self.config.limits.watchdog_timeout)
+        while StopReason.HEARTBEAT_LOST in self.supervisor.active and time.monotonic() < deadline:
+            time.sleep(0.01)
+        self.safety_recorded_ns = time.monotonic_ns()
         self._running = True
         if self.control:
             self._thread = threading.Thread(target=self._control_loop, name="robot-control", daemon=True)
@@ -207,9 +217,9 @@ class Robot:
         self.close()
 
     # -- wiring --------------------------------------------------------------------------
-    def on_safety(self, fn: Callable[[SafetyEvent], None]) -> None:
-        """Call ``fn(event)`` on every stop and clear."""
-        self.supervisor.subscribe(fn)
+    def on_safety(self, fn: Callable[[SafetyEvent], None], *, replay_after_ns: int | None = None) -> None:
+        """Call ``fn(event)`` on every stop and clear (first the kept ones after ``replay_after_ns``)."""
+        self.supervisor.subscribe(fn, replay_after_ns=replay_after_ns)
 
     def _on_telemetry(self, s: TelemetrySample) -> None:
         pose = self.odometry.update(

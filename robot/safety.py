@@ -102,9 +102,18 @@ class Supervisor:
         self._tilt_since: int | None = None
 
     # -- observers ---------------------------------------------------------------------
-    def subscribe(self, callback: Callable[[SafetyEvent], None]) -> None:
-        """Call ``callback(event)`` on every stop and every clear."""
-        self._callbacks.append(callback)
+    def subscribe(self, callback: Callable[[SafetyEvent], None], *, replay_after_ns: int | None = None) -> None:
+        """Call ``callback(event)`` on every stop and every clear.
+
+        With ``replay_after_ns``, first call it with the kept :attr:`events` stamped after that
+        time, atomically with subscribing (none missed, none twice): a recorder that starts after
+        the robot does still gets the stops that came before it.
+        """
+        with self._lock:
+            if replay_after_ns is not None:
+                for ev in [e for e in self.events if e.host_time_ns > replay_after_ns]:
+                    callback(ev)
+            self._callbacks.append(callback)
 
     @property
     def active(self) -> dict[StopReason, str]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -143,8 +144,9 @@ def twins(tmp_path_factory):
         yield tw
 
 
-def _capture(twins, route: Route, out, *, on_progress=None, **opts):
-    """Capture ``route`` on the twins into ``out``; ``on_progress(robot, progress)`` is called as the capture goes."""
+def _capture(twins, route: Route, out, *, on_progress=None, before=None, **opts):
+    """Capture ``route`` on the twins into ``out``; ``on_progress(robot, progress)`` is called as the
+    capture goes, ``before(robot)`` once the robot runs, before the capture starts."""
     config = load_config()
     camera = open_camera(twins.kinect_address)
     robot = Robot(config, twins.serial_port)
@@ -152,6 +154,8 @@ def _capture(twins, route: Route, out, *, on_progress=None, **opts):
         camera.open()
         camera.start()
         robot.start()
+        if before is not None:
+            before(robot)
         options = CaptureOptions.from_route(route, fault_retries=3, **opts)  # the twins' flipper stall faults
         truth = GroundTruthTail(twins.ground_truth_path, every=5)
         hook = None if on_progress is None else (lambda p: on_progress(robot, p))
@@ -206,6 +210,33 @@ def test_stop_and_scan_records_each_station_at_a_standstill(twins, tmp_path):
         assert ev.count("scan") == 5 and "route_start" in ev and "route_end" in ev
         assert r.truth()["world"]["debris"] and len(r.truth()["t"]) > 10
     _check_standard_readers(rec, frames=5)
+
+
+@pytest.mark.slow
+def test_a_stop_before_the_capture_started_is_in_the_recording(twins, tmp_path):
+    """A stop between the robot's start and the route's (the board's watchdog while the camera and
+    the recording opened, once in a demo) was in neither the recording nor the stop counts."""
+    from tunnelbot.robot.safety import SafetyInput
+
+    def obstacle_for_a_moment(robot):
+        # one sample with something 0.1 m ahead: a real stop (zero targets sent), cleared by the next telemetry
+        robot.supervisor.update(
+            SafetyInput(host_time_ns=time.monotonic_ns(), speed=0.0, range_m=0.1, pitch=0.0, roll=0.0)
+        )
+        deadline = time.monotonic() + 2.0
+        while not robot.supervisor.ok and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert robot.supervisor.ok
+
+    route = _straight_route(twins, 0.3, capture="stop-and-scan", scan_spacing=0.3, speed=0.3)
+    res = _capture(twins, route, tmp_path / "rec", before=obstacle_for_a_moment)
+    assert res.completed
+    assert [e.split(":")[0] for e in res.safety_events] == ["STOP obstacle", "clear obstacle"]
+    with RecordingReader(tmp_path / "rec") as r:
+        ev = r.events()
+    kinds = [(e["kind"], e.get("before_route")) for e in ev]
+    assert kinds[:3] == [("safety_stop", True), ("safety_clear", True), ("route_start", None)], kinds
+    assert "0.10 m ahead" in ev[0]["message"] and ev[0]["t"] < ev[2]["t"]
 
 
 def _check_standard_readers(rec, frames: int) -> None:

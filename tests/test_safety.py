@@ -153,3 +153,25 @@ def test_failing_stop_action_does_not_break_supervisor():
     sup = Supervisor(LIM, clock=clock, on_stop=boom, tilt_persistence_s=0.0)
     sup.update(sample(clock, pitch=1.0))
     assert StopReason.TILT in sup.active
+
+
+def test_a_late_subscriber_gets_the_stops_after_its_mark_then_the_new_ones():
+    """What a recorder that starts after the robot relies on: kept events after the mark replayed,
+    then every new one, none twice."""
+    sup, clock, _ = make()
+    sup.update(sample(clock, range_m=0.1))  # before the mark
+    sup.update(sample(clock, range_m=3.0))
+    clock.t += 10**6
+    mark = clock.t
+    clock.t += 10**6
+    sup.update(sample(clock, board_watchdog_stop=True))  # after it
+    seen = []
+    sup.subscribe(seen.append, replay_after_ns=mark)
+    sup.update(sample(clock, range_m=3.0))  # heartbeats again
+    assert [(e.reason, e.active) for e in seen] == [
+        (StopReason.HEARTBEAT_LOST, True),
+        (StopReason.HEARTBEAT_LOST, False),
+    ]
+    plain = []
+    sup.subscribe(plain.append)  # no replay: only what comes next
+    assert plain == []
