@@ -103,6 +103,8 @@ TruthSample = tuple[int, np.ndarray]  # (host monotonic ns, T_world_base)
 #: ahead, so the walls a look-back sees (1-4.5 m behind) have been mapped once the robot is ~6 m in;
 #: earlier, the look-back frame has only floor (or the end wall, never seen) to register against
 LOOK_BACK_MIN = 6.0
+#: m/s: the slowest approach to a station (the last millimetres are crept, not braked)
+STATION_CREEP = 0.05
 
 #: s a frame waits for the odometry sample after it, so its pose is interpolated, not held. Telemetry
 #: comes every 20 ms, but on a loaded PC the reader thread (or the board twin) stalls for 0.1 s and more;
@@ -799,6 +801,8 @@ class Capture:
             if done:
                 robot.stop()
                 return True, None, f"route completed: {route.length:.1f} m"
+            if k < len(stations):
+                v = min(v, self._approach_speed(float(stations[k]) - follower.progress))
             robot.controller.request(v, w)
             now = time.monotonic()
             if not robot.supervisor.ok:
@@ -820,6 +824,12 @@ class Capture:
                 self.event("route_timeout", msg)
                 return False, "timeout", msg
             time.sleep(period)
+
+    def _approach_speed(self, to_go: float) -> float:
+        """m/s that stops at a station ``to_go`` m ahead, braking at 80 % of the limit: braking only
+        once past it left every scan 8 cm beyond its station on the twin (15 cm at the full limit)."""
+        decel = 0.8 * self.robot.config.limits.max_linear_accel
+        return max(STATION_CREEP, math.sqrt(2.0 * decel * max(0.0, to_go)))
 
     def _clear_fault(self) -> bool:
         """Clear a stop that is only a board fault, when ``fault_retries`` allows; True when driving may go on."""

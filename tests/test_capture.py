@@ -202,10 +202,12 @@ def test_stop_and_scan_records_each_station_at_a_standstill(twins, tmp_path):
         # exposed at a standstill: only odometry drift over ~1.6 m separates them (a frame exposed while
         # moving at 0.5 m/s would be off by the render time x speed, 10-50 cm)
         assert max(errs) < 0.05, errs
-        where = np.array([frame.T_world_base[:3, 3] for frame, _, _ in r.frames(ir=False)])
-        steps = np.linalg.norm(np.diff(where, axis=0), axis=1)
-        # one station each 0.4 m (each stop overshoots by up to 10 cm; the route ends within 10 cm of its end)
-        assert np.all(np.abs(steps - 0.4) < 0.2), steps  # none twice at one spot
+        # each scan at its station (braked to it, not past it), none twice at one spot; the route's
+        # end is reached within the follower's 10 cm tolerance
+        where = np.array([frame.T_world_base[:2, 3] for frame, _, _ in r.frames(ir=False)])
+        along = np.linalg.norm(where - twins.T_world_base0[:2, 3], axis=1)
+        assert np.all(np.abs(along[:-1] - [0.0, 0.4, 0.8, 1.2]) < 0.03), along
+        assert 1.45 < along[-1] < 1.65, along
         ev = [e["kind"] for e in r.events()]
         assert ev.count("scan") == 5 and "route_start" in ev and "route_end" in ev
         assert r.truth()["world"]["debris"] and len(r.truth()["t"]) > 10
