@@ -385,8 +385,6 @@ class Capture:
         self._events: queue.SimpleQueue = queue.SimpleQueue()
         self._stop = threading.Event()
         self._listening = False
-        self._safety_open = True  # safety events are recorded from wiring to the end of the run
-        self._safety_last_ns = 0
         self._failed: BaseException | None = None
         self._scan: _ScanRequest | None = None
         self._scan_lock = threading.Lock()
@@ -410,7 +408,7 @@ class Capture:
         self.robot.board.add_fault_callback(self._on_fault)
         # replayed: the stops since the robot started (or since an earlier capture recorded its own),
         # e.g. the board's watchdog while the camera and the recording were being opened
-        self.robot.on_safety(self._on_safety, replay_after_ns=self.robot.safety_recorded_ns)
+        self.robot.on_safety(self._on_safety, replay_from=self.robot.safety_recorded)
 
     def _on_telemetry(self, s) -> None:
         if self._listening:
@@ -427,12 +425,10 @@ class Capture:
     def _on_safety(self, ev: SafetyEvent) -> None:
         """Every stop and clear from wiring to the end of the run: those before the route started
         (replayed, or while the flippers were set) are marked ``before_route``."""
-        if self._safety_open:
-            self.safety_events.append(str(ev))
-            kind = "safety_stop" if ev.active else "safety_clear"
-            fields = {"reason": ev.reason.value} | ({} if self._listening else {"before_route": True})
-            self._events.put((ev.host_time_ns, kind, ev.message, fields))
-            self._safety_last_ns = max(self._safety_last_ns, ev.host_time_ns)
+        self.safety_events.append(str(ev))
+        kind = "safety_stop" if ev.active else "safety_clear"
+        fields = {"reason": ev.reason.value} | ({} if self._listening else {"before_route": True})
+        self._events.put((ev.host_time_ns, kind, ev.message, fields))
 
     def event(self, kind: str, message: str = "", **fields: Any) -> None:
         """A mission event into the recording (any thread)."""
@@ -931,9 +927,11 @@ class Capture:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=10.0)
-        self._listening = self._safety_open = False
-        if self.robot is not None:
-            self.robot.safety_recorded_ns = max(self.robot.safety_recorded_ns, self._safety_last_ns)
+        self._listening = False
+        if self._wired and self.robot is not None:
+            # atomically: what this recording did not get, the next one replays
+            seen_to = self.robot.supervisor.unsubscribe(self._on_safety)
+            self.robot.safety_recorded = max(self.robot.safety_recorded, seen_to)
         if self.writer.closed:
             return
         with contextlib.suppress(RecordingError):

@@ -137,9 +137,9 @@ class Robot:
             tilt_mount=config.sensors.tilt.mount.matrix()[:3, :3],  # its misalignment is taken out of each reading
         )
         self.supervisor = Supervisor(lim, on_stop=self._on_stop)
-        #: monotonic ns: the safety events up to here came before start() returned or are in a
-        #: recording already (a Capture replays the later ones it was not yet listening for)
-        self.safety_recorded_ns = 0
+        #: a :meth:`Supervisor.mark`: the safety events before it came before start() returned (and
+        #: are not in force) or are in a recording already; a Capture replays the later ones
+        self.safety_recorded = 0
         self.controller = DriveController(self.kinematics, lim, self.supervisor)
         self.control_rate = control_rate
         self.last_command: DriveCommand | None = None
@@ -179,16 +179,18 @@ class Robot:
             self._let_heap_go()
             raise
         self.supervisor.link_changed(True)
-        # a board the last PC session left reports its watchdog stop until our heartbeats reach it:
-        # that stop is the board's past, not this session's, so it is waited out and not replayed
-        deadline = time.monotonic() + max(0.5, 5 * self.config.limits.watchdog_timeout)
-        while StopReason.HEARTBEAT_LOST in self.supervisor.active and time.monotonic() < deadline:
-            time.sleep(0.01)
-        self.safety_recorded_ns = time.monotonic_ns()
         self._running = True
         if self.control:
             self._thread = threading.Thread(target=self._control_loop, name="robot-control", daemon=True)
             self._thread.start()
+            # a board the last PC session left reports its watchdog stop until fresh targets reach it
+            # (the zeros the stop itself sends, or the control loop's once our heartbeats are alive):
+            # that stop is the board's past, not this session's, so it is waited out and not
+            # replayed; one still in force is (see Supervisor.mark)
+            deadline = time.monotonic() + max(0.5, 5 * self.config.limits.watchdog_timeout)
+            while StopReason.HEARTBEAT_LOST in self.supervisor.active and time.monotonic() < deadline:
+                time.sleep(0.01)
+        self.safety_recorded = self.supervisor.mark()
         return self
 
     def close(self) -> None:
@@ -217,9 +219,9 @@ class Robot:
         self.close()
 
     # -- wiring --------------------------------------------------------------------------
-    def on_safety(self, fn: Callable[[SafetyEvent], None], *, replay_after_ns: int | None = None) -> None:
-        """Call ``fn(event)`` on every stop and clear (first the kept ones after ``replay_after_ns``)."""
-        self.supervisor.subscribe(fn, replay_after_ns=replay_after_ns)
+    def on_safety(self, fn: Callable[[SafetyEvent], None], *, replay_from: int | None = None) -> None:
+        """Call ``fn(event)`` on every stop and clear (first the kept ones from the mark ``replay_from``)."""
+        self.supervisor.subscribe(fn, replay_from=replay_from)
 
     def _on_telemetry(self, s: TelemetrySample) -> None:
         pose = self.odometry.update(

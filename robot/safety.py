@@ -93,6 +93,7 @@ class Supervisor:
         self._active: dict[StopReason, str] = {}
         self._callbacks: list[Callable[[SafetyEvent], None]] = []
         self.events: deque[SafetyEvent] = deque(maxlen=max_events)
+        self._emitted = 0  # events emitted so far: event k (from 0) is events[k - (_emitted - len(events))]
         self._last_input_ns: int | None = None
         self._link_up = False
         self._commanded_v = 0.0
@@ -102,18 +103,42 @@ class Supervisor:
         self._tilt_since: int | None = None
 
     # -- observers ---------------------------------------------------------------------
-    def subscribe(self, callback: Callable[[SafetyEvent], None], *, replay_after_ns: int | None = None) -> None:
+    def subscribe(self, callback: Callable[[SafetyEvent], None], *, replay_from: int | None = None) -> None:
         """Call ``callback(event)`` on every stop and every clear.
 
-        With ``replay_after_ns``, first call it with the kept :attr:`events` stamped after that
-        time, atomically with subscribing (none missed, none twice): a recorder that starts after
-        the robot does still gets the stops that came before it.
+        With ``replay_from`` (a :meth:`mark` or what :meth:`unsubscribe` returned), first call it
+        with the kept :attr:`events` emitted from that mark on, atomically with subscribing (none
+        missed, none twice): a recorder that starts after the robot does still gets the stops that
+        came before it. WHY counted, not timed: an event is stamped with its sample's receive time,
+        which may be earlier than a mark taken while the sample was still being handled.
         """
         with self._lock:
-            if replay_after_ns is not None:
-                for ev in [e for e in self.events if e.host_time_ns > replay_after_ns]:
+            if replay_from is not None:
+                first = self._emitted - len(self.events)
+                for ev in list(self.events)[max(0, replay_from - first) :]:
                     callback(ev)
             self._callbacks.append(callback)
+
+    def unsubscribe(self, callback: Callable[[SafetyEvent], None]) -> int:
+        """Stop calling ``callback``; returns the mark from which it has seen nothing (for
+        ``subscribe(replay_from=...)`` of whoever records next)."""
+        with self._lock:
+            if callback in self._callbacks:
+                self._callbacks.remove(callback)
+            return self._emitted
+
+    def mark(self, *, with_active: bool = True) -> int:
+        """The mark a late subscriber replays from to see every event after now — and, with
+        ``with_active``, the event that set each stop still in force (so its clear comes paired)."""
+        with self._lock:
+            mark = self._emitted
+            if with_active and self._active:
+                first = self._emitted - len(self.events)
+                for k in range(len(self.events) - 1, -1, -1):
+                    ev = self.events[k]
+                    if ev.active and ev.reason in self._active:
+                        mark = first + k
+            return mark
 
     @property
     def active(self) -> dict[StopReason, str]:
@@ -155,6 +180,7 @@ class Supervisor:
 
     def _emit(self, ev: SafetyEvent) -> None:
         self.events.append(ev)
+        self._emitted += 1
         (log.warning if ev.active else log.info)("safety %s", ev)
         for cb in list(self._callbacks):
             try:

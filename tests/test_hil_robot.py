@@ -183,6 +183,43 @@ def test_lost_heartbeat_stops_motors_and_says_why(make_hil_sim):
         assert abs(sim.truth()["v"]) < 0.02  # stays stopped until commanded again
 
 
+def test_a_board_left_in_its_watchdog_stop_is_released_at_start_and_not_replayed(make_hil_sim):
+    """A PC session that died (heartbeats gone, no final stop) leaves the board holding its watchdog
+    stop until fresh targets arrive. The next start() sends them and waits the stop out: it is that
+    board's past, so a recorder replaying from the start's mark does not get it."""
+    sim = make_hil_sim()
+    dead = Robot.open(CFG, sim.serial_port)
+    dead.drive(0.2, 0.0)
+    assert wait_for(lambda: sim.truth()["v"] > 0.1)
+    dead.link.heartbeats_enabled = False
+    assert wait_for(lambda: dead.board.latest is not None and dead.board.latest.watchdog_stop, 3.0)
+    dead.control = False  # it dies: no final stop on close
+    dead.close()
+    with Robot.open(CFG, sim.serial_port) as robot:
+        assert robot.supervisor.ok, robot.supervisor.describe()
+        assert not robot.board.latest.watchdog_stop
+        assert any(e.reason is StopReason.HEARTBEAT_LOST and e.active for e in robot.supervisor.events)
+        replayed = []
+        robot.on_safety(replayed.append, replay_from=robot.safety_recorded)
+        assert replayed == []
+        robot.drive(0.2, 0.0)
+        assert wait_for(lambda: sim.truth()["v"] > 0.1)
+
+
+def test_a_stop_in_force_when_the_robot_has_started_is_replayed_with_its_clear(make_hil_sim):
+    """Started facing a box 0.25 m ahead: the stop is this session's, so a recorder gets it."""
+    world = dict(OPEN_WORLD, obstacles=[Obstacle(s=5.85, kind="box", length=0.4, width=1.0, height=0.6)])
+    sim = make_hil_sim(world=world)
+    with Robot.open(CFG, sim.serial_port) as robot:
+        assert StopReason.OBSTACLE in robot.supervisor.active
+        replayed = []
+        robot.on_safety(replayed.append, replay_from=robot.safety_recorded)
+        assert [(e.reason, e.active) for e in replayed] == [(StopReason.OBSTACLE, True)]
+        robot.drive(-0.2, 0.0)  # backing away is allowed, and clears it
+        assert wait_for(lambda: StopReason.OBSTACLE not in robot.supervisor.active, 10.0)
+        assert (replayed[-1].reason, replayed[-1].active) == (StopReason.OBSTACLE, False)
+
+
 def test_obstacle_ahead_stops_before_range_limit(make_hil_sim):
     world = dict(OPEN_WORLD, obstacles=[Obstacle(s=8.0, kind="box", length=0.4, width=1.0, height=0.6)])
     sim = make_hil_sim(world=world)

@@ -162,11 +162,10 @@ def test_a_late_subscriber_gets_the_stops_after_its_mark_then_the_new_ones():
     sup.update(sample(clock, range_m=0.1))  # before the mark
     sup.update(sample(clock, range_m=3.0))
     clock.t += 10**6
-    mark = clock.t
-    clock.t += 10**6
+    mark = sup.mark()
     sup.update(sample(clock, board_watchdog_stop=True))  # after it
     seen = []
-    sup.subscribe(seen.append, replay_after_ns=mark)
+    sup.subscribe(seen.append, replay_from=mark)
     sup.update(sample(clock, range_m=3.0))  # heartbeats again
     assert [(e.reason, e.active) for e in seen] == [
         (StopReason.HEARTBEAT_LOST, True),
@@ -175,3 +174,51 @@ def test_a_late_subscriber_gets_the_stops_after_its_mark_then_the_new_ones():
     plain = []
     sup.subscribe(plain.append)  # no replay: only what comes next
     assert plain == []
+
+
+def test_a_stop_stamped_before_the_mark_but_handled_after_it_is_replayed():
+    """A sample received before the mark and handled after it (a stalled reader thread): its stop
+    is stamped earlier than the mark yet came after it; a mark by time lost it."""
+    sup, clock, _ = make()
+    received = clock.t
+    clock.t += 50 * 10**6
+    mark = sup.mark()
+    sup.update(sample(clock, host_time_ns=received, range_m=0.1))
+    seen = []
+    sup.subscribe(seen.append, replay_from=mark)
+    assert [(e.reason, e.active, e.host_time_ns) for e in seen] == [(StopReason.OBSTACLE, True, received)]
+
+
+def test_a_mark_keeps_the_stops_still_in_force_and_recorders_hand_over_without_gaps():
+    sup, clock, _ = make()
+    sup.update(sample(clock, range_m=0.1))  # an obstacle ahead, still there at the mark
+    sup.update(sample(clock, range_m=0.1, pitch=1.0))  # and a tilt, latched once it persists
+    clock.t += 2 * 10**8
+    sup.update(sample(clock, range_m=0.1, pitch=1.0))
+    assert sup.mark(with_active=False) == 2
+    first = []
+    sup.subscribe(first.append, replay_from=sup.mark())
+    assert [(e.reason, e.active) for e in first] == [(StopReason.OBSTACLE, True), (StopReason.TILT, True)]
+    sup.update(sample(clock, range_m=3.0, pitch=0.0))  # the obstacle clears: the first recorder pairs it
+    handed = sup.unsubscribe(first.append)
+    sup.update(sample(clock, range_m=0.1))  # between the two recorders
+    second = []
+    sup.subscribe(second.append, replay_from=handed)
+    sup.update(sample(clock, range_m=3.0))
+    assert [(e.reason, e.active) for e in first] == [
+        (StopReason.OBSTACLE, True),
+        (StopReason.TILT, True),
+        (StopReason.OBSTACLE, False),
+    ]
+    assert [(e.reason, e.active) for e in second] == [(StopReason.OBSTACLE, True), (StopReason.OBSTACLE, False)]
+
+
+def test_a_mark_older_than_the_kept_events_replays_what_is_kept():
+    clock = Clock()
+    sup = Supervisor(LIM, clock=clock, max_events=3)
+    for _ in range(3):
+        sup.update(sample(clock, range_m=0.1))
+        sup.update(sample(clock, range_m=3.0))
+    seen = []
+    sup.subscribe(seen.append, replay_from=0)  # 6 emitted, 3 kept
+    assert [e.active for e in seen] == [False, True, False]
