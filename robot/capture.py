@@ -92,6 +92,7 @@ __all__ = [
     "check_recording_path",
     "format_progress",
     "open_writer",
+    "slow_on_the_same_arc",
 ]
 
 log = logging.getLogger(__name__)
@@ -343,6 +344,17 @@ class _ScanRequest:
     seen: int = 0
     recorded: int = 0
     done: threading.Event = field(default_factory=threading.Event)
+
+
+def slow_on_the_same_arc(v: float, w: float, v_max: float) -> tuple[float, float]:
+    """(v, w) with forward speed at most ``v_max`` m/s and the turn rate scaled alike.
+
+    WHY: the follower's turn rate is for its own speed; braking to a station with it unscaled
+    turned the last 0.2 m before each station up to 10 times tighter than the route.
+    """
+    if v > v_max >= 0.0:
+        return v_max, w * v_max / v
+    return v, w
 
 
 class Capture:
@@ -798,7 +810,7 @@ class Capture:
                 robot.stop()
                 return True, None, f"route completed: {route.length:.1f} m"
             if k < len(stations):
-                v = min(v, self._approach_speed(float(stations[k]) - follower.progress))
+                v, w = slow_on_the_same_arc(v, w, self._approach_speed(float(stations[k]) - follower.progress))
             robot.controller.request(v, w)
             now = time.monotonic()
             if not robot.supervisor.ok:

@@ -7,6 +7,8 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from tunnelbot.drivers.camera import KinectFrame, open_camera
 from tunnelbot.drivers.recording import RecordingError, RecordingFullError, RecordingReader
 from tunnelbot.firmware_protocol.schema import from_mapping
@@ -17,6 +19,7 @@ from tunnelbot.robot.capture import (
     check_recording_path,
     describe_link,
     open_writer,
+    slow_on_the_same_arc,
 )
 from tunnelbot.robot.config import load_config
 from tunnelbot.robot.demo import GroundTruthTail, Twins, demo_world
@@ -87,6 +90,18 @@ def test_options_follow_the_route_and_overrides():
     r = from_mapping(Route, {"waypoints": [[0, 0], [1, 0]], "look_back_every": 2.5, "look_back_angle": 2.0})
     o = CaptureOptions.from_route(r)
     assert (o.look_back_every, o.look_back_angle) == (2.5, 2.0)
+
+
+@given(v=st.floats(0.0, 2.0), w=st.floats(-3.0, 3.0), v_max=st.floats(0.0, 2.0))
+def test_braking_to_a_station_keeps_the_route_s_curvature(v, w, v_max):
+    """Slowed for a station, the robot turns slower alike: on the same arc, not a tighter one."""
+    v2, w2 = slow_on_the_same_arc(v, w, v_max)
+    if v <= v_max:
+        assert (v2, w2) == (v, w)  # below the cap (and turning on the spot) nothing changes
+    else:
+        assert v2 == v_max
+        assert w2 * v == pytest.approx(w * v2, abs=1e-12)  # the same curvature w / v
+        assert abs(w2) <= abs(w)
 
 
 def test_link_description_says_when_the_pc_stalled_past_the_watchdog():
