@@ -132,12 +132,15 @@ class Supervisor:
         ``with_active``, the event that set each stop still in force (so its clear comes paired)."""
         with self._lock:
             mark = self._emitted
-            if with_active and self._active:
-                first = self._emitted - len(self.events)
-                for k in range(len(self.events) - 1, -1, -1):
-                    ev = self.events[k]
-                    if ev.active and ev.reason in self._active:
-                        mark = first + k
+            need = set(self._active) if with_active else set()
+            first = self._emitted - len(self.events)
+            for k in range(len(self.events) - 1, -1, -1):  # the latest event that set each stop in force
+                if not need:
+                    break
+                ev = self.events[k]
+                if ev.active and ev.reason in need:
+                    need.discard(ev.reason)
+                    mark = first + k
             return mark
 
     @property

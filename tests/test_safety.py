@@ -191,11 +191,13 @@ def test_a_stop_stamped_before_the_mark_but_handled_after_it_is_replayed():
 
 def test_a_mark_keeps_the_stops_still_in_force_and_recorders_hand_over_without_gaps():
     sup, clock, _ = make()
+    sup.update(sample(clock, range_m=0.1))  # an obstacle that went away: history, not replayed
+    sup.update(sample(clock, range_m=3.0))
     sup.update(sample(clock, range_m=0.1))  # an obstacle ahead, still there at the mark
     sup.update(sample(clock, range_m=0.1, pitch=1.0))  # and a tilt, latched once it persists
     clock.t += 2 * 10**8
     sup.update(sample(clock, range_m=0.1, pitch=1.0))
-    assert sup.mark(with_active=False) == 2
+    assert sup.mark(with_active=False) == 4
     first = []
     sup.subscribe(first.append, replay_from=sup.mark())
     assert [(e.reason, e.active) for e in first] == [(StopReason.OBSTACLE, True), (StopReason.TILT, True)]
