@@ -218,11 +218,15 @@ def test_stop_and_scan_records_each_station_at_a_standstill(twins, tmp_path):
         # moving at 0.5 m/s would be off by the render time x speed, 10-50 cm)
         assert max(errs) < 0.05, errs
         # each scan at its station (braked to it, not past it), none twice at one spot; the route's
-        # end is reached within the follower's 10 cm tolerance
+        # end is reached when the odometry is within the follower's goal tolerance of it (the last
+        # scan stands up to that short of the end; the truth is within 5 cm of the odometry, above)
         where = np.array([frame.T_world_base[:2, 3] for frame, _, _ in r.frames(ir=False)])
         along = np.linalg.norm(where - twins.T_world_base0[:2, 3], axis=1)
         assert np.all(np.abs(along[:-1] - [0.0, 0.4, 0.8, 1.2]) < 0.03), along
-        assert 1.45 < along[-1] < 1.65, along
+        odo = np.array([pose[:2, 3] for _, pose, _ in r.frames(ir=False)])
+        odo_along = np.linalg.norm(odo - twins.T_world_base0[:2, 3], axis=1)
+        tolerance = CaptureOptions.from_route(route).tolerance
+        assert 1.6 - tolerance - 0.005 < odo_along[-1] < 1.65, (odo_along, tolerance)
         ev = [e["kind"] for e in r.events()]
         assert ev.count("scan") == 5 and "route_start" in ev and "route_end" in ev
         assert r.truth()["world"]["debris"] and len(r.truth()["t"]) > 10
