@@ -939,11 +939,12 @@ class Capture:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=10.0)
-        self._listening = False
         if self._wired and self.robot is not None:
-            # atomically: what this recording did not get, the next one replays
+            # atomically: what this recording did not get, the next one replays (before listening
+            # ends, so no stop after the route is marked before_route)
             seen_to = self.robot.supervisor.unsubscribe(self._on_safety)
             self.robot.safety_recorded = max(self.robot.safety_recorded, seen_to)
+        self._listening = False
         if self.writer.closed:
             return
         with contextlib.suppress(RecordingError):
