@@ -942,8 +942,7 @@ class Capture:
         if self._wired and self.robot is not None:
             # atomically: what this recording did not get, the next one replays (before listening
             # ends, so no stop after the route is marked before_route)
-            seen_to = self.robot.supervisor.unsubscribe(self._on_safety)
-            self.robot.safety_recorded = max(self.robot.safety_recorded, seen_to)
+            self.robot.safety_recorded = self.robot.supervisor.unsubscribe(self._on_safety)
         self._listening = False
         if self.writer.closed:
             return

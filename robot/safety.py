@@ -93,7 +93,7 @@ class Supervisor:
         self._active: dict[StopReason, str] = {}
         self._callbacks: list[Callable[[SafetyEvent], None]] = []
         self.events: deque[SafetyEvent] = deque(maxlen=max_events)
-        self._emitted = 0  # events emitted so far: event k (from 0) is events[k - (_emitted - len(events))]
+        self._emitted = 0  # events emitted so far: event k (from 0) is events[k - _first_kept]
         self._last_input_ns: int | None = None
         self._link_up = False
         self._commanded_v = 0.0
@@ -114,8 +114,7 @@ class Supervisor:
         """
         with self._lock:
             if replay_from is not None:
-                first = self._emitted - len(self.events)
-                for ev in list(self.events)[max(0, replay_from - first) :]:
+                for ev in list(self.events)[max(0, replay_from - self._first_kept) :]:
                     callback(ev)
             self._callbacks.append(callback)
 
@@ -133,7 +132,7 @@ class Supervisor:
         with self._lock:
             mark = self._emitted
             need = set(self._active) if with_active else set()
-            first = self._emitted - len(self.events)
+            first = self._first_kept
             for k in range(len(self.events) - 1, -1, -1):  # the latest event that set each stop in force
                 if not need:
                     break
@@ -142,6 +141,11 @@ class Supervisor:
                     need.discard(ev.reason)
                     mark = first + k
             return mark
+
+    @property
+    def _first_kept(self) -> int:
+        """The mark of the oldest event still in :attr:`events` (older ones fell off its end)."""
+        return self._emitted - len(self.events)
 
     @property
     def active(self) -> dict[StopReason, str]:
