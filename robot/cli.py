@@ -12,7 +12,10 @@ import argparse
 import importlib
 import logging
 import os
+import signal
 import sys
+import threading
+import typing
 from collections.abc import Sequence
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -47,6 +50,30 @@ class UsageError(RobotError):
     """A command-line argument is wrong in a way argparse cannot see."""
 
 
+_depth = 0  # main() calls in progress: a command may run another through main()
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (what systemd, docker and ``kill`` send), raised in the main thread like Ctrl-C.
+
+    A KeyboardInterrupt so that every path that already winds a command down on Ctrl-C —
+    motors to zero, the recording closed cleanly, the twins stopped — does the same on SIGTERM.
+    """
+
+
+def _on_sigterm(signum: int, _frame: object) -> None:
+    # a second SIGTERM while the first is being handled must not cut the clean-up short
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise Terminated(f"signal {signum}")
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse, but a bad argument is one line (what, where, what was expected) and exit 2."""
+
+    def error(self, message: str) -> typing.NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _version() -> str:
     try:
         return version("tunnelbot")
@@ -56,7 +83,7 @@ def _version() -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     """The whole parser, with every registered subcommand."""
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="tunnelbot",
         description="Drive a tracked tunnel-inspection robot, capture Kinect v2 scans, reconstruct the roadway.",
     )
@@ -89,11 +116,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     configure_logging(args.verbose, args.quiet)
+    global _depth
+    previous = None
+    if _depth == 0 and threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    _depth += 1
     try:
         status = args.func(args)
-    except KeyboardInterrupt:
-        print("tunnelbot: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as err:
+        if _depth > 1:
+            raise  # a command running another (demo -> reconstruct): the outermost one answers the signal
+        name = "terminated (SIGTERM)" if isinstance(err, Terminated) else "interrupted"
+        print(f"tunnelbot {args.command}: {name}", file=sys.stderr)
+        return 128 + signal.SIGTERM if isinstance(err, Terminated) else 130
     except BrokenPipeError:  # `tunnelbot ... | head`: the reader left, which is not an error
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
@@ -111,6 +146,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 3
+    finally:
+        _depth -= 1
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     return int(status or 0)
 
 

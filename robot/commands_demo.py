@@ -12,6 +12,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .arguments import integer, number
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``demo`` command."""
@@ -21,15 +23,27 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=__doc__.split("\n\n")[1] if __doc__ else None,
     )
     p.add_argument("--out", metavar="DIR", default="tunnelbot-demo", help="output directory (default ./tunnelbot-demo)")
-    p.add_argument("--length", metavar="M", type=float, default=24.0, help="roadway length in m (default 24)")
-    p.add_argument("--seed", metavar="N", type=int, default=1, help="world and twin seed (default 1)")
-    p.add_argument("--speed", metavar="M/S", type=float, default=0.5, help="cruise speed (default 0.5 m/s)")
-    p.add_argument("--spacing", metavar="M", type=float, default=0.5, help="stop-and-scan spacing (default 0.5 m)")
-    p.add_argument("--frames-per-scan", metavar="N", type=int, default=2, help="frames recorded per stop (default 2)")
+    p.add_argument(
+        "--length", metavar="M", type=number(8, 500, unit="m"), default=24.0, help="roadway length in m (default 24)"
+    )
+    p.add_argument("--seed", metavar="N", type=integer(0, 2**32 - 1), default=1, help="world and twin seed (default 1)")
+    p.add_argument(
+        "--speed", metavar="M/S", type=number(0.05, 0.8, unit="m/s"), default=0.5, help="cruise speed (default 0.5 m/s)"
+    )
+    p.add_argument(
+        "--spacing",
+        metavar="M",
+        type=number(0.3, 10, unit="m"),
+        default=0.5,
+        help="stop-and-scan spacing (default 0.5 m)",
+    )
+    p.add_argument(
+        "--frames-per-scan", metavar="N", type=integer(1, 10), default=2, help="frames recorded per stop (default 2)"
+    )
     p.add_argument(
         "--look-back",
         metavar="M",
-        type=float,
+        type=number(0, 1000, unit="m"),
         default=0.0,
         help="also pivot and scan behind every M m (from 6 m in), to see the far sides of debris piles"
         " (default 0: never; see the README for what it does to the volumes)",
@@ -37,7 +51,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--color-scale",
         metavar="F",
-        type=float,
+        type=number(0.05, 1.0),
         default=0.25,
         help="simulated colour camera render scale, 0.05-1 (default 0.25: 480x270 upsampled to 1080p)",
     )
@@ -47,18 +61,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _demo(args: argparse.Namespace) -> int:
     from .demo import DemoError, format_summary, run_demo
 
-    if args.seed < 0:
-        raise DemoError(f"--seed: expected a whole number >= 0, found {args.seed}")
-    if not 0.05 <= args.speed <= 0.8:
-        raise DemoError(f"--speed: expected 0.05 to 0.8 m/s (the robot's limit), found {args.speed:g}")
-    if not 0.3 <= args.spacing <= 10:
-        raise DemoError(f"--spacing: expected 0.3 to 10 m between scans, found {args.spacing:g}")
-    if not 1 <= args.frames_per_scan <= 10:
-        raise DemoError(f"--frames-per-scan: expected 1 to 10, found {args.frames_per_scan}")
-    if args.look_back != 0 and not 0.5 <= args.look_back <= 1000:
+    if 0 < args.look_back < 0.5:
         raise DemoError(f"--look-back: expected 0 (never) or 0.5 to 1000 m between looks, found {args.look_back:g}")
-    if not 0.05 <= args.color_scale <= 1.0:
-        raise DemoError(f"--color-scale: expected 0.05 to 1, found {args.color_scale:g}")
     res = run_demo(
         args.out,
         length=args.length,

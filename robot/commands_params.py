@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from .arguments import number
 from .robot_options import add_robot_options, config_from_args
 
 #: Units of the parameters (from the spec's comments) for display, in the spec's ``ParamId``
@@ -37,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.set_defaults(func=run)
     s = psub.add_parser("set", help="set one parameter (SI units)")
     s.add_argument("name", metavar="NAME")
-    s.add_argument("value", metavar="VALUE", type=float)
+    s.add_argument("value", metavar="VALUE", type=number())
     add_robot_options(s, nested=True)
     s.set_defaults(func=run)
     p.set_defaults(func=run, params_command="list")

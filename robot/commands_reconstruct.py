@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 
 from ..firmware_protocol.schema import load_yaml
 from ..recon.errors import InputDataError, ReconError
+from .arguments import integer
 from .robot_options import make_writable_dir
 
 if TYPE_CHECKING:  # the reconstruction (numpy, scipy, open3d) loads when the command runs, not with the parser
@@ -43,8 +44,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
     p.add_argument("--prior", choices=PRIORS, default=None, help="motion prior (default: the config's, else CV)")
     p.add_argument("--config", metavar="FILE", help="reconstruction YAML (keys of ReconConfig)")
-    p.add_argument("--stride", type=int, default=1, metavar="N", help="use every N-th frame")
-    p.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N frames")
+    p.add_argument("--stride", type=integer(1, 100_000), default=1, metavar="N", help="use every N-th frame")
+    p.add_argument("--max-frames", type=integer(1, 10**9), default=None, metavar="N", help="stop after N frames")
     p.add_argument("--no-fusion", action="store_true", help="trajectory and metrics only (no TSDF map/mesh)")
     p.add_argument("--no-report", action="store_true", help="skip the report (tunnelbot report DIR writes it later)")
     p.set_defaults(func=_run)

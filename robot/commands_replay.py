@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from .arguments import integer
 from .errors import RobotError
 
 if TYPE_CHECKING:
@@ -40,7 +41,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("recording", metavar="REC", help="recording directory written by `tunnelbot scan`/`demo`")
     p.add_argument("--frames-out", metavar="DIR", help="write the frames as PNG/JPEG files into DIR (created)")
-    p.add_argument("--every", metavar="N", type=int, default=1, help="export every N-th frame (default 1)")
+    p.add_argument(
+        "--every", metavar="N", type=integer(1, 10**9), default=1, help="export every N-th frame (default 1)"
+    )
     p.add_argument(
         "--color-format", choices=("jpg", "png"), default="jpg", help="color file format for --frames-out (jpg)"
     )

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..recon.errors import InputDataError
+from .arguments import number, vector3
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -15,25 +15,32 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("recon_dir", metavar="RECON_DIR", help="a reconstruction output directory (map.ply, trajectory.tum)")
     p.add_argument("--out", metavar="DIR", help="write report.html and figures/ here (default: RECON_DIR)")
-    p.add_argument("--spacing", type=float, default=1.0, help="cross-section spacing along the axis, m (default 1)")
-    p.add_argument("--up", default="0,0,1", help="the map's up direction as x,y,z (default 0,0,1: REP-103 world)")
-    p.add_argument("--corridor", type=float, default=1.0, help="driving corridor width for clearance, m (default 1)")
+    p.add_argument(
+        "--spacing",
+        type=number(0, 1000, lo_open=True, unit="m"),
+        default=1.0,
+        help="cross-section spacing along the axis, m (default 1)",
+    )
+    p.add_argument(
+        "--up",
+        type=vector3(),
+        default=(0.0, 0.0, 1.0),
+        help="the map's up direction as x,y,z (default 0,0,1: REP-103 world)",
+    )
+    p.add_argument(
+        "--corridor",
+        type=number(0, 100, lo_open=True, unit="m"),
+        default=1.0,
+        help="driving corridor width for clearance, m (default 1)",
+    )
     p.set_defaults(func=_report)
 
 
 def _report(args: argparse.Namespace) -> int:
-    try:
-        up = tuple(float(x) for x in args.up.split(","))
-        if len(up) != 3:
-            raise ValueError
-    except ValueError:
-        raise InputDataError(f"--up {args.up!r}: expected three numbers x,y,z, e.g. 0,0,1") from None
-    if args.spacing <= 0 or args.corridor <= 0:
-        raise InputDataError(f"--spacing {args.spacing} / --corridor {args.corridor}: expected positive metres")
     from ..recon.measure import MeasureConfig
     from ..recon.report import build_report
 
-    cfg = MeasureConfig(up=up, section_spacing=args.spacing, corridor_width=args.corridor)
+    cfg = MeasureConfig(up=args.up, section_spacing=args.spacing, corridor_width=args.corridor)
     path = build_report(args.recon_dir, out_dir=args.out, config=cfg)
     if not args.quiet:
         print(f"report: {path}")

@@ -22,6 +22,7 @@ import sys
 import time
 from pathlib import Path
 
+from .arguments import integer, number
 from .errors import RobotError
 from .robot_options import add_robot_options, config_from_args
 
@@ -42,22 +43,52 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--route", metavar="FILE", required=True, help="route YAML: waypoints in metres, odometry frame")
     p.add_argument("--out", metavar="REC", required=True, help="recording directory to create (must not exist)")
     p.add_argument("--capture", choices=("continuous", "stop-and-scan"), help="override the route's capture mode")
-    p.add_argument("--spacing", metavar="M", type=float, help="override the route's stop-and-scan spacing")
-    p.add_argument("--speed", metavar="M/S", type=float, help="override the route's cruise speed")
-    p.add_argument("--stride", metavar="N", type=int, help="continuous: record every N-th frame")
-    p.add_argument("--frames-per-scan", metavar="N", type=int, default=1, help="stop-and-scan frames per stop (1)")
-    p.add_argument("--latency", metavar="S", type=float, default=0.0, help="continuous: Kinect latency to subtract")
+    p.add_argument(
+        "--spacing",
+        metavar="M",
+        type=number(0, 100, lo_open=True, unit="m"),
+        help="override the route's stop-and-scan spacing",
+    )
+    p.add_argument(
+        "--speed", metavar="M/S", type=number(0, 10, lo_open=True, unit="m/s"), help="override the route's cruise speed"
+    )
+    p.add_argument("--stride", metavar="N", type=integer(1, 100_000), help="continuous: record every N-th frame")
+    p.add_argument(
+        "--frames-per-scan", metavar="N", type=integer(1, 100), default=1, help="stop-and-scan frames per stop (1)"
+    )
+    p.add_argument(
+        "--latency",
+        metavar="S",
+        type=number(0, 5, unit="s"),
+        default=0.0,
+        help="continuous: Kinect latency to subtract",
+    )
     p.add_argument("--frame-clock", choices=("receive", "device"), default="receive",
                    help="continuous: stamp frames by receive time or by mapped device time (receive)")  # fmt: skip
     p.add_argument("--color", choices=("jpeg", "raw", "none"), default="jpeg",
                    help="color storage: jpeg (default, keeps up at 30 Hz), raw (exact bgr8), none")  # fmt: skip
     p.add_argument("--no-ir", action="store_true", help="do not record the IR image")
-    p.add_argument("--max-mb", metavar="MB", type=float, help="stop cleanly before the recording passes MB")
-    p.add_argument("--reserve-mb", metavar="MB", type=float, default=256.0,
-                   help="stop cleanly before free disk space drops below MB (default 256)")  # fmt: skip
-    p.add_argument("--frame-timeout", metavar="S", type=float, default=10.0, help="camera silence that ends (10 s)")
     p.add_argument(
-        "--clear-faults", metavar="N", type=int, default=0, help="clear up to N board-fault-only stops and drive on"
+        "--max-mb",
+        metavar="MB",
+        type=number(0, 1e9, lo_open=True, unit="MB"),
+        help="stop cleanly before the recording passes MB",
+    )
+    p.add_argument("--reserve-mb", metavar="MB", type=number(0, 1e9, unit="MB"), default=256.0,
+                   help="stop cleanly before free disk space drops below MB (default 256)")  # fmt: skip
+    p.add_argument(
+        "--frame-timeout",
+        metavar="S",
+        type=number(0, 3600, lo_open=True, unit="s"),
+        default=10.0,
+        help="camera silence that ends (10 s)",
+    )
+    p.add_argument(
+        "--clear-faults",
+        metavar="N",
+        type=integer(0, 1000),
+        default=0,
+        help="clear up to N board-fault-only stops and drive on",
     )
     p.add_argument(
         "--world-truth", metavar="FILE", help="twins only: the world's truth JSON (debris volumes, sections) to record"

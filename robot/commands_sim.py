@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING
 
 from ..firmware_protocol.schema import SchemaError
 from ..hil_mocks.errors import SimError
+from .arguments import integer, number
 
 if TYPE_CHECKING:
     from .config import Config
@@ -41,9 +42,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", metavar="FILE", help="robot configuration (default: the shipped one)")
     p.add_argument("--world", metavar="FILE", help="tunnel world YAML (default: the built-in roadway)")
     p.add_argument("--faults", metavar="FILE", help="fault plan YAML (see hil_mocks/faults.py)")
-    p.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the world, noise and fault dice")
+    p.add_argument(
+        "--seed", type=integer(0, 2**32 - 1), default=0, metavar="N", help="seed of the world, noise and fault dice"
+    )
     p.add_argument("--faster", action="store_true", help="run faster than real time (as fast as the CPU allows)")
-    p.add_argument("--speed", type=float, metavar="X", help="with --faster: X times real time instead of flat out")
+    p.add_argument(
+        "--speed",
+        type=number(0, 1e4, lo_open=True, unit="x real time"),
+        metavar="X",
+        help="with --faster: X times real time instead of flat out",
+    )
     p.add_argument("--kinect", action="store_true", help="also serve a simulated Kinect v2 (sim:// address)")
     p.add_argument("--ground-truth", metavar="FILE", help="write the ground truth here (default: a temp file)")
     p.add_argument("--can", metavar="CHANNEL", help="CAN channel to use (default: the config's if it exists, "

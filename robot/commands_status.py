@@ -14,6 +14,7 @@ import sys
 import time
 from typing import TYPE_CHECKING
 
+from .arguments import number
 from .robot_options import add_robot_options, config_from_args
 
 if TYPE_CHECKING:
@@ -25,8 +26,19 @@ MOTORS = ("left", "right", "fl", "fr", "rl", "rr")
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("status", help="live telemetry, link health, odometry and safety state of the robot")
     add_robot_options(p)
-    p.add_argument("--rate", type=float, default=5.0, metavar="HZ", help="refresh rate (default 5 Hz)")
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    p.add_argument(
+        "--rate",
+        type=number(0, 100, lo_open=True, unit="Hz"),
+        default=5.0,
+        metavar="HZ",
+        help="refresh rate (default 5 Hz)",
+    )
+    p.add_argument(
+        "--duration",
+        type=number(0, 1e7, lo_open=True, unit="s"),
+        metavar="S",
+        help="stop after S seconds (default: until Ctrl-C)",
+    )
     p.add_argument("--once", action="store_true", help="print one snapshot after the first telemetry and exit")
     p.add_argument("--json", action="store_true", help="JSON instead of text")
     p.set_defaults(func=run)

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import RobotError
 from .kinematics import TrackKinematics
 
 __all__ = ["DriveCommand", "DriveController", "RouteFollower", "waypoint_command", "wrap_angle"]
@@ -56,11 +57,18 @@ class DriveController:
         self.omega = 0.0
 
     def request(self, v: float, omega: float) -> None:
-        """Ask for a body twist (m/s, rad/s); clipped to the limits, reached at the accel limits."""
+        """Ask for a body twist (m/s, rad/s); clipped to the limits, reached at the accel limits.
+
+        A NaN passes every comparison of a clamp, so a non-finite request is refused here, at
+        the last place before the motors, whatever the caller checked.
+        """
+        v, omega = float(v), float(omega)
+        if not (math.isfinite(v) and math.isfinite(omega)):
+            raise RobotError(f"drive request v={v} m/s, omega={omega} rad/s: expected finite numbers")
         lim = self.limits
         self._req = (
-            _clamp(float(v), -lim.max_linear_speed, lim.max_linear_speed),
-            _clamp(float(omega), -lim.max_angular_speed, lim.max_angular_speed),
+            _clamp(v, -lim.max_linear_speed, lim.max_linear_speed),
+            _clamp(omega, -lim.max_angular_speed, lim.max_angular_speed),
         )
 
     @property

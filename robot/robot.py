@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -330,6 +331,9 @@ class Robot:
     def set_flippers(self, angles: Sequence[float]) -> None:
         """Flipper arm angles (rad, FL FR RL RR), clipped to the configured range."""
         g = self.config.geometry
+        angles = [float(a) for a in angles]
+        if len(angles) != 4 or not all(math.isfinite(a) for a in angles):
+            raise RobotError(f"flipper angles {angles}: expected four finite angles in rad (FL FR RL RR)")
         self.board.set_flipper_positions([min(g.flipper_max_angle, max(g.flipper_min_angle, a)) for a in angles])
 
     def pose(self) -> Pose | None:

@@ -11,6 +11,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from .arguments import integer, number
+
 __all__ = ["add_robot_options", "config_from_args", "make_writable_dir"]
 
 
@@ -39,9 +41,13 @@ def add_robot_options(p, *, nested: bool = False) -> None:
         **kw,
     )
     p.add_argument("--config", metavar="FILE", help="robot configuration YAML (default: the shipped one)", **kw)
-    p.add_argument("--baudrate", type=int, help="override devices.baudrate", **kw)
+    p.add_argument("--baudrate", type=integer(50, 12_000_000, unit="baud"), help="override devices.baudrate", **kw)
     p.add_argument(
-        "--timeout", type=float, metavar="S", help="handshake timeout (default 1 s)", **(kw or {"default": 1.0})
+        "--timeout",
+        type=number(0, 3600, lo_open=True, unit="s"),
+        metavar="S",
+        help="handshake timeout (default 1 s)",
+        **(kw or {"default": 1.0}),
     )
 
 
