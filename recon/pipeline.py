@@ -15,8 +15,8 @@ import json
 import logging
 import os
 import time
-from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +24,8 @@ import numpy as np
 from .depth_filter import DepthFilterConfig, DepthPreprocessor
 from .errors import InputDataError, ReconError
 from .fusion import FusionConfig, TSDFFusion
-from .metrics import compare
+from .levelling import LevelStation, level_odometry
+from .metrics import compare, survey_errors
 from .pointcloud import (
     CameraIntrinsics,
     Cloud,
@@ -109,7 +110,7 @@ def depth_preprocess(config: DepthFilterConfig, intrinsics: CameraIntrinsics, st
 class ReconConfig:
     """Everything the reconstruction can be told (YAML: ``tunnelbot reconstruct --config FILE``)."""
 
-    prior: PriorKind = "constant-velocity"
+    prior: PriorKind = "auto"  # the odometry when the input carries it (it is what keeps ICP honest), else CV
     cloud: CloudConfig = field(default_factory=CloudConfig)
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
     odometry_noise: OdometryNoise = field(default_factory=OdometryNoise)
@@ -165,6 +166,9 @@ def make_prior(
         return ConstantVelocityPrior(config.constant_velocity)
     if kind == "none":
         return NoPrior()
+    if kind == "auto":
+        return make_prior("odometry" if odometry is not None and len(odometry) >= 2 else "constant-velocity",
+                          config, odometry, covariances, source)  # fmt: skip
     raise InputDataError(f"prior: expected one of 'odometry', 'constant-velocity', 'none', found {kind!r}")
 
 
@@ -346,6 +350,7 @@ class ReconResult:
     stats: list[FrameStats]
     metrics: dict
     fusion: TSDFFusion | None = None
+    odometry: Trajectory | None = None  # the odometry as the prior used it (levelled), when there was one
 
 
 def _median(xs) -> float:
@@ -393,13 +398,23 @@ def reconstruct(
     fuse: bool = True,
     progress: Callable[[Iterable], Iterable] | None = None,
     source: str = "input",
+    levelling: Sequence[LevelStation] | None = None,
 ) -> ReconResult:
     """Register all frames, optimise the pose graph, and (with ``fuse``) fuse them into a TSDF.
 
     ``frames`` is called once per pass (registration, then fusion) so frames are read from
     disk twice instead of held in memory. ``ground_truth`` (same body frame as the
-    estimate) gives ATE/RPE in ``metrics``.
+    estimate) gives the survey errors and ATE/RPE in ``metrics``. ``levelling``: the levelling
+    stations of the run (:mod:`.levelling`); the bias the odometry still carries is taken out of
+    it first, and the metrics say whether the gradient was levelled.
     """
+    if config.prior == "auto":
+        has_odometry = odometry is not None and len(odometry) >= 2
+        config = replace(config, prior="odometry" if has_odometry else "constant-velocity")
+    levelling_info = None
+    if odometry is not None:
+        levelling_info = _levelling_info(levelling or (), config.tilt_bias, odometry)
+        odometry = level_odometry(odometry, levelling or ())
     # the tilt sensor's bias: None (not estimated: disabled, or no odometry prior), else its status
     odometry_raw, tilt_bias_info = odometry, None
     if prior is None and config.prior == "odometry" and odometry is not None and config.tilt_bias.enabled:
@@ -465,6 +480,7 @@ def reconstruct(
         "frames_outside_odometry": outside_odometry,
         "timing": _timing(stats),
         "tilt_bias": tilt_bias_info,
+        "levelling": levelling_info,
         "depth_filter": _depth_filter_info(
             registrar.preprocess, config.depth_filter, custom=preprocess is not None, fused=fuse
         ),
@@ -480,7 +496,18 @@ def reconstruct(
         if preprocess is None:  # a hook given is used for both stages; else the config says
             preprocess = depth_preprocess(config.depth_filter, sensor.intrinsics, "fusion")
         fusion = fuse_frames(frames(), after, sensor, config, preprocess, source=source)
-    return ReconResult(before=before, after=after, loops=loops, stats=stats, metrics=metrics, fusion=fusion)
+    return ReconResult(before=before, after=after, loops=loops, stats=stats, metrics=metrics, fusion=fusion,
+                       odometry=odometry_raw)  # fmt: skip
+
+
+def _levelling_info(stations: Sequence[LevelStation], config: TiltBiasConfig, odometry: Trajectory) -> dict:
+    """``metrics["levelling"]``: the stations used, or "not levelled" with the gradient error the tilt
+    sensor's bias could put in (its spread before levelling, times the distance)."""
+    if stations:
+        return {"status": "levelled", "stations": [s.as_dict() for s in stations]}
+    dist = odometry.distance()
+    return {"status": "not levelled", "possible_gradient_error_mm_per_m": 1e3 * config.unlevelled_std,
+            "possible_height_error_m": config.unlevelled_std * dist}  # fmt: skip
 
 
 def fuse_frames(
@@ -524,9 +551,10 @@ def fuse_frames(
 def truth_metrics(
     before: Trajectory, after: Trajectory, ground_truth: Trajectory, odometry: Trajectory | None = None
 ) -> dict:
-    """ATE/RPE of the trajectory before and after the pose graph (and of the wheels alone)
-    against the ground truth. A run too short to compare is still a map: the reason goes into
-    ``ground_truth_not_compared`` instead of failing the reconstruction."""
+    """The trajectory before and after the pose graph (and the wheels alone) against the ground
+    truth: tied at the start station as a surveyor reads it (``survey``, :func:`~.metrics.survey_errors`)
+    and, beside it, the aligned ATE/RPE. A run too short to compare is still a map: the reason goes
+    into ``ground_truth_not_compared`` instead of failing the reconstruction."""
     out: dict = {}
     try:
         err_before = compare(before, ground_truth)
@@ -534,11 +562,16 @@ def truth_metrics(
     except InputDataError as err:
         return {"ground_truth_not_compared": str(err)}
     out.update(err_after.as_dict())
+    out["ate_aligned"] = "rigid 6-DoF alignment (Umeyama): rotates a steady drift away; see survey"
+    out["survey"] = survey_errors(after, ground_truth).as_dict()
     out["distance_travelled_m"] = err_after.distance_m
-    out["before_pose_graph"] = err_before.as_dict()
+    out["before_pose_graph"] = {**err_before.as_dict(), "survey": survey_errors(before, ground_truth).as_dict()}
     if odometry is not None:
         try:
-            out["odometry"] = compare(odometry, ground_truth).as_dict()
+            out["odometry"] = {
+                **compare(odometry, ground_truth).as_dict(),
+                "survey": survey_errors(odometry, ground_truth).as_dict(),
+            }
         except InputDataError as err:
             out["odometry_not_compared"] = str(err)
     return out

@@ -39,7 +39,8 @@ __all__ = [
     "steering_hint",
 ]
 
-PriorKind = Literal["odometry", "constant-velocity", "none"]
+PriorKind = Literal["auto", "odometry", "constant-velocity", "none"]
+"""``auto``: the wheel odometry when the input carries it, else constant velocity."""
 
 
 @dataclass(frozen=True)
@@ -328,6 +329,11 @@ class TiltBiasConfig:
         default=0.003,
         metadata={"unit": "rad", "gt": 0.0, "doc": "spots disagreeing more (median deviation): refused, not applied"},
     )
+    unlevelled_std: float = field(
+        default=0.005,
+        metadata={"unit": "rad", "ge": 0.0, "le": 0.5,
+                  "doc": "a tilt sensor's bias before levelling (1 sigma): the gradient error of a run not levelled"},
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)

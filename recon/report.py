@@ -23,6 +23,7 @@ from . import enhance
 from . import measure as me
 from .depth_filter import MRFDenoiser, describe_depth_filter
 from .errors import InputDataError, ReconError
+from .metrics import describe_survey
 from .priors import describe_pivot_turn, describe_tilt_bias
 
 __all__ = ["ReportInputs", "build_report", "read_recon_dir", "read_tum"]
@@ -480,8 +481,12 @@ def build_report(
         if oh["min_m"] is not None:
             kpis.append(("min overhead clearance", f"{oh['min_m']:.2f} m at s={oh['at_s_m']:.1f} m"))
     if ins.metrics:
-        for k, label, unit in (("ate_rmse_m", "ATE RMSE", "m"), ("distance_travelled_m", "distance", "m"),
-                               ("frames", "frames", "")):  # fmt: skip
+        if (s := describe_survey(ins.metrics.get("survey"))) is not None:
+            kpis.append(("trajectory tied at the start station", s))
+        if (s := describe_survey((ins.metrics.get("odometry") or {}).get("survey"))) is not None:
+            kpis.append(("wheel odometry alone, tied at the start", s))
+        for k, label, unit in (("ate_rmse_m", "aligned ATE RMSE (6-DoF fit)", "m"),
+                               ("distance_travelled_m", "distance", "m"), ("frames", "frames", "")):  # fmt: skip
             v = ins.metrics.get(k)
             if isinstance(v, (int, float)):
                 kpis.append((label, f"{v:.3g} {unit}".strip()))

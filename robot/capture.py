@@ -75,10 +75,12 @@ from ..drivers.errors import DeviceTimeoutError, DriverError
 from ..drivers.recording import MIB, RecordingError, RecordingWriter, check_recording_path
 from ..drivers.serial_link import HEARTBEAT_LATE_PERIODS
 from ..firmware_protocol.schema import to_mapping
+from ..recon.levelling import LevelStation
 from .drive import RouteFollower, wrap_angle
 from .errors import RobotError
+from .levelling import LEVELLING_TURNS, level
 from .odometry import BoardClock, PoseUnavailableError, matrix_to_quat, quat_to_matrix, slerp
-from .route import Route
+from .route import Levelling, Route
 from .safety import SafetyEvent, StopReason
 
 __all__ = [
@@ -143,6 +145,7 @@ class CaptureOptions:
     route_timeout: float | None = None  # s; None: from the route length and speed
     diagnostics_period: float = 1.0  # s
     progress_period: float = 0.5  # s
+    levelling: Levelling | None = None  # a levelling spin at the start and every levelling.every m; None: none
 
     def __post_init__(self) -> None:
         if self.mode not in ("continuous", "stop-and-scan"):
@@ -173,7 +176,8 @@ class CaptureOptions:
     @classmethod
     def from_route(cls, route: Route, **overrides: Any) -> CaptureOptions:
         base = {"mode": route.capture, "scan_spacing": route.scan_spacing, "stride": route.stride, "speed": route.speed,
-                "look_back_every": route.look_back_every, "look_back_angle": route.look_back_angle}  # fmt: skip
+                "look_back_every": route.look_back_every, "look_back_angle": route.look_back_angle,
+                "levelling": route.levelling if route.levelling.enabled else None}  # fmt: skip
         base.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**base)
 
@@ -225,6 +229,7 @@ class CaptureResult:
     faults_cleared: int = 0
     look_backs: int = 0  # scans looking back (stop-and-scan with look_back_every)
     link: dict | None = None  # the serial link's LinkStats at the end, with watchdog_timeout_s and heartbeat_period_s
+    levellings: list[dict] = field(default_factory=list)  # LevelStation.as_dict() of each levelling applied
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -389,6 +394,7 @@ class Capture:
         self.phase = "starting"
         self.stations_done = 0
         self.look_backs_done = 0
+        self.levellings: list[LevelStation] = []  # levelling stations applied, in order
         self.stations_total = 0
         self.progress_m = 0.0
         self.safety_events: list[str] = []
@@ -762,6 +768,42 @@ class Capture:
             self._settle()
         return why
 
+    def _levelling_allowance(self) -> float:
+        """s a levelling spin may take: its pivots' allowances, a settle and a stand at each heading."""
+        lev = self.options.levelling
+        stand = 0.0 if lev is None else lev.stand
+        return sum(self._pivot_allowance(a) for a in LEVELLING_TURNS if a) + len(LEVELLING_TURNS) * (
+            self.options.settle_timeout + stand + 1.0
+        )
+
+    def _level(self, s: float) -> str | None:
+        """A levelling spin here (see :mod:`.levelling`); the station goes into the recording as an event.
+        Returns why the route must end (a pivot that did not finish), else None: a spin whose result is
+        refused is reported and the route goes on, not levelled there."""
+        lev = self.options.levelling
+        assert lev is not None
+        self.robot.stop()
+        self._settle()
+        self.phase = "levelling"
+        out = level(self.robot.odometry, lev, turn=self._turn, settle=self._settle)
+        self.phase = "driving"
+        fields = {"s": s, "applied": out.applied, **({} if out.station is None else out.station.as_dict())}
+        if out.applied and out.station is not None:
+            st = out.station
+            msg = (f"levelled at {s:.1f} m: the tilt sensor reads pitch {1e3 * (st.applied_pitch or 0):+.1f},"
+                   f" roll {1e3 * (st.applied_roll or 0):+.1f} mrad high ({st.stands} stands, misfit"
+                   f" {1e3 * st.residual:.2f} mrad); taken out of the odometry from here")  # fmt: skip
+            self.levellings.append(st)
+            self.event("levelling", msg, **fields)
+            return None
+        log.warning("%s", out.why)
+        self.event("levelling_refused", out.why or "not levelled", **fields)
+        if out.turn_failed:
+            msg = f"route ended at {s:.1f} m of {self.route.length:.1f} m: {out.why}"
+            self.event("route_blocked", msg, reason="turn", s=s)
+            return msg
+        return None
+
     def _drive(self) -> tuple[bool, str | None, str]:
         robot, opt, route = self.robot, self.options, self.route
         lim = robot.config.limits
@@ -777,6 +819,13 @@ class Capture:
             if opt.look_back_every is not None:  # each: two pivots (each with its own deadline), settles, a scan
                 pivot = self._pivot_allowance(opt.look_back_angle)
                 timeout += math.ceil(route.length / opt.look_back_every) * (2 * pivot + 2 * opt.settle_timeout + 10.0)
+        lev = opt.levelling
+        next_level = math.inf
+        if lev is not None:
+            timeout += math.ceil(route.length / (lev.every or math.inf) + 1) * self._levelling_allowance()
+            if (why := self._level(0.0)) is not None:
+                return False, "turn", why
+            next_level = math.inf if lev.every is None else lev.every
         period = 1.0 / robot.control_rate
         k = 0
         if len(stations):
@@ -803,7 +852,18 @@ class Capture:
                         msg = f"route ended at {follower.progress:.1f} m of {route.length:.1f} m: {why}"
                         self.event("route_blocked", msg, reason="turn", s=follower.progress)
                         return False, "turn", msg
+                if follower.progress >= next_level - 1e-6 and not done:
+                    next_level = follower.progress + (lev.every or math.inf)
+                    if (why := self._level(follower.progress)) is not None:
+                        return False, "turn", why
                 k += 1
+                self.phase = "driving"
+                continue
+            if k >= len(stations) and follower.progress >= next_level - 1e-6 and not done:  # continuous capture
+                robot.stop()
+                next_level = follower.progress + (lev.every or math.inf)
+                if (why := self._level(follower.progress)) is not None:
+                    return False, "turn", why
                 self.phase = "driving"
                 continue
             if done:
@@ -913,6 +973,7 @@ class Capture:
             frames=self.frames,
             stations=self.stations_done,
             look_backs=self.look_backs_done,
+            levellings=[s.as_dict() for s in self.levellings],
             route_length_m=self.route.length,
             progress_m=self.progress_m,
             distance_m=self.snapshot().distance_m,

@@ -13,7 +13,7 @@ import argparse
 import logging
 import sys
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -30,7 +30,7 @@ if TYPE_CHECKING:  # the reconstruction (numpy, scipy, open3d) loads when the co
 
 log = logging.getLogger(__name__)
 
-PRIORS = ("odometry", "constant-velocity", "none")
+PRIORS = ("auto", "odometry", "constant-velocity", "none")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -42,7 +42,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("input", metavar="INPUT", help="frame-N.* directory or recording")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
-    p.add_argument("--prior", choices=PRIORS, default=None, help="motion prior (default: the config's, else CV)")
+    p.add_argument(
+        "--prior",
+        choices=PRIORS,
+        default=None,
+        help="motion prior (default auto: the input's wheel odometry when it has one, else constant velocity)",
+    )
     p.add_argument("--config", metavar="FILE", help="reconstruction YAML (keys of ReconConfig)")
     p.add_argument("--stride", type=integer(1, 100_000), default=1, metavar="N", help="use every N-th frame")
     p.add_argument("--max-frames", type=integer(1, 10**9), default=None, metavar="N", help="stop after N frames")
@@ -64,6 +69,7 @@ class _Source:
     ground_truth: Callable[[], Trajectory | None]
     truth: dict | None
     steering_efficiency: float | None = None  # the robot config's, when the input recorded it
+    levelling: list = field(default_factory=list)  # recon.levelling.LevelStation of each levelling the robot applied
 
 
 def _open_directory(path: Path, stride: int, limit: int | None) -> _Source:
@@ -112,6 +118,7 @@ def _open_recording(path: Path, stride: int, limit: int | None) -> _Source:
 
     from ..drivers.recording import RecordingReader
     from ..recon.kinect_geometry import DepthCamera, Registration, camera_from, undistort_normalized
+    from ..recon.levelling import LevelStation
     from ..recon.pipeline import RGBDFrame, Sensor
     from ..recon.pointcloud import CameraIntrinsics, ray_table
     from ..recon.trajectory import Trajectory
@@ -167,8 +174,9 @@ def _open_recording(path: Path, stride: int, limit: int | None) -> _Source:
     n = len(reader) // max(1, stride)
     world = reader.truth()
     world_truth = world.get("world") if world else None
+    levelling = [LevelStation.from_dict(e) for e in reader.events() if e.get("kind") == "levelling"]
     return _Source(str(path), sensor, frames, min(n, limit or n), odometry, None, ground_truth, world_truth,
-                   _steering_efficiency(reader.config_yaml()))  # fmt: skip
+                   _steering_efficiency(reader.config_yaml()), levelling)  # fmt: skip
 
 
 def _steering_efficiency(config_yaml: str | None) -> float | None:
@@ -203,6 +211,7 @@ def _run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..recon.depth_filter import describe_depth_filter
+    from ..recon.metrics import describe_survey
     from ..recon.pipeline import (
         ReconConfig,
         depth_preprocess,
@@ -255,10 +264,11 @@ def _run(args: argparse.Namespace) -> int:
         fuse=False,
         progress=progress,
         source=src.name,
+        levelling=src.levelling,
     )
     gt = src.ground_truth()
     if gt is not None:
-        result.metrics.update(truth_metrics(result.before, result.after, gt, src.odometry))
+        result.metrics.update(truth_metrics(result.before, result.after, gt, result.odometry))
         if "ground_truth_not_compared" in result.metrics:
             why = result.metrics["ground_truth_not_compared"]
             log.warning("%s: not compared with the ground truth: %s", src.name, why)
@@ -273,7 +283,7 @@ def _run(args: argparse.Namespace) -> int:
             it = tqdm(it, total=src.count, desc="fusing", unit="frame", file=sys.stderr, dynamic_ncols=True)
         result.fusion = fuse_frames(it, result.after, src.sensor, config, preprocess, source=src.name)
         result.metrics["depth_filter"]["fusion"] = preprocess is not None  # fused here, not by reconstruct()
-    write_outputs(out, result, odometry=src.odometry, ground_truth=gt, samples=samples, truth=src.truth)
+    write_outputs(out, result, odometry=result.odometry, ground_truth=gt, samples=samples, truth=src.truth)
     if not args.no_report:
         from ..recon.report import build_report
 
@@ -281,8 +291,13 @@ def _run(args: argparse.Namespace) -> int:
     if not args.quiet:
         m = result.metrics
         line = f"{out}: {m['frames']} frames, prior {m['prior']}, {m['distance_travelled_m']:.2f} m"
+        if (survey := describe_survey(m.get("survey"))) is not None:
+            line += f", tied at the start: {survey}"
+            odo = describe_survey((m.get("odometry") or {}).get("survey"))
+            if odo is not None:
+                line += f" (wheel odometry alone: {odo.split(';')[0]})"
         if "ate_rmse_m" in m:
-            line += f", ATE {m['ate_rmse_m'] * 100:.2f} cm, RPE {m['rpe_trans_m'] * 1000:.1f} mm"
+            line += f", aligned ATE {m['ate_rmse_m'] * 100:.2f} cm, RPE {m['rpe_trans_m'] * 1000:.1f} mm"
         t = m["timing"]
         line += f", registration {t['registration_median_ms']:.1f} ms/frame (median)"
         line += f", {m['degenerate_frames']} degenerate, {m['loop_closures']} loop closures"

@@ -630,6 +630,8 @@ def _summarise(out: Path, result, truth: dict, timings: dict, tilt_bias: tuple[f
             "ate_max_m": metrics.get("ate_max_m"),
             "rpe_trans_m": metrics.get("rpe_trans_m"),
             "odometry_ate_rmse_m": odo.get("ate_rmse_m"),
+            "survey": metrics.get("survey"),
+            "odometry_survey": odo.get("survey"),
             "degenerate_frames": metrics.get("degenerate_frames"),
             "distance_m": metrics.get("distance_travelled_m"),
             "tilt_bias": metrics.get("tilt_bias"),
@@ -667,6 +669,18 @@ def _stop_counts(events: list[str]) -> str:
     return ", ".join(f"{k} x{n}" for k, n in sorted(counts.items(), key=lambda kv: -kv[1])) or "none"
 
 
+def _survey_lines(a: dict) -> list[str]:
+    """The trajectory tied at the start station, as a surveyor reads it, and the wheels' beside it."""
+    from ..recon.metrics import describe_survey
+
+    out = []
+    if (s := describe_survey(a.get("survey"))) is not None:
+        out.append(f"  trajectory  tied at the start station: {s}")
+    if (s := describe_survey(a.get("odometry_survey"))) is not None:
+        out.append(f"  wheels      alone: {s}")
+    return out
+
+
 def format_summary(summary: dict, out: Path) -> str:
     """The demo's final summary as text."""
     from .capture import describe_link
@@ -685,8 +699,10 @@ def format_summary(summary: dict, out: Path) -> str:
         + f"; {m['end_message']}",
         f"  safety      stops: {_stop_counts(m['safety_events'])}; {m['board_faults_cleared']} board fault(s) cleared",
         *([f"  link        {link}"] if (link := describe_link(m.get("link"))) else []),
-        f"  trajectory  ATE {cm(a['ate_rmse_m'])} RMSE (max {cm(a['ate_max_m'])}) over {a['distance_m'] or 0:.1f} m;"
-        f" wheel odometry alone {cm(a['odometry_ate_rmse_m'])}; {a['degenerate_frames']} degenerate frame(s)",
+        *_survey_lines(a),
+        f"  aligned     ATE {cm(a['ate_rmse_m'])} RMSE (max {cm(a['ate_max_m'])}) over {a['distance_m'] or 0:.1f} m"
+        f" after a fitted 6-DoF alignment; wheel odometry alone {cm(a['odometry_ate_rmse_m'])};"
+        f" {a['degenerate_frames']} degenerate frame(s)",
     ]
     from ..recon.priors import describe_pivot_turn, describe_tilt_bias
 

@@ -396,6 +396,7 @@ class Odometry:
         ):
             raise ValueError(f"odometry: tilt_mount must be a 3x3 rotation, got {R.tolist()}")
         self._R_base_tilt = None if R is None or np.allclose(R, np.eye(3)) else R
+        self._tilt_bias = (0.0, 0.0)  # (pitch, roll) rad the body tilt still reads high (levelling)
         self._lock = threading.Lock()
         self._st = _State(yaw=initial_yaw)
         self._st.P[3, 3] = self._st.P[4, 4] = self.noise.tilt_noise**2
@@ -433,10 +434,26 @@ class Odometry:
             return self._update(board_time_us, host_rx_ns, left_ticks, right_ticks, pitch, roll)
 
     def body_tilt(self, pitch: float, roll: float) -> tuple[float, float]:
-        """A tilt reading (the sensor's own pitch, roll) as the body's: through the sensor's mount."""
-        if self._R_base_tilt is None:
-            return pitch, roll
-        return tilt_in_base(pitch, roll, self._R_base_tilt)
+        """A tilt reading (the sensor's own pitch, roll) as the body's: through the sensor's mount,
+        less the bias a levelling measured (:meth:`set_tilt_bias`)."""
+        if self._R_base_tilt is not None:
+            pitch, roll = tilt_in_base(pitch, roll, self._R_base_tilt)
+        bp, br = self._tilt_bias
+        return pitch - bp, roll - br
+
+    @property
+    def tilt_bias(self) -> tuple[float, float]:
+        """(pitch, roll) rad taken out of every body tilt reading (0, 0 until a levelling sets it)."""
+        return self._tilt_bias
+
+    def set_tilt_bias(self, pitch: float, roll: float) -> None:
+        """Take ``pitch``/``roll`` (rad, the amount the body tilt reads high) out of every reading from
+        now on: what a levelling spin measured (``recon.levelling``). The past is not re-integrated;
+        the recording says when it changed, and ``reconstruct`` takes the rest out."""
+        if not (math.isfinite(pitch) and math.isfinite(roll)) or max(abs(pitch), abs(roll)) > 0.2:
+            raise RobotError(f"tilt bias pitch {pitch}, roll {roll} rad: expected finite values within 0.2 rad")
+        with self._lock:
+            self._tilt_bias = (float(pitch), float(roll))
 
     def _rebaseline(self, P: np.ndarray, count_reset: bool) -> None:
         self._last_ticks = None
@@ -617,6 +634,14 @@ class Odometry:
         """All poses kept (oldest first)."""
         with self._lock:
             kept = list(self._poses)
+        return [_unpack(p) for p in kept]
+
+    def between(self, t0_ns: int, t1_ns: int) -> list[Pose]:
+        """The poses kept with ``t0_ns <= t_ns <= t1_ns`` (oldest first)."""
+        with self._lock:
+            times = list(self._times)
+            i, j = bisect.bisect_left(times, t0_ns), bisect.bisect_right(times, t1_ns)
+            kept = list(self._poses)[i:j]
         return [_unpack(p) for p in kept]
 
     def set_pose(self, T_world_base: np.ndarray) -> None:

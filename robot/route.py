@@ -16,6 +16,8 @@ map in the world frame its ground truth uses)::
     flippers: [0.35, 0.35, 0.35, 0.35]      # optional: arm angles held while driving (rad, + raised)
     scan_spacing: 1.0                       # m of route between stop-and-scan stations
     look_back_every: 2.0                    # optional: every 2 m also pivot and scan what is behind
+    levelling: {every: 100.0}               # default: a levelling spin at the start and every 100 m
+                                            # ({enabled: false}: none; the report says "not levelled")
     waypoints:
       - [0.0, 0.0]
       - [6.0, 0.0]
@@ -30,7 +32,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
@@ -42,6 +44,7 @@ from .errors import RobotError
 
 __all__ = [
     "CaptureMode",
+    "Levelling",
     "Route",
     "StartPose",
     "Waypoint",
@@ -82,6 +85,25 @@ class StartPose:
 
 
 @dataclass(frozen=True, kw_only=True)
+class Levelling:
+    """Two-face levelling spins: the tilt sensor's bias measured before the first metre, and again
+    every ``every`` m (sensors drift with temperature). See :mod:`recon.levelling` for why.
+
+    The spin stands at headings 0, 90, 180, 90 and 0 degrees (pivoting on the spot, back and
+    forth so the pivots' slip cancels and the robot faces the route again); ``stand`` s of tilt
+    readings are taken at each, after the robot has settled.
+    """
+
+    enabled: bool = param(default=True, doc="false: no spin; the report then says the gradient is not levelled")
+    every: float | None = param(default=100.0, unit="m", gt=1.0, le=1.0e5, doc="level again this often (null: once)")
+    stand: float = param(default=1.5, unit="s", ge=0.5, le=60.0, doc="tilt readings taken at each heading")
+    max_residual: float = param(
+        default=0.003, unit="rad", gt=0.0, le=0.1, doc="stands disagreeing more: not applied (the chassis rocked)"
+    )
+    max_bias: float = param(default=0.05, unit="rad", gt=0.0, le=0.2, doc="a larger result is not applied")
+
+
+@dataclass(frozen=True, kw_only=True)
 class Route:
     """A route file (see the module docstring)."""
 
@@ -102,6 +124,7 @@ class Route:
     flippers: tuple[float, float, float, float] | None = param(
         default=None, unit="rad", ge=-math.pi, le=math.pi, doc="flipper arm angles held while driving (FL FR RL RR)"
     )
+    levelling: Levelling = field(default_factory=Levelling)
 
     def validate(self, fail) -> None:
         if self.look_back_every is not None and self.capture != "stop-and-scan":
