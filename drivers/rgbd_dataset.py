@@ -9,6 +9,7 @@ with 0 = invalid (as libfreenect2 delivers it), color uint8 BGR as OpenCV reads 
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -30,7 +31,7 @@ class DatasetFrame:
     """One frame of a dataset: arrays plus the reference pose when the dataset has one."""
 
     index: int
-    timestamp: float  # s, from the dataset's frame rate when it records none
+    timestamp: float  # s: timestamps.txt, else the frame number over the frame rate
     depth: np.ndarray  # (H, W) float32 millimetres, 0 = invalid
     color: np.ndarray | None  # (H, W, 3) uint8 BGR
     T_world_camera: np.ndarray | None  # 4x4 float64 ground-truth pose
@@ -39,8 +40,10 @@ class DatasetFrame:
 class FrameDirectory:
     """A directory of ``frame-N.*`` files, e.g. ``../shared/data/7scenes-kitchen-a``.
 
-    ``frame_rate`` sets the timestamps (the 7-Scenes Kinect ran at 30 Hz); ``stride`` reads
-    every n-th frame.
+    Timestamps: a ``timestamps.txt`` in the directory (lines ``N t``: frame number, time in s)
+    when there is one, else the frame number over ``frame_rate`` (the 7-Scenes Kinect ran at
+    30 Hz), so a directory thinned to every other frame, or with frames missing, keeps its
+    timing. ``stride`` reads every n-th frame.
     """
 
     def __init__(self, path: str | Path, *, frame_rate: float = 30.0, stride: int = 1, limit: int | None = None):
@@ -53,8 +56,48 @@ class FrameDirectory:
         self.indices = indices[:: max(1, stride)]
         if limit is not None:
             self.indices = self.indices[:limit]
+        if not (math.isfinite(frame_rate) and frame_rate > 0):
+            raise DriverError(f"{self.path}: frame rate: expected a positive number of Hz, found {frame_rate}")
         self.frame_rate = frame_rate
+        self.times = self._read_timestamps(indices)
         self.intrinsics = self._read_intrinsics()
+
+    def _read_timestamps(self, indices: list[int]) -> dict[int, float]:
+        """Frame number -> time (s): from ``timestamps.txt``, else number / frame rate."""
+        f = self.path / "timestamps.txt"
+        if not f.exists():
+            return {i: i / self.frame_rate for i in indices}
+        out: dict[int, float] = {}
+        try:
+            lines = f.read_text(encoding="utf-8").splitlines()
+        except (OSError, UnicodeDecodeError) as err:
+            raise DriverError(f"{f}: expected lines 'N t' (frame number, time in s), found {err}") from None
+        for n, line in enumerate(lines, 1):
+            s = line.strip()
+            if not s or s.startswith("#"):
+                continue
+            parts = s.split()
+            try:
+                if len(parts) != 2:
+                    raise ValueError
+                i, ti = int(parts[0]), float(parts[1])
+            except ValueError:
+                raise DriverError(
+                    f"{f}: line {n}: expected 'N t' (frame number, time in s), found {s[:40]!r}"
+                ) from None
+            if not math.isfinite(ti):
+                raise DriverError(f"{f}: line {n}: expected a finite time in s, found {parts[1]!r}")
+            out[i] = ti
+        missing = [i for i in indices if i not in out]
+        if missing:
+            raise DriverError(f"{f}: expected a time for every frame, found none for frame-{missing[0]:06d}"
+                              f" ({len(missing)} frame(s) without one)")  # fmt: skip
+        ts = [out[i] for i in indices]
+        bad = next((k for k in range(1, len(ts)) if ts[k] <= ts[k - 1]), None)
+        if bad is not None:
+            raise DriverError(f"{f}: expected times increasing with the frame number, found frame-{indices[bad]:06d}"
+                              f" at {ts[bad]:.6f} s after {ts[bad - 1]:.6f} s")  # fmt: skip
+        return out
 
     def _read_intrinsics(self) -> CameraModel:
         f = self.path / "camera-intrinsics.txt"
@@ -107,7 +150,7 @@ class FrameDirectory:
                 pose = np.loadtxt(pose_file).reshape(4, 4)
             except ValueError as err:
                 raise DriverError(f"{pose_file}: expected a 4x4 matrix, found {err}") from None
-        return DatasetFrame(i, i / self.frame_rate, depth, color, pose)
+        return DatasetFrame(i, self.times.get(i, i / self.frame_rate), depth, color, pose)
 
     def __iter__(self) -> Iterator[DatasetFrame]:
         for i in self.indices:

@@ -4,15 +4,17 @@ A forward-only run cannot tell a constant tilt-sensor bias from a slope: the bia
 constant to every reading whatever the robot does, and the map's gradient comes out as the
 bias (10 mrad of it is 10 mm of height per metre). A surveyor cancels such an error by reading
 an instrument in two faces; the robot does the same by standing on one spot at several
-headings. The floor's gradient ``s`` seen in the body frame turns with the robot and the bias
-``b`` does not, so each stand at heading ``psi`` reads::
+headings. What the floor does to the reading turns with the robot, the bias does not::
 
-    pitch = -u(psi) . s + b_pitch        u = (cos psi, sin psi)     (REP-103: nose down positive)
-    roll  =  v(psi) . s + b_roll         v = (-sin psi, cos psi)
+    pitch(psi) = b_pitch + (what the floor under the footprint does at heading psi)
+    roll(psi)  = b_roll  + ...
 
-Two headings half a turn apart separate the four unknowns; more stands (the default spin
-stands at 0, 90, 180, 90 and 0 degrees) over-determine them, and the residual says whether the
-chassis rested the same way each time (a stone under one track, a flipper on the floor).
+A plane floor would make the floor's part the first harmonic of the heading (``-u(psi) . s``
+in pitch, ``v(psi) . s`` in roll, ``s`` the gradient); a real one, under a chassis resting on a
+few contact points, adds the second and higher harmonics, differently in pitch and in roll.
+Stands at evenly spread headings cancel them: the default spin stands at eight headings 45
+degrees apart going round and again coming back (:func:`solve_station`, :func:`repeatability`). On
+the twins' rough floors what remains is the floor's higher harmonics, a mrad or two.
 
 A run may level more than once (sensors drift with temperature). Each station measures the
 bias still in the readings at that time; the robot applies what it measured from then on, and
@@ -31,7 +33,15 @@ from scipy.spatial.transform import Rotation
 from .errors import InputDataError
 from .trajectory import Trajectory
 
-__all__ = ["LevelStation", "Stand", "level_odometry", "solve_station", "tilt_still_carried"]
+__all__ = [
+    "LevelStation",
+    "Stand",
+    "describe_levelling",
+    "level_odometry",
+    "repeatability",
+    "solve_station",
+    "tilt_still_carried",
+]
 
 
 @dataclass(frozen=True)
@@ -59,7 +69,8 @@ class LevelStation:
     slope_x: float
     slope_y: float
     residual: float
-    stands: int
+    stands: int  # used in the solve
+    repeat: float | None = None  # rad: tilt difference of the stands repeated at one heading (see repeatability)
     applied_pitch: float | None = None
     applied_roll: float | None = None
 
@@ -69,17 +80,43 @@ class LevelStation:
     @classmethod
     def from_dict(cls, d: dict) -> LevelStation:
         try:
-            return cls(**{k: (None if d.get(k) is None else float(d[k])) if k.startswith("applied") else
-                          (int(d[k]) if k == "stands" else float(d[k])) for k in cls.__dataclass_fields__})  # fmt: skip
+            return cls(**{k: (None if d.get(k) is None else float(d[k])) if k in ("applied_pitch", "applied_roll",
+                          "repeat") else int(d[k]) if k == "stands" else float(d[k])
+                          for k in cls.__dataclass_fields__})  # fmt: skip
         except (KeyError, TypeError, ValueError) as err:
             raise InputDataError(f"levelling station: expected {list(cls.__dataclass_fields__)}, found {d!r}") from err
 
 
-def solve_station(stands: Sequence[Stand], t: float = 0.0) -> LevelStation:
-    """The bias and the floor's gradient from the stands on one spot (least squares, see the module).
+def _harmonics(yaw: np.ndarray, order: int) -> np.ndarray:
+    """Columns 1, cos psi, sin psi (, cos 2psi, sin 2psi): a reading as a function of the heading."""
+    cols = [np.ones_like(yaw)]
+    for k in range(1, order + 1):
+        cols += [np.cos(k * yaw), np.sin(k * yaw)]
+    return np.column_stack(cols)
 
-    Needs headings that see the gradient from opposite sides (at least 135 degrees apart; half a
-    turn is best conditioned): otherwise the bias and the slope cannot be told apart.
+
+def _distinct(yaws: np.ndarray, tol: float = 0.2) -> int:
+    """Headings more than ``tol`` rad apart from each other."""
+    kept: list[float] = []
+    for y in yaws:
+        if all(abs(np.angle(np.exp(1j * (y - k)))) > tol for k in kept):
+            kept.append(float(y))
+    return len(kept)
+
+
+def solve_station(stands: Sequence[Stand], t: float = 0.0) -> LevelStation:
+    """The bias from the stands on one spot: each axis's readings as a function of the heading, fitted
+    by harmonics, whose constant term is the bias.
+
+    Why not one plane for both axes (``pitch = -u.s + b``, ``roll = v.s + b``): a chassis on a real
+    floor does not see the floor as a plane. It rests on a few contact points, and the long
+    footprint averages the floor differently along than across, so pitch and roll respond to
+    the same patch of floor with different gains, and the curvature of a roadway's floor shows
+    up at twice the heading's frequency. Fitted per axis with the first harmonic (the slope) and,
+    with five headings or more, the second (curvature and the footprint's shape), evenly spread
+    headings cancel both and leave the bias. ``slope_x``/``slope_y`` report the first harmonic
+    of the pitch; ``residual`` is the RMS misfit, and stands repeated at one heading say how
+    repeatably the chassis rests (see :class:`LevelStation`).
     """
     if len(stands) < 2:
         raise InputDataError(f"levelling: expected at least 2 stands at different headings, found {len(stands)}")
@@ -90,18 +127,32 @@ def solve_station(stands: Sequence[Stand], t: float = 0.0) -> LevelStation:
             f"levelling: the stands' headings span {np.degrees(spread):.0f} deg; at least 135 deg apart are"
             " needed to tell the sensor's bias from the floor's slope"
         )
-    A, y = [], []
-    for s in stands:
-        c, n = np.cos(s.yaw), np.sin(s.yaw)
-        A += [[-c, -n, 1.0, 0.0], [-n, c, 0.0, 1.0]]
-        y += [s.pitch, s.roll]
-    A, y = np.array(A), np.array(y)
+    distinct = _distinct(yaw)
+    order = 2 if distinct >= 5 else 1 if distinct >= 3 else 0
+    A = _harmonics(yaw, order)
+    if order == 0:  # two opposite headings: the first harmonic is what their mean cancels
+        A = np.column_stack([np.ones_like(yaw), np.cos(yaw)])
+    y = np.column_stack([[s.pitch for s in stands], [s.roll for s in stands]])
     x = np.linalg.lstsq(A, y, rcond=None)[0]
     r = y - A @ x
-    dof = max(1, len(y) - 4)
-    residual = float(np.sqrt(np.sum(r * r) / dof)) if len(y) > 4 else 0.0
-    return LevelStation(t=t, pitch=float(x[2]), roll=float(x[3]), slope_x=float(x[0]), slope_y=float(x[1]),
+    dof = len(stands) - A.shape[1]
+    residual = float(np.sqrt(np.sum(r * r) / (2 * dof))) if dof > 0 else 0.0
+    sx, sy = (-x[1, 0], -x[2, 0]) if order >= 1 else (-x[1, 0], 0.0)
+    return LevelStation(t=t, pitch=float(x[0, 0]), roll=float(x[0, 1]), slope_x=float(sx), slope_y=float(sy),
                         residual=residual, stands=len(stands))  # fmt: skip
+
+
+def repeatability(stands: Sequence[Stand], tol: float = 0.2) -> float | None:
+    """rad: the largest difference in tilt between two stands at the same heading (within ``tol``),
+    i.e. how differently the chassis rested on the same floor facing the same way; None when no
+    heading was stood at twice."""
+    worst = None
+    for i in range(len(stands)):
+        for j in range(i + 1, len(stands)):
+            if abs(np.angle(np.exp(1j * (stands[i].yaw - stands[j].yaw)))) <= tol:
+                d = max(abs(stands[i].pitch - stands[j].pitch), abs(stands[i].roll - stands[j].roll))
+                worst = d if worst is None else max(worst, d)
+    return worst
 
 
 def tilt_still_carried(times: np.ndarray, stations: Sequence[LevelStation]) -> np.ndarray:
@@ -150,3 +201,20 @@ def level_odometry(odometry: Trajectory, stations: Sequence[LevelStation]) -> Tr
     out[:, :3, :3] = Rc
     out[:, :3, 3] = p
     return Trajectory(odometry.times.copy(), out)
+
+
+def describe_levelling(info: dict | None) -> str | None:
+    """One phrase of a ``metrics["levelling"]`` entry, for summaries and the report."""
+    if not info:
+        return None
+    if info.get("status") != "levelled":
+        g = info.get("possible_gradient_error_mm_per_m", 0.0)
+        dz = 100 * info.get("possible_height_error_m", 0.0)
+        return f"gradient not levelled: the tilt sensor's bias may put up to +-{g:.1f} mm/m in it (+-{dz:.1f} cm here)"
+    st = [LevelStation.from_dict(s) for s in info.get("stations", [])]
+    parts = []
+    for s in st:
+        p = s.applied_pitch if s.applied_pitch is not None else s.pitch
+        r = s.applied_roll if s.applied_roll is not None else s.roll
+        parts.append(f"pitch {1e3 * p:+.1f}, roll {1e3 * r:+.1f} mrad")
+    return f"levelled at {len(st)} station(s): the tilt sensor read " + "; ".join(parts) + " high"

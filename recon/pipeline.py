@@ -417,7 +417,15 @@ def reconstruct(
         odometry = level_odometry(odometry, levelling or ())
     # the tilt sensor's bias: None (not estimated: disabled, or no odometry prior), else its status
     odometry_raw, tilt_bias_info = odometry, None
-    if prior is None and config.prior == "odometry" and odometry is not None and config.tilt_bias.enabled:
+    # a run levelled by spins knows its bias better than the look-backs' spots can tell it (the spin's own
+    # spot would be counted among them): the look-back estimate is for runs that were not levelled
+    if (
+        prior is None
+        and config.prior == "odometry"
+        and odometry is not None
+        and config.tilt_bias.enabled
+        and not levelling
+    ):
         tb = estimate_tilt_bias(odometry, config.tilt_bias)
         why = None if tb is None else tb.refusal(config.tilt_bias)
         if tb is None:

@@ -23,6 +23,7 @@ from . import enhance
 from . import measure as me
 from .depth_filter import MRFDenoiser, describe_depth_filter
 from .errors import InputDataError, ReconError
+from .levelling import describe_levelling
 from .metrics import describe_survey
 from .priors import describe_pivot_turn, describe_tilt_bias
 
@@ -490,6 +491,8 @@ def build_report(
             v = ins.metrics.get(k)
             if isinstance(v, (int, float)):
                 kpis.append((label, f"{v:.3g} {unit}".strip()))
+        if (lv := describe_levelling(ins.metrics.get("levelling"))) is not None:
+            kpis.append(("levelling", lv))
         tb = describe_tilt_bias(ins.metrics.get("tilt_bias"))
         if tb is not None:
             kpis.append((f"tilt sensor bias {tb[0]}", tb[1]))

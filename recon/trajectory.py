@@ -18,11 +18,13 @@ from scipy.spatial.transform import Rotation, Slerp
 from .errors import InputDataError
 
 __all__ = [
+    "TUM_COLUMNS",
     "Trajectory",
     "adjoint",
     "hat",
     "invert",
     "read_tum",
+    "read_tum_with_covariance",
     "rotation_angle",
     "se3_exp",
     "se3_log",
@@ -175,14 +177,33 @@ def write_tum(path: str | os.PathLike[str], traj: Trajectory) -> None:
             f.write(" ".join(f"{x:.9f}" if i == 0 else f"{x:.7f}" for i, x in enumerate(r)) + "\n")
 
 
+#: columns of a TUM line: ``t x y z qx qy qz qw``, optionally followed by the pose's covariance
+#: (6 variances, or a 6x6 matrix row by row) in (x, y, z, roll, pitch, yaw) order
+TUM_COLUMNS = (8, 14, 44)
+
+
 def read_tum(path: str | os.PathLike[str]) -> Trajectory:
     """Read a TUM trajectory; a malformed line fails naming the file and line."""
+    return read_tum_with_covariance(path)[0]
+
+
+def read_tum_with_covariance(path: str | os.PathLike[str]) -> tuple[Trajectory, np.ndarray | None]:
+    """A TUM trajectory and, when its lines carry one (see :data:`TUM_COLUMNS`), each pose's
+    cumulative 6x6 covariance (None otherwise).
+
+    Strict, because a user's odometry seeds the registration: times must increase, every value
+    must be finite, every line must have the same columns; a bad line fails naming the file, the
+    line and what was expected."""
     p = Path(path)
     try:
         lines = p.read_text(encoding="utf-8").splitlines()
-    except OSError as err:
-        raise InputDataError(f"{p}: expected a TUM trajectory file, found {err.strerror or err}") from None
-    times, poses = [], []
+    except (OSError, UnicodeDecodeError) as err:
+        why = getattr(err, "strerror", None) or err
+        raise InputDataError(f"{p}: expected a TUM trajectory file, found {why}") from None
+    want = "'t x y z qx qy qz qw' (and optionally 6 variances or a 6x6 covariance)"
+    rows: list[list[float]] = []
+    width = None
+    last_t = -math.inf
     for n, line in enumerate(lines, 1):
         s = line.strip()
         if not s or s.startswith("#"):
@@ -191,17 +212,36 @@ def read_tum(path: str | os.PathLike[str]) -> Trajectory:
         try:
             vals = [float(x) for x in parts]
         except ValueError:
-            raise InputDataError(f"{p}: line {n}: expected 8 numbers 't x y z qx qy qz qw', found {s[:40]!r}") from None
-        if len(vals) != 8:
-            raise InputDataError(f"{p}: line {n}: expected 8 numbers 't x y z qx qy qz qw', found {len(vals)}")
-        q = np.array(vals[4:8])
-        if not np.isfinite(q).all() or np.linalg.norm(q) < 1e-9:
-            raise InputDataError(f"{p}: line {n}: expected a unit quaternion, found {q.tolist()}")
-        T = np.eye(4)
-        T[:3, :3] = Rotation.from_quat(q / np.linalg.norm(q)).as_matrix()
-        T[:3, 3] = vals[1:4]
-        times.append(vals[0])
-        poses.append(T)
-    if not times:
+            raise InputDataError(f"{p}: line {n}: expected numbers {want}, found {s[:40]!r}") from None
+        if len(vals) not in TUM_COLUMNS:
+            raise InputDataError(f"{p}: line {n}: expected 8, 14 or 44 numbers {want}, found {len(vals)}")
+        if width is not None and len(vals) != width:
+            raise InputDataError(f"{p}: line {n}: expected {width} numbers like the lines before, found {len(vals)}")
+        width = len(vals)
+        if not all(math.isfinite(v) for v in vals):
+            raise InputDataError(f"{p}: line {n}: expected finite numbers, found {s[:60]!r}")
+        if vals[0] <= last_t:
+            raise InputDataError(
+                f"{p}: line {n}: expected times increasing, found {vals[0]:.6f} s after {last_t:.6f} s"
+            )
+        last_t = vals[0]
+        if np.linalg.norm(vals[4:8]) < 1e-9:
+            raise InputDataError(f"{p}: line {n}: expected a unit quaternion, found {vals[4:8]}")
+        rows.append(vals)
+    if not rows:
         raise InputDataError(f"{p}: expected at least one pose line, found none")
-    return Trajectory.from_lists(times, poses)
+    a = np.array(rows)
+    q = a[:, 4:8] / np.linalg.norm(a[:, 4:8], axis=1, keepdims=True)
+    P = np.tile(np.eye(4), (len(a), 1, 1))
+    P[:, :3, :3] = Rotation.from_quat(q).as_matrix()
+    P[:, :3, 3] = a[:, 1:4]
+    cov = None
+    if width == 14:
+        if np.any(a[:, 8:] < 0):
+            k = int(np.argmax(np.any(a[:, 8:] < 0, axis=1)))
+            raise InputDataError(f"{p}: pose {k + 1}: expected variances >= 0, found {a[k, 8:].tolist()}")
+        cov = np.zeros((len(a), 6, 6))
+        cov[:, range(6), range(6)] = a[:, 8:]
+    elif width == 44:
+        cov = a[:, 8:].reshape(-1, 6, 6)
+    return Trajectory(a[:, 0].copy(), P), cov

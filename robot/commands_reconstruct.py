@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 
 from ..firmware_protocol.schema import load_yaml
 from ..recon.errors import InputDataError, ReconError
-from .arguments import integer
+from .arguments import integer, number
 from .robot_options import make_writable_dir
 
 if TYPE_CHECKING:  # the reconstruction (numpy, scipy, open3d) loads when the command runs, not with the parser
@@ -51,6 +51,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", metavar="FILE", help="reconstruction YAML (keys of ReconConfig)")
     p.add_argument("--stride", type=integer(1, 100_000), default=1, metavar="N", help="use every N-th frame")
     p.add_argument("--max-frames", type=integer(1, 10**9), default=None, metavar="N", help="stop after N frames")
+    p.add_argument(
+        "--odometry",
+        metavar="FILE.tum",
+        help="frame-N directory: your own odometry of the camera (TUM 't x y z qx qy qz qw', optionally + 6"
+        " variances or a 6x6 covariance per line), matched to the frames by time",
+    )
+    p.add_argument(
+        "--frame-rate",
+        type=number(0, 10_000, lo_open=True, unit="Hz"),
+        default=30.0,
+        metavar="HZ",
+        help="frame-N directory without timestamps.txt: frame N is at N / HZ s (default 30)",
+    )
     p.add_argument("--no-fusion", action="store_true", help="trajectory and metrics only (no TSDF map/mesh)")
     p.add_argument("--no-report", action="store_true", help="skip the report (tunnelbot report DIR writes it later)")
     p.set_defaults(func=_run)
@@ -72,23 +85,35 @@ class _Source:
     levelling: list = field(default_factory=list)  # recon.levelling.LevelStation of each levelling the robot applied
 
 
-def _open_directory(path: Path, stride: int, limit: int | None) -> _Source:
+def _open_directory(
+    path: Path, stride: int, limit: int | None, odometry_file: str | None = None, frame_rate: float = 30.0
+) -> _Source:
     import numpy as np
 
     from ..drivers.rgbd_dataset import FrameDirectory
     from ..recon.pipeline import RGBDFrame, Sensor
     from ..recon.pointcloud import CameraIntrinsics
-    from ..recon.trajectory import Trajectory
+    from ..recon.trajectory import Trajectory, read_tum_with_covariance
 
-    ds = FrameDirectory(path, stride=stride, limit=limit)
-    full = FrameDirectory(path)
-    gaps = np.nonzero(np.diff(full.indices) != 1)[0]
-    if len(gaps):
-        a = full.indices[gaps[0]]
-        raise InputDataError(
-            f"{path}: expected consecutive frames, found frame-{a + 1:06d}.depth.png missing"
-            f" (after frame-{a:06d}; {len(gaps)} gap(s))"
-        )
+    ds = FrameDirectory(path, stride=stride, limit=limit, frame_rate=frame_rate)
+    odometry = covariances = None
+    if odometry_file is not None:
+        odometry, covariances = read_tum_with_covariance(odometry_file)
+        times = np.array([ds.times[i] for i in ds.indices])
+        slack = 0.5 / frame_rate
+        t0, t1 = odometry.times[0], odometry.times[-1]
+        if len(odometry) < 2 or times[0] < t0 - slack or times[-1] > t1 + slack:
+            raise InputDataError(
+                f"{odometry_file}: expected odometry over every frame, found {t0:.3f}-{t1:.3f} s where the frames"
+                f" span {times[0]:.3f}-{times[-1]:.3f} s (frame number / {frame_rate:g} Hz, or the directory's"
+                " timestamps.txt)"
+            )
+    T_base_camera = np.eye(4)
+    if (extr := path / "T_base_camera.txt").exists():
+        try:
+            T_base_camera = np.loadtxt(extr).reshape(4, 4)
+        except ValueError as err:
+            raise InputDataError(f"{extr}: expected a 4x4 matrix (body from camera), found {err}") from None
     i = ds.intrinsics
     intr = CameraIntrinsics(width=i.width, height=i.height, fx=i.fx, fy=i.fy, cx=i.cx, cy=i.cy)
     truth: dict[int, tuple[float, np.ndarray]] = {}
@@ -110,7 +135,7 @@ def _open_directory(path: Path, stride: int, limit: int | None) -> _Source:
         ks = sorted(truth)
         return Trajectory.from_lists([truth[k][0] for k in ks], [truth[k][1] for k in ks])
 
-    return _Source(str(path), Sensor(intr), frames, len(ds), None, None, ground_truth, None)
+    return _Source(str(path), Sensor(intr, T_base_camera), frames, len(ds), odometry, covariances, ground_truth, None)
 
 
 def _open_recording(path: Path, stride: int, limit: int | None) -> _Source:
@@ -191,8 +216,11 @@ def _steering_efficiency(config_yaml: str | None) -> float | None:
     return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
 
 
-def open_input(path: str, stride: int = 1, limit: int | None = None) -> _Source:
-    """A directory of frames or a recording, as plain reconstruction inputs."""
+def open_input(
+    path: str, stride: int = 1, limit: int | None = None, *, odometry: str | None = None, frame_rate: float = 30.0
+) -> _Source:
+    """A directory of frames (with the user's own odometry, a TUM file) or a recording, as plain
+    reconstruction inputs."""
     p = Path(path)
     if not p.exists():
         raise InputDataError(f"{p}: expected a frame-N.* directory or a recording, found no such path")
@@ -201,9 +229,12 @@ def open_input(path: str, stride: int = 1, limit: int | None = None) -> _Source:
     except ImportError:  # the recording module is optional in a partial install
         is_recording = None
     if is_recording is not None and is_recording(p):
+        if odometry is not None:
+            raise InputDataError(f"--odometry {odometry}: a recording carries its own odometry; --odometry is for"
+                                 " frame-N directories")  # fmt: skip
         return _open_recording(p, stride, limit)
     if p.is_dir() and any(p.glob("frame-*.depth.png")):
-        return _open_directory(p, stride, limit)
+        return _open_directory(p, stride, limit, odometry, frame_rate)
     raise InputDataError(f"{p}: expected frame-N.depth.png files or a recording (metadata.yaml + .mcap), found neither")
 
 
@@ -211,6 +242,7 @@ def _run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..recon.depth_filter import describe_depth_filter
+    from ..recon.levelling import describe_levelling
     from ..recon.metrics import describe_survey
     from ..recon.pipeline import (
         ReconConfig,
@@ -230,8 +262,9 @@ def _run(args: argparse.Namespace) -> int:
     if args.prior:
         config = replace(config, prior=args.prior)
     out = Path(args.out)
+    # every input is read and checked before the output directory is made: nothing is written half
+    src = open_input(args.input, args.stride, args.max_frames, odometry=args.odometry, frame_rate=args.frame_rate)
     make_writable_dir(out, ReconError)
-    src = open_input(args.input, args.stride, args.max_frames)
     if config.prior == "odometry" and src.odometry is None:
         raise InputDataError(
             f"{src.name}: --prior odometry needs wheel odometry, but this input has none"
@@ -304,6 +337,8 @@ def _run(args: argparse.Namespace) -> int:
         dfd = describe_depth_filter(m.get("depth_filter"))
         if dfd is not None:
             line += f", depth filter {dfd}"
+        if (lv := describe_levelling(m.get("levelling"))) is not None:
+            line += f", {lv}"
         tb = describe_tilt_bias(m.get("tilt_bias"))
         if tb is not None and m["tilt_bias"]["status"] == "removed":
             line += f", tilt bias {tb[1]} {tb[0]}"

@@ -631,6 +631,7 @@ def _summarise(out: Path, result, truth: dict, timings: dict, tilt_bias: tuple[f
             "rpe_trans_m": metrics.get("rpe_trans_m"),
             "odometry_ate_rmse_m": odo.get("ate_rmse_m"),
             "survey": metrics.get("survey"),
+            "levelling": metrics.get("levelling"),
             "odometry_survey": odo.get("survey"),
             "degenerate_frames": metrics.get("degenerate_frames"),
             "distance_m": metrics.get("distance_travelled_m"),
@@ -704,9 +705,13 @@ def format_summary(summary: dict, out: Path) -> str:
         f" after a fitted 6-DoF alignment; wheel odometry alone {cm(a['odometry_ate_rmse_m'])};"
         f" {a['degenerate_frames']} degenerate frame(s)",
     ]
+    from ..recon.levelling import describe_levelling
     from ..recon.priors import describe_pivot_turn, describe_tilt_bias
 
     tb, tb_true = describe_tilt_bias(a.get("tilt_bias")), a.get("tilt_bias_true_rad")
+    if (lv := describe_levelling(a.get("levelling"))) is not None:
+        true = "" if tb_true is None else f"; the twin's: {1e3 * tb_true[0]:+.1f}, {1e3 * tb_true[1]:+.1f} mrad"
+        lines.append(f"  levelling   {lv}{true}")
     if tb is not None:
         true = "" if tb_true is None else f"; the twin's: {1e3 * tb_true[0]:+.1f}, {1e3 * tb_true[1]:+.1f} mrad"
         lines.append(f"  tilt        sensor bias {tb[0]}: {tb[1]}{true}")

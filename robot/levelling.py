@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..recon.errors import InputDataError
-from ..recon.levelling import LevelStation, Stand, solve_station
+from ..recon.levelling import LevelStation, Stand, repeatability, solve_station
 from .odometry import Odometry, Pose
 from .route import Levelling
 
@@ -24,10 +24,14 @@ __all__ = ["LEVELLING_TURNS", "LevellingOutcome", "level", "stand_from"]
 
 log = logging.getLogger(__name__)
 
-#: rad: the pivots of a levelling spin, in order: headings 0, 90, 180, 90, 0 degrees. Back and forth,
-#: so the pivots' slip (a skid-steer turns a few percent more or less than its wheels count) cancels
-#: and the robot faces the route again; 0 and 180 separate bias from slope, 90 and the repeats check it.
-LEVELLING_TURNS = (0.0, math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2)
+#: rad: the pivots of a levelling spin, in order: eight headings 45 degrees apart (0, 45, ..., 315) and
+#: back the same way (270, ..., 0). Evenly spread headings cancel what the floor does to the reading
+#: (its slope and, with five or more, its curvature and the footprint's shape: see recon.levelling).
+#: Every pivot going round is matched by an identical one coming back, so the pivots' slip (a
+#: skid-steer turns a few percent more than its wheels count, by an amount that depends on the
+#: pivot's rate profile) cancels and the robot faces the route again; the stands coming back repeat
+#: those going round (how repeatably the chassis rests).
+LEVELLING_TURNS = (0.0, *([math.pi / 4] * 7), *([-math.pi / 4] * 7))
 
 #: rad: a stand whose tilt wanders more than this (median deviation) is not standing still
 MAX_ROCKING = 0.003
@@ -71,38 +75,47 @@ def level(
     turn: Callable[[float], str | None],
     settle: Callable[[], None],
     wait: Callable[[float], None] = time.sleep,
+    clock: Callable[[], int] = time.monotonic_ns,
+    scan: Callable[[int], None] | None = None,
+    turns: tuple[float, ...] | None = None,
 ) -> LevellingOutcome:
     """Spin on the spot (:data:`LEVELLING_TURNS`), read the tilt at each heading, solve, and apply.
 
     ``turn(angle)`` pivots by ``angle`` rad and returns why it could not (None when done);
-    ``settle()`` waits until the robot stands. The bias found is added to what the odometry
+    ``settle()`` waits until the robot stands; ``wait(s)`` and ``clock()`` (ns, the odometry's
+    clock) are the real time's unless a simulation steps its own. The bias found is added to what the odometry
     already takes out (:meth:`Odometry.set_tilt_bias`), unless the stands disagree by more than
     ``options.max_residual`` or it exceeds ``options.max_bias``: then nothing changes and
     ``why`` says so.
     """
     stands: list[Stand] = []
     t_mid: list[int] = []
-    for angle in LEVELLING_TURNS:
+    plan = LEVELLING_TURNS if turns is None else turns
+    for k, angle in enumerate(plan):
         if angle:
             why = turn(angle)
             if why is not None:
                 return LevellingOutcome(None, False, f"levelling spin stopped: {why}", turn_failed=True)
         settle()
-        t0 = time.monotonic_ns()
+        t0 = clock()
         wait(options.stand)
-        t1 = time.monotonic_ns()
+        t1 = clock()
         poses = odometry.between(t0, t1)
         s = stand_from(poses)
+        if scan is not None:  # a frame at each heading: reconstruct refines the bias with the registered attitudes
+            scan(k)
         if s is not None:
             stands.append(s)
             t_mid.append((t0 + t1) // 2)
     try:
-        station = solve_station(stands, t=1e-9 * float(np.median(t_mid)) if t_mid else 0.0)
+        station = solve_station(stands, t=1e-9 * float(np.median(t_mid or [0])))
     except InputDataError as err:
         return LevellingOutcome(None, False, f"not levelled: {err}")
-    if station.residual > options.max_residual:
-        why = (f"not levelled: the {station.stands} stands disagree by {1e3 * station.residual:.1f} mrad"
-               f" (max {1e3 * options.max_residual:.1f}): the chassis did not rest the same way each time")  # fmt: skip
+    rep = repeatability(stands)
+    station = LevelStation(**{**station.as_dict(), "repeat": rep})
+    if rep is not None and rep > options.max_residual:
+        why = (f"not levelled: facing one way twice the chassis rested {1e3 * rep:.1f} mrad differently"
+               f" (max {1e3 * options.max_residual:.1f}): it moved onto other ground during the spin")  # fmt: skip
         return LevellingOutcome(station, False, why)
     bp, br = odometry.tilt_bias
     total = (bp + station.pitch, br + station.roll)

@@ -89,16 +89,21 @@ class Levelling:
     """Two-face levelling spins: the tilt sensor's bias measured before the first metre, and again
     every ``every`` m (sensors drift with temperature). See :mod:`recon.levelling` for why.
 
-    The spin stands at headings 0, 90, 180, 90 and 0 degrees (pivoting on the spot, back and
-    forth so the pivots' slip cancels and the robot faces the route again); ``stand`` s of tilt
-    readings are taken at each, after the robot has settled.
+    The spin stands at eight headings 45 degrees apart going round and again coming back
+    (pivoting on the spot; every pivot going round matched by one coming back, so the pivots'
+    slip cancels and the robot faces the route again); ``stand`` s of tilt readings are taken at
+    each, after the robot has settled.
     """
 
     enabled: bool = param(default=True, doc="false: no spin; the report then says the gradient is not levelled")
     every: float | None = param(default=100.0, unit="m", gt=1.0, le=1.0e5, doc="level again this often (null: once)")
-    stand: float = param(default=1.5, unit="s", ge=0.5, le=60.0, doc="tilt readings taken at each heading")
+    stand: float = param(default=1.0, unit="s", ge=0.5, le=60.0, doc="tilt readings taken at each heading")
     max_residual: float = param(
-        default=0.003, unit="rad", gt=0.0, le=0.1, doc="stands disagreeing more: not applied (the chassis rocked)"
+        default=0.003,
+        unit="rad",
+        gt=0.0,
+        le=0.1,
+        doc="two stands facing one way disagreeing more: not applied (the robot moved onto other ground)",
     )
     max_bias: float = param(default=0.05, unit="rad", gt=0.0, le=0.2, doc="a larger result is not applied")
 

@@ -52,7 +52,7 @@ def test_tum_round_trip(tmp_path):
 def test_tum_bad_line_names_file_and_line(tmp_path):
     p = tmp_path / "bad.tum"
     p.write_text("# header\n0 1 2 3 0 0 0 1\n1 2 3 x 0 0 0 1\n")
-    with pytest.raises(InputDataError, match=r"bad.tum: line 3: expected 8 numbers"):
+    with pytest.raises(InputDataError, match=r"bad.tum: line 3: expected numbers"):
         read_tum(p)
 
 
