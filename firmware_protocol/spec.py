@@ -1,7 +1,7 @@
 """The message spec as typed, validated objects, and its hash.
 
 ``spec.yaml`` is the single source of truth; this module turns it into frozen dataclasses
-(through :mod:`.schema`, so a malformed spec fails naming the key) and computes the spec
+(through :mod:`tunnelbot.typed_yaml`, so a malformed spec fails naming the key) and computes the spec
 hash from a canonical form: comments, key order and whitespace do not change it, any
 change to a message, field, enum or limit does.
 """
@@ -20,7 +20,7 @@ from typing import Literal
 
 import crc32c
 
-from .schema import FailFn, from_mapping, param, read_yaml, to_mapping
+from ..typed_yaml import FailFn, from_mapping, param, read_yaml, to_mapping
 
 __all__ = [
     "DEFAULT_SPEC_PATH",

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from ..firmware_protocol.schema import SchemaError, read_yaml
+from ..typed_yaml import SchemaError, read_yaml
 from .config import Config, ConfigError, default_config_path, parse_config
 from .errors import RobotError
 

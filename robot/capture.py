@@ -74,7 +74,7 @@ from ..drivers.camera import Camera, EndOfStream, KinectFrame
 from ..drivers.errors import DeviceTimeoutError, DriverError
 from ..drivers.recording import MIB, RecordingError, RecordingWriter, check_recording_path
 from ..drivers.serial_link import HEARTBEAT_LATE_PERIODS
-from ..firmware_protocol.schema import to_mapping
+from ..typed_yaml import to_mapping
 from .drive import RouteFollower, wrap_angle
 from .errors import RobotError
 from .odometry import BoardClock, PoseUnavailableError, matrix_to_quat, quat_to_matrix, slerp

@@ -17,8 +17,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ..firmware_protocol.schema import load_yaml
 from ..recon.errors import InputDataError, ReconError
+from ..typed_yaml import load_yaml
 from .robot_options import make_writable_dir
 
 if TYPE_CHECKING:  # the reconstruction (numpy, scipy, open3d) loads when the command runs, not with the parser

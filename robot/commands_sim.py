@@ -24,8 +24,8 @@ import tempfile
 import threading
 from typing import TYPE_CHECKING
 
-from ..firmware_protocol.schema import SchemaError
 from ..hil_mocks.errors import SimError
+from ..typed_yaml import SchemaError
 
 if TYPE_CHECKING:
     from .config import Config

@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from ..firmware_protocol.schema import from_mapping
+from ..typed_yaml import from_mapping
 from .errors import RobotError
 from .robot_options import make_writable_dir
 

@@ -1,6 +1,6 @@
 """The robot room's exception family."""
 
-from ..firmware_protocol.schema import SchemaError
+from ..typed_yaml import SchemaError
 
 
 class RobotError(Exception):

@@ -37,7 +37,7 @@ from typing import Literal
 import numpy as np
 import yaml
 
-from ..firmware_protocol.schema import from_mapping, load_yaml, param, to_mapping
+from ..typed_yaml import from_mapping, load_yaml, param, to_mapping
 from .errors import RobotError
 
 __all__ = [

@@ -8,13 +8,16 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-ROOMS = ("firmware_protocol", "drivers", "robot", "recon", "hil_mocks")
+ROOMS = ("firmware_protocol", "drivers", "robot", "recon", "hil_mocks", "typed_yaml")
+# typed_yaml (the YAML -> frozen dataclass loader) is a leaf every room but recon may use;
+# recon's configs carry its constraints as plain field metadata (docs/architecture-config.md)
 ALLOWED = {
-    "firmware_protocol": set(),
-    "drivers": {"firmware_protocol"},
+    "typed_yaml": set(),
+    "firmware_protocol": {"typed_yaml"},
+    "drivers": {"firmware_protocol", "typed_yaml"},
     "recon": set(),
-    "hil_mocks": {"firmware_protocol"},
-    "robot": {"drivers", "firmware_protocol", "recon", "hil_mocks"},
+    "hil_mocks": {"firmware_protocol", "typed_yaml"},
+    "robot": {"drivers", "firmware_protocol", "recon", "hil_mocks", "typed_yaml"},
 }
 # robot may use the twins only to start them (`sim`, `demo`); the command line also names
 # their exception family so a simulator error prints as one line like any other

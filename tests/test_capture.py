@@ -11,7 +11,6 @@ from hypothesis import given
 from hypothesis import strategies as st
 from tunnelbot.drivers.camera import KinectFrame, open_camera
 from tunnelbot.drivers.recording import RecordingError, RecordingFullError, RecordingReader
-from tunnelbot.firmware_protocol.schema import from_mapping
 from tunnelbot.robot.capture import (
     Capture,
     CaptureOptions,
@@ -26,6 +25,7 @@ from tunnelbot.robot.demo import GroundTruthTail, Twins, demo_world
 from tunnelbot.robot.errors import RobotError
 from tunnelbot.robot.robot import Robot
 from tunnelbot.robot.route import Route
+from tunnelbot.typed_yaml import from_mapping
 
 # ------------------------------------------------------------------------------------------- fast
 

@@ -10,8 +10,8 @@ from tunnelbot.robot.demo import DemoError, demo_world
 
 
 def test_demo_world_has_every_feature_and_validates():
-    from tunnelbot.firmware_protocol.schema import from_mapping
     from tunnelbot.hil_mocks.world import WorldConfig
+    from tunnelbot.typed_yaml import from_mapping
 
     for length in (8.0, 24.0, 120.0):
         w = from_mapping(WorldConfig, demo_world(length, seed=2), source="demo world")

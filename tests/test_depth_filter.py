@@ -307,8 +307,8 @@ def test_preprocessor_keeps_the_callers_frame_and_gives_the_same_answer_twice():
     ],
 )
 def test_a_bad_depth_filter_section_is_one_clear_error(section, key, expected):
-    from tunnelbot.firmware_protocol.schema import from_mapping
     from tunnelbot.recon.pipeline import ReconConfig
+    from tunnelbot.typed_yaml import from_mapping
 
     with pytest.raises(Exception) as err:
         from_mapping(ReconConfig, {"depth_filter": section}, source="recon.yaml")

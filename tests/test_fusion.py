@@ -39,8 +39,8 @@ def _count_or_zero(f: TSDFFusion) -> int:
 
 
 def test_a_weight_threshold_below_one_frame_is_refused_with_the_key(tmp_path):
-    from tunnelbot.firmware_protocol.schema import SchemaError, load_yaml
     from tunnelbot.recon.pipeline import ReconConfig
+    from tunnelbot.typed_yaml import SchemaError, load_yaml
 
     bad = tmp_path / "recon.yaml"
     bad.write_text("fusion:\n  weight_threshold: 0.5\n")

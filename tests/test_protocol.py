@@ -15,7 +15,7 @@ from tunnelbot.firmware_protocol import codec, fault_injection
 from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.firmware_protocol import spec as specmod
 from tunnelbot.firmware_protocol.errors import DecodeError, EncodeError, ProtocolError, SpecMismatchError
-from tunnelbot.firmware_protocol.schema import SchemaError, to_mapping
+from tunnelbot.typed_yaml import SchemaError, to_mapping
 
 CONTRACT_CLASSES = (
     "Hello Heartbeat MotorTargets Estop ClearEstop Telemetry SetParam GetParam ParamValue Ack Nack Fault Log "

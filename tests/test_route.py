@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from tunnelbot.firmware_protocol.schema import SchemaError
 from tunnelbot.robot.errors import RobotError
 from tunnelbot.robot.route import Route, dump_route, load_route, route_from_centreline
+from tunnelbot.typed_yaml import SchemaError
 
 GOOD = """\
 # a route
@@ -99,7 +99,7 @@ def test_dump_load_round_trip(tmp_path_factory, pts, capture, spacing):
     for p in pts[1:]:
         if math.hypot(p[0] - keep[-1][0], p[1] - keep[-1][1]) > 0.01:
             keep.append(p)
-    from tunnelbot.firmware_protocol.schema import from_mapping
+    from tunnelbot.typed_yaml import from_mapping
 
     look = 2.0 if capture == "stop-and-scan" else None
     r = from_mapping(Route, {"waypoints": [list(p) for p in keep], "capture": capture, "scan_spacing": spacing,
