@@ -22,10 +22,10 @@ from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any
-from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 
+from .addresses import CAMERA_FORMS, parse_camera_address
 from .errors import DriverError
 
 __all__ = [
@@ -50,12 +50,7 @@ DEPTH_SHAPE = (424, 512)
 COLOR_SHAPE = (1080, 1920, 3)
 FREENECT2_TICK = 1.25e-4  # s per libfreenect2 timestamp count (0.125 ms)
 
-ADDRESS_FORMS = (
-    "freenect2://[SERIAL][?pipeline=cpu|opengl|opencl|cuda]",
-    "sim://HOST:PORT",
-    "sim:///path/to.sock",
-    "replay://PATH",
-)
+ADDRESS_FORMS = CAMERA_FORMS
 
 
 class EndOfStream(DriverError):  # noqa: N818 - an end, not a failure
@@ -200,31 +195,8 @@ def calibration_T_depth_color(get: Callable[..., Any]) -> Any:
 
 def parse_address(address: str) -> tuple[str, str, dict[str, str]]:
     """Split ``scheme://rest?query`` into (scheme, rest, query) or raise a one-line DriverError."""
-    if not isinstance(address, str) or "://" not in address:
-        raise DriverError(_bad_address(address, "no scheme"))
-    scheme, rest = address.split("://", 1)
-    if scheme not in ("freenect2", "sim", "replay"):
-        raise DriverError(_bad_address(address, f"unknown scheme {scheme!r}"))
-    query: dict[str, str] = {}
-    if "?" in rest and scheme != "replay":
-        rest, q = rest.split("?", 1)
-        for k, v in parse_qs(q, keep_blank_values=True).items():
-            query[k] = v[-1]
-    if scheme == "sim" and not rest.startswith("/"):
-        parts = urlsplit("sim://" + rest)
-        try:
-            port = parts.port
-        except ValueError:
-            port = None
-        if not parts.hostname or port is None:
-            raise DriverError(_bad_address(address, "sim:// needs HOST:PORT or an absolute socket path"))
-    if scheme == "replay" and not rest:
-        raise DriverError(_bad_address(address, "replay:// needs a PATH"))
-    return scheme, rest, query
-
-
-def _bad_address(address: object, why: str) -> str:
-    return f"camera address {address!r}: {why}; expected one of " + ", ".join(ADDRESS_FORMS)
+    parsed = parse_camera_address(address)
+    return parsed.scheme, parsed.rest, parsed.query
 
 
 class FrameQueue:

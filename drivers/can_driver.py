@@ -29,6 +29,7 @@ import can
 from ..firmware_protocol import codec
 from ..firmware_protocol import messages as m
 from ..firmware_protocol.errors import ProtocolError
+from . import addresses
 from .errors import DeviceNotFoundError, DeviceTimeoutError, DriverError
 from .host_board import param_id
 
@@ -40,13 +41,9 @@ _IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)
 
 
 def parse_can_channel(channel: str) -> tuple[str, str]:
-    """``INTERFACE:CHANNEL`` -> (interface, channel); DriverError naming the string otherwise."""
-    interface, sep, name = channel.partition(":")
-    if not sep or not interface or not name:
-        raise DriverError(
-            f"CAN channel {channel!r}: expected INTERFACE:CHANNEL, e.g. socketcan:can0 or udp_multicast:239.74.163.2"
-        )
-    return interface, name
+    """``INTERFACE:CHANNEL`` -> (interface, channel); an AddressError (a DriverError) naming the string otherwise."""
+    parsed = addresses.parse_can_channel(channel)
+    return parsed.interface, parsed.channel
 
 
 @dataclass(frozen=True, kw_only=True)

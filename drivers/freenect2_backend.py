@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from .addresses import FREENECT2_PIPELINES, check_freenect2_query
 from .camera import (
     FREENECT2_TICK,
     Camera,
@@ -45,7 +46,7 @@ __all__ = ["PIPELINE_ORDER", "Freenect2Camera", "import_binding"]
 log = logging.getLogger(__name__)
 
 #: Fastest first; a requested pipeline falls back to the ones after it.
-PIPELINE_ORDER = ("cuda", "opencl", "opengl", "cpu")
+PIPELINE_ORDER = FREENECT2_PIPELINES
 _PIPELINE_CLASS = {
     "cuda": "CudaPacketPipeline",
     "opencl": "OpenCLPacketPipeline",
@@ -92,17 +93,8 @@ class Freenect2Camera(Camera):
     ) -> None:
         self.address = address
         self.serial = rest.strip("/") or None
-        query = dict(query or {})
-        requested = query.pop("pipeline", None)
-        if query:
-            raise DriverError(
-                f"camera address {address!r}: unknown option(s) {', '.join(sorted(query))}; accepted: pipeline"
-            )
-        if requested is not None and requested not in PIPELINE_ORDER:
-            raise DriverError(
-                f"camera address {address!r}: pipeline {requested!r} is not one of {'|'.join(PIPELINE_ORDER)}"
-            )
-        self.requested_pipeline = requested
+        check_freenect2_query(address, query or {})
+        self.requested_pipeline = (query or {}).get("pipeline")
         self.pipeline: str | None = None  # the one actually used
         self.wait_ms = wait_ms
         self._fn2: ModuleType | None = None

@@ -130,5 +130,7 @@ def test_bad_channels():
         parse_can_channel("can0")
     with pytest.raises(DeviceNotFoundError, match="socketcan:nosuchcan9: no network interface"):
         CanDriver("socketcan:nosuchcan9").open()
-    with pytest.raises(DriverError, match="bogusiface:x: could not open"):
-        CanDriver("bogusiface:x").open()
+    with pytest.raises(DriverError, match=r"unknown python-can interface 'bogusiface'; expected one of .*socketcan"):
+        CanDriver("bogusiface:x")  # refused before anything is opened (drivers/addresses.py)
+    with pytest.raises(DriverError, match="slcan:/dev/nonexistent-tty: could not open"):
+        CanDriver("slcan:/dev/nonexistent-tty").open()
