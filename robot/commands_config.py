@@ -31,12 +31,11 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def _show(args: argparse.Namespace) -> int:
-    import yaml
-
+    from ..typed_yaml import dump_yaml
     from .config import default_config_path, load_config
 
     path = args.file or default_config_path()
     cfg = load_config(path)
     sys.stdout.write(f"# resolved from {path}\n")
-    yaml.safe_dump(cfg.to_dict(), sys.stdout, sort_keys=False, default_flow_style=False, width=100)
+    dump_yaml(cfg.to_dict(), sys.stdout)  # `config show > f.yaml; config check f.yaml` passes
     return 0

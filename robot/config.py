@@ -17,7 +17,8 @@ from typing import Literal
 
 import numpy as np
 
-from ..firmware_protocol.schema import SchemaError, from_mapping, param, read_yaml, to_mapping
+from ..drivers.addresses import AddressError, parse_camera_address, parse_can_channel, parse_serial_address
+from ..typed_yaml import FailFn, SchemaError, from_mapping, param, read_yaml, to_mapping
 from .errors import ConfigError
 
 __all__ = [
@@ -233,7 +234,12 @@ class KinectCalibration:
 
 @dataclass(frozen=True, kw_only=True)
 class Devices:
-    """Device addresses, opened as URL-like strings (a real port and a twin differ only here)."""
+    """Device addresses, opened as URL-like strings (a real port and a twin differ only here).
+
+    Their form is checked here with the drivers' own grammar (:mod:`..drivers.addresses`), so
+    ``config check`` refuses an address no driver could open; whether the device is there is
+    found out when it is opened.
+    """
 
     host_serial: str = param(min_len=1, doc="serial port path or pyserial URL of the host board")
     baudrate: int = param(ge=1200, le=12_000_000, unit="bit/s")
@@ -241,16 +247,16 @@ class Devices:
     can_bitrate: int = param(ge=10_000, le=1_000_000, unit="bit/s")
     kinect: str = param(min_len=1, doc="camera address: freenect2://[serial], sim://HOST:PORT, replay://PATH")
 
-    def validate(self, fail) -> None:
-        if ":" not in self.can_channel:
-            fail(
-                "can_channel",
-                "INTERFACE:CHANNEL (e.g. socketcan:can0, udp_multicast:239.74.163.2)",
-                repr(self.can_channel),
-            )
-        scheme = self.kinect.split("://", 1)[0] if "://" in self.kinect else ""
-        if scheme not in ("freenect2", "sim", "replay"):
-            fail("kinect", "an address starting freenect2://, sim:// or replay://", repr(self.kinect))
+    def validate(self, fail: FailFn) -> None:
+        for key, check in (
+            ("host_serial", parse_serial_address),
+            ("can_channel", parse_can_channel),
+            ("kinect", parse_camera_address),
+        ):
+            try:
+                check(getattr(self, key))
+            except AddressError as err:
+                fail(key, err.expected, f"{getattr(self, key)!r} ({err.why})")
 
 
 @dataclass(frozen=True, kw_only=True)
