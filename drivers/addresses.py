@@ -21,7 +21,6 @@ the accepted forms separately, so the config check can word it as its one line.
 
 from __future__ import annotations
 
-import functools
 import importlib
 import ipaddress
 import pkgutil
@@ -29,11 +28,15 @@ import re
 from dataclasses import dataclass
 from urllib.parse import parse_qs, urlsplit
 
+import can
+import serial
+
 from .errors import DriverError
 
 __all__ = [
     "CAMERA_FORMS",
     "FREENECT2_PIPELINES",
+    "SERIAL_URL_SCHEMES",
     "AddressError",
     "CameraAddress",
     "CanChannel",
@@ -41,7 +44,6 @@ __all__ = [
     "parse_camera_address",
     "parse_can_channel",
     "parse_serial_address",
-    "serial_url_schemes",
 ]
 
 CAMERA_FORMS = (
@@ -138,13 +140,6 @@ class CanChannel:
     channel: str
 
 
-@functools.cache
-def _can_interfaces() -> frozenset[str]:
-    import can  # python-can's own list, including interfaces that plugins add
-
-    return frozenset(can.interfaces.VALID_INTERFACES)
-
-
 def parse_can_channel(address: str) -> CanChannel:
     """Split and check ``INTERFACE:CHANNEL``."""
     if not isinstance(address, str):
@@ -152,7 +147,7 @@ def parse_can_channel(address: str) -> CanChannel:
     interface, sep, channel = address.partition(":")
     if not sep or not interface or not channel:
         raise AddressError("CAN channel", address, "no INTERFACE before ':' and CHANNEL after it", _CAN_FORM)
-    known = _can_interfaces()
+    known = can.interfaces.VALID_INTERFACES  # python-can's own list, with the interfaces plugins add
     if interface not in known:
         raise AddressError(
             "CAN channel", address, f"unknown python-can interface {interface!r}", "one of " + ", ".join(sorted(known))
@@ -191,11 +186,8 @@ _SERIAL_FORM = (
 _WINDOWS_PORT = re.compile(r"(?:\\\\\.\\)?COM[0-9]+", re.IGNORECASE)
 
 
-@functools.cache
-def serial_url_schemes() -> tuple[str, ...]:
+def _serial_url_schemes() -> tuple[str, ...]:
     """The URL schemes the installed pyserial opens (its ``protocol_<scheme>`` handler modules)."""
-    import serial
-
     schemes = set()
     for package_name in serial.protocol_handler_packages:
         try:
@@ -208,8 +200,12 @@ def serial_url_schemes() -> tuple[str, ...]:
     return tuple(sorted(schemes))
 
 
+#: Found once, at import: every config load checks a serial address.
+SERIAL_URL_SCHEMES = _serial_url_schemes()
+
+
 def _serial_error(address: object, why: str) -> AddressError:
-    forms = ", ".join(f"{s}://" for s in serial_url_schemes())
+    forms = ", ".join(f"{s}://" for s in SERIAL_URL_SCHEMES)
     return AddressError("serial port", address, why, _SERIAL_FORM.format(schemes=forms))
 
 
@@ -222,7 +218,7 @@ def parse_serial_address(address: str) -> str:
     if "://" in address:
         scheme, rest = address.split("://", 1)
         scheme = scheme.lower()  # as pyserial compares it
-        if scheme not in serial_url_schemes():
+        if scheme not in SERIAL_URL_SCHEMES:
             raise _serial_error(address, f"unknown URL scheme {scheme!r}")
         if scheme in ("socket", "rfc2217") and _host_port(rest.split("?", 1)[0]) is None:
             raise _serial_error(address, f"{scheme}:// needs HOST:PORT with a port 1-65535")

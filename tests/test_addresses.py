@@ -6,11 +6,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from tunnelbot.drivers.addresses import (
+    SERIAL_URL_SCHEMES,
     AddressError,
     parse_camera_address,
     parse_can_channel,
     parse_serial_address,
-    serial_url_schemes,
 )
 from tunnelbot.drivers.errors import DriverError
 
@@ -31,7 +31,7 @@ def test_any_string_parses_or_gives_one_address_error(prefix, rest, parse):
 
 
 def test_the_serial_schemes_are_the_installed_pyserial_handlers():
-    assert {"loop", "socket", "rfc2217", "spy", "hwgrep", "alt"} <= set(serial_url_schemes())
+    assert {"loop", "socket", "rfc2217", "spy", "hwgrep", "alt"} <= set(SERIAL_URL_SCHEMES)
 
 
 @pytest.mark.parametrize(
