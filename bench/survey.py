@@ -28,11 +28,11 @@ import yaml
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from survey_sim import simulate_survey
-from tunnelbot.firmware_protocol.schema import from_mapping
 from tunnelbot.recon.metrics import survey_errors
 from tunnelbot.recon.pipeline import ReconConfig, reconstruct
 from tunnelbot.robot.demo import recon_config
 from tunnelbot.robot.route import Levelling
+from tunnelbot.typed_yaml import from_mapping
 
 
 def seeds(text: str) -> list[int]:

@@ -25,7 +25,6 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from tunnelbot.firmware_protocol.schema import from_mapping  # noqa: E402
 from tunnelbot.hil_mocks.kinect_sim import KinectSim  # noqa: E402
 from tunnelbot.hil_mocks.vehicle import TrackedVehicle, VehicleParams  # noqa: E402
 from tunnelbot.hil_mocks.world import TunnelWorld, WorldConfig  # noqa: E402
@@ -42,6 +41,7 @@ from tunnelbot.robot.kinematics import TrackKinematics  # noqa: E402
 from tunnelbot.robot.levelling import level  # noqa: E402
 from tunnelbot.robot.odometry import Odometry, OdometryNoise  # noqa: E402
 from tunnelbot.robot.route import Levelling, route_from_centreline  # noqa: E402
+from tunnelbot.typed_yaml import from_mapping  # noqa: E402
 
 PHYSICS_DT = 0.002  # s
 TELEMETRY_EVERY = 5  # physics steps: 100 Hz telemetry, as the host board sends it

@@ -74,8 +74,8 @@ from ..drivers.camera import Camera, EndOfStream, KinectFrame
 from ..drivers.errors import DeviceTimeoutError, DriverError
 from ..drivers.recording import MIB, RecordingError, RecordingWriter, check_recording_path
 from ..drivers.serial_link import HEARTBEAT_LATE_PERIODS
-from ..firmware_protocol.schema import to_mapping
 from ..recon.levelling import LevelStation
+from ..typed_yaml import to_mapping
 from .drive import RouteFollower, wrap_angle
 from .errors import RobotError
 from .levelling import LEVELLING_TURNS, level

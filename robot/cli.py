@@ -22,9 +22,9 @@ from pathlib import Path
 
 from ..drivers.errors import DriverError
 from ..firmware_protocol.errors import ProtocolError
-from ..firmware_protocol.schema import SchemaError
 from ..hil_mocks.errors import SimError
 from ..recon.errors import ReconError
+from ..typed_yaml import SchemaError
 from .errors import RobotError
 
 log = logging.getLogger("tunnelbot")

@@ -17,8 +17,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ..firmware_protocol.schema import load_yaml
 from ..recon.errors import InputDataError, ReconError
+from ..typed_yaml import load_yaml
 from .arguments import integer, number
 from .robot_options import make_writable_dir
 
