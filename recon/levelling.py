@@ -36,6 +36,7 @@ from .trajectory import Trajectory
 __all__ = [
     "LevelStation",
     "Stand",
+    "consistent_stands",
     "describe_levelling",
     "level_odometry",
     "repeatability",
@@ -71,6 +72,7 @@ class LevelStation:
     residual: float
     stands: int  # used in the solve
     repeat: float | None = None  # rad: tilt difference of the stands repeated at one heading (see repeatability)
+    dropped: int = 0  # headings left out: the chassis rested two ways there (see consistent_stands)
     applied_pitch: float | None = None
     applied_roll: float | None = None
 
@@ -81,7 +83,7 @@ class LevelStation:
     def from_dict(cls, d: dict) -> LevelStation:
         try:
             return cls(**{k: (None if d.get(k) is None else float(d[k])) if k in ("applied_pitch", "applied_roll",
-                          "repeat") else int(d[k]) if k == "stands" else float(d[k])
+                          "repeat") else int(d.get(k, 0)) if k in ("stands", "dropped") else float(d[k])
                           for k in cls.__dataclass_fields__})  # fmt: skip
         except (KeyError, TypeError, ValueError) as err:
             raise InputDataError(f"levelling station: expected {list(cls.__dataclass_fields__)}, found {d!r}") from err
@@ -140,6 +142,30 @@ def solve_station(stands: Sequence[Stand], t: float = 0.0) -> LevelStation:
     sx, sy = (-x[1, 0], -x[2, 0]) if order >= 1 else (-x[1, 0], 0.0)
     return LevelStation(t=t, pitch=float(x[0, 0]), roll=float(x[0, 1]), slope_x=float(sx), slope_y=float(sy),
                         residual=residual, stands=len(stands))  # fmt: skip
+
+
+def consistent_stands(stands: Sequence[Stand], max_repeat: float, tol: float = 0.2) -> tuple[list[Stand], int]:
+    """The stands at headings where the chassis rested the same way each time, and how many headings
+    were left out. A rigid chassis on an uneven floor can rest two ways facing one way (it rocks
+    onto one diagonal pair of contacts or the other, like a four-legged table): such a heading's
+    readings are a coin toss, and its stands would pull the bias by the rocking's half."""
+    groups: list[list[Stand]] = []
+    for s in stands:
+        for g in groups:
+            if abs(np.angle(np.exp(1j * (s.yaw - g[0].yaw)))) <= tol:
+                g.append(s)
+                break
+        else:
+            groups.append([s])
+    kept: list[Stand] = []
+    dropped = 0
+    for g in groups:
+        spread = max(max(s.pitch for s in g) - min(s.pitch for s in g), max(s.roll for s in g) - min(s.roll for s in g))
+        if spread > max_repeat:
+            dropped += 1
+        else:
+            kept += g
+    return kept, dropped
 
 
 def repeatability(stands: Sequence[Stand], tol: float = 0.2) -> float | None:

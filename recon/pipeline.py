@@ -11,6 +11,7 @@ feeds it.
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import os
@@ -32,6 +33,7 @@ from .pointcloud import (
     CloudConfig,
     depth_to_cloud,
     depth_to_points,
+    fill_pinholes,
     ray_table,
     voxel_downsample,
 )
@@ -51,6 +53,7 @@ from .priors import (
     pivot_turn_ratio,
 )
 from .registration import LocalMap, RegistrationConfig, RegistrationResult, register
+from .scale import ScaleConfig, scale_factor, scaled, scene_range
 from .trajectory import Trajectory, invert, rotation_angle, write_tum
 
 log = logging.getLogger(__name__)
@@ -67,9 +70,6 @@ __all__ = [
     "reconstruct",
 ]
 
-
-#: m: a frame pivoted away from the last keyframe within this of it is a look-back (not a keyframe)
-LOOK_BACK_REACH = 0.5
 
 Preprocess = Callable[[np.ndarray, "np.ndarray | None"], np.ndarray]
 """``preprocess(depth_mm, color) -> depth_mm``: depth filters plug in here, before the cloud."""
@@ -120,6 +120,7 @@ class ReconConfig:
     pose_graph: PoseGraphConfig = field(default_factory=PoseGraphConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
     depth_filter: DepthFilterConfig = field(default_factory=DepthFilterConfig)
+    scale: ScaleConfig = field(default_factory=ScaleConfig)
     samples: int = field(default=3, metadata={"ge": 0, "le": 100, "doc": "input frames saved as PNG"})
 
 
@@ -236,7 +237,10 @@ class FrameRegistrar:
         reg = self.config.registration
         st = FrameStats()
         t0 = time.perf_counter()
-        depth = frame.depth if self.preprocess is None else self.preprocess(frame.depth, frame.color)
+        depth = frame.depth
+        if self.config.cloud.fill_pinholes:
+            depth = fill_pinholes(depth, self.config.cloud.max_edge_ratio)
+        depth = depth if self.preprocess is None else self.preprocess(depth, frame.color)
         pts = depth_to_points(depth, self.rays, self.config.cloud, self.sensor.T_base_camera,
                               stride=self.config.cloud.source_stride)  # fmt: skip
         t1 = time.perf_counter()
@@ -288,8 +292,8 @@ class FrameRegistrar:
             # a look-back: pivoted away from the last keyframe without leaving it. Registered against the map
             # from the other side, to a fraction of a degree; its cloud would become what the next look-back
             # matches (the same side seen again) instead of the map, and the errors would add up. A pivot at a
-            # junction that drives on makes keyframes again once it is LOOK_BACK_REACH away.
-            turned_away = bool(ang > PIVOT and np.linalg.norm(D[:3, 3]) < LOOK_BACK_REACH)
+            # junction that drives on makes keyframes again once it is look_back_reach away.
+            turned_away = bool(ang > PIVOT and np.linalg.norm(D[:3, 3]) < reg.look_back_reach)
             key = key and not turned_away
         if key:
             cloud = depth_to_cloud(depth, self.rays, self.config.cloud, self.sensor.T_base_camera)
@@ -351,6 +355,7 @@ class ReconResult:
     metrics: dict
     fusion: TSDFFusion | None = None
     odometry: Trajectory | None = None  # the odometry as the prior used it (levelled), when there was one
+    config: ReconConfig | None = None  # the configuration as used: scene lengths scaled (see recon.scale)
 
 
 def _median(xs) -> float:
@@ -447,8 +452,14 @@ def reconstruct(
     T0 = None
     if odometry is not None and prior.kind == "odometry":
         T0 = odometry.interpolate(odometry.times[0])
+    it = iter(frames())
+    first = next(it, None)
+    scene = None if first is None else scene_range(first.depth, config.cloud.min_depth, config.cloud.max_depth)
+    factor = scale_factor(config.scale, scene)
+    config = scaled(config, factor)  # the scene's lengths follow its range (see recon.scale)
+    if first is not None:
+        it = itertools.chain([first], it)
     registrar = FrameRegistrar(config, sensor, prior, preprocess=preprocess, T_world_start=T0)
-    it = frames()
     if progress is not None:
         it = progress(it)
     outside_odometry = 0
@@ -489,6 +500,7 @@ def reconstruct(
         "timing": _timing(stats),
         "tilt_bias": tilt_bias_info,
         "levelling": levelling_info,
+        "scale": {"scene_range_m": scene, "factor": factor, "reference_range_m": config.scale.reference_range},
         "depth_filter": _depth_filter_info(
             registrar.preprocess, config.depth_filter, custom=preprocess is not None, fused=fuse
         ),
@@ -505,7 +517,7 @@ def reconstruct(
             preprocess = depth_preprocess(config.depth_filter, sensor.intrinsics, "fusion")
         fusion = fuse_frames(frames(), after, sensor, config, preprocess, source=source)
     return ReconResult(before=before, after=after, loops=loops, stats=stats, metrics=metrics, fusion=fusion,
-                       odometry=odometry_raw)  # fmt: skip
+                       odometry=odometry_raw, config=config)  # fmt: skip
 
 
 def _levelling_info(stations: Sequence[LevelStation], config: TiltBiasConfig, odometry: Trajectory) -> dict:

@@ -21,6 +21,7 @@ __all__ = [
     "CloudConfig",
     "depth_to_cloud",
     "depth_to_points",
+    "fill_pinholes",
     "ray_table",
     "voxel_downsample",
 ]
@@ -82,6 +83,9 @@ class CloudConfig:
     max_edge_ratio: float = field(
         default=0.05, metadata={"gt": 0.0, "le": 1.0, "doc": "neighbour depth jump / depth that marks an edge"}
     )
+    fill_pinholes: bool = field(
+        default=True, metadata={"doc": "fill single invalid pixels from agreeing neighbours (a sensor's hole grid)"}
+    )
 
 
 @dataclass(frozen=True)
@@ -100,6 +104,32 @@ class Cloud:
 
     def subset(self, idx: np.ndarray) -> Cloud:
         return Cloud(self.points[idx], self.normals[idx])
+
+
+def fill_pinholes(depth_mm: np.ndarray, max_edge_ratio: float = 0.05) -> np.ndarray:
+    """``depth_mm`` with each invalid pixel whose four direct neighbours are valid and agree (within
+    ``max_edge_ratio`` of their depth) set to their mean.
+
+    Why: some sensors leave a regular grid of one-pixel holes (a structured-light pattern's
+    gaps). The strided sampling of the clouds, and the neighbour differences the normals are
+    taken from, then land on holes: a frame with plenty of depth yields no points at all. A hole
+    between agreeing neighbours is a surface the sensor saw around it; an edge is left alone.
+    """
+    d = np.asarray(depth_mm, dtype=np.float32)
+    if d.ndim != 2 or min(d.shape) < 3:
+        return d
+    hole = ~(d > 0)
+    if not hole[1:-1, 1:-1].any():
+        return d
+    n = np.stack([d[:-2, 1:-1], d[2:, 1:-1], d[1:-1, :-2], d[1:-1, 2:]])
+    ok = np.all(n > 0, axis=0)
+    lo, hi = n.min(axis=0), n.max(axis=0)
+    fill = hole[1:-1, 1:-1] & ok & (hi - lo <= max_edge_ratio * lo)
+    if not fill.any():
+        return d
+    out = d.copy()
+    out[1:-1, 1:-1][fill] = n.mean(axis=0)[fill]
+    return out
 
 
 def depth_to_cloud(

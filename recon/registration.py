@@ -86,6 +86,15 @@ class RegistrationConfig:
     yaw_search_range: float = field(
         default=0.35, metadata={"unit": "rad", "gt": 0.0, "le": 3.2, "doc": "at most this either side of the prior"}
     )
+    overlap_sigma: float = field(
+        default=0.04, metadata={"unit": "m", "gt": 0.0, "doc": "the yaw search scores overlap with a kernel this wide"}
+    )
+    overlap_reach: float = field(
+        default=0.15, metadata={"unit": "m", "gt": 0.0, "doc": "and counts map points within this"}
+    )
+    look_back_reach: float = field(
+        default=0.5, metadata={"unit": "m", "gt": 0.0, "doc": "pivoted away this near the last keyframe: a look-back"}
+    )
     degeneracy: DegeneracyConfig = field(default_factory=DegeneracyConfig)
 
 
@@ -197,13 +206,15 @@ def _tilt_factor(T: np.ndarray, prior: PriorIncrement) -> tuple[np.ndarray, np.n
     return w * J.T @ J, w * J.T @ r
 
 
-def _yaw_search(P: np.ndarray, local_map: LocalMap, T: np.ndarray, half_range: float) -> np.ndarray:
+def _yaw_search(
+    P: np.ndarray, local_map: LocalMap, T: np.ndarray, half_range: float, sigma: float = 0.04, reach: float = 0.15
+) -> np.ndarray:
     """``T`` turned about the body's z axis to where the source overlaps the map best.
 
     WHY: after a pivot on the spot the wheels' yaw is off by degrees (skid-steer slip), which
     moves a wall 3 m away by 20 cm — beyond ICP's first match distance, so ICP settles on a
     wrong wall. Scoring every half degree within the prior's range by a Gaussian-kernel
-    overlap (σ 4 cm) finds the basin; ICP then finishes from there.
+    overlap (``sigma``, 4 cm at the reference scale) finds the basin; ICP then finishes from there.
     """
     Q0 = P[np.linspace(0, len(P) - 1, min(len(P), 600)).astype(np.int64)]
     steps = np.arange(0.0, half_range + 1e-9, np.radians(0.5))
@@ -212,8 +223,8 @@ def _yaw_search(P: np.ndarray, local_map: LocalMap, T: np.ndarray, half_range: f
         Tc = T.copy()
         c, s = np.cos(a), np.sin(a)
         Tc[:3, :3] = T[:3, :3] @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        d, _ = local_map.tree.query(Q0 @ Tc[:3, :3].T + Tc[:3, 3], k=1, distance_upper_bound=0.15, workers=2)
-        score = float(np.exp(-0.5 * (d[np.isfinite(d)] / 0.04) ** 2).sum())
+        d, _ = local_map.tree.query(Q0 @ Tc[:3, :3].T + Tc[:3, 3], k=1, distance_upper_bound=reach, workers=2)
+        score = float(np.exp(-0.5 * (d[np.isfinite(d)] / sigma) ** 2).sum())
         if score > best_score:
             best, best_score = Tc, score
     return best
@@ -249,7 +260,8 @@ def register(
         yaw_sigma = float(np.sqrt(prior.covariance[5, 5]))
         if yaw_sigma > config.yaw_search_sigma:
             searched = True
-            T = _yaw_search(P, local_map, T_pred, min(3.0 * yaw_sigma, config.yaw_search_range))
+            T = _yaw_search(P, local_map, T_pred, min(3.0 * yaw_sigma, config.yaw_search_range),
+                            config.overlap_sigma, config.overlap_reach)  # fmt: skip
     length0 = float(np.sqrt(np.mean(np.sum(P**2, axis=1)))) if len(P) else 1.0  # m, turns rad into m
     scale = config.information_scale / config.icp_sigma**2
     H_icp = np.zeros((6, 6))

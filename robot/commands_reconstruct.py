@@ -308,13 +308,14 @@ def _run(args: argparse.Namespace) -> int:
         if "odometry_not_compared" in result.metrics:
             log.info("odometry not comparable with the ground truth: %s", result.metrics["odometry_not_compared"])
     if not args.no_fusion:
-        preprocess = depth_preprocess(config.depth_filter, src.sensor.intrinsics, "fusion")
+        used = result.config or config  # scene lengths scaled to the input (recon.scale)
+        preprocess = depth_preprocess(used.depth_filter, src.sensor.intrinsics, "fusion")
         it = src.frames(fusion=True)
         if not args.quiet:
             from tqdm import tqdm
 
             it = tqdm(it, total=src.count, desc="fusing", unit="frame", file=sys.stderr, dynamic_ncols=True)
-        result.fusion = fuse_frames(it, result.after, src.sensor, config, preprocess, source=src.name)
+        result.fusion = fuse_frames(it, result.after, src.sensor, used, preprocess, source=src.name)
         result.metrics["depth_filter"]["fusion"] = preprocess is not None  # fused here, not by reconstruct()
     write_outputs(out, result, odometry=result.odometry, ground_truth=gt, samples=samples, truth=src.truth)
     if not args.no_report:
@@ -324,6 +325,8 @@ def _run(args: argparse.Namespace) -> int:
     if not args.quiet:
         m = result.metrics
         line = f"{out}: {m['frames']} frames, prior {m['prior']}, {m['distance_travelled_m']:.2f} m"
+        if (sc := m.get("scale")) and sc.get("scene_range_m"):
+            line += f", scene {sc['scene_range_m']:.2f} m deep (lengths x{sc['factor']:.2f})"
         if (survey := describe_survey(m.get("survey"))) is not None:
             line += f", tied at the start: {survey}"
             odo = describe_survey((m.get("odometry") or {}).get("survey"))

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..recon.errors import InputDataError
-from ..recon.levelling import LevelStation, Stand, repeatability, solve_station
+from ..recon.levelling import LevelStation, Stand, consistent_stands, repeatability, solve_station
 from .odometry import Odometry, Pose
 from .route import Levelling
 
@@ -107,16 +107,13 @@ def level(
         if s is not None:
             stands.append(s)
             t_mid.append((t0 + t1) // 2)
+    kept, dropped = consistent_stands(stands, options.max_residual)
     try:
-        station = solve_station(stands, t=1e-9 * float(np.median(t_mid or [0])))
+        station = solve_station(kept, t=1e-9 * float(np.median(t_mid or [0])))
     except InputDataError as err:
-        return LevellingOutcome(None, False, f"not levelled: {err}")
-    rep = repeatability(stands)
-    station = LevelStation(**{**station.as_dict(), "repeat": rep})
-    if rep is not None and rep > options.max_residual:
-        why = (f"not levelled: facing one way twice the chassis rested {1e3 * rep:.1f} mrad differently"
-               f" (max {1e3 * options.max_residual:.1f}): it moved onto other ground during the spin")  # fmt: skip
-        return LevellingOutcome(station, False, why)
+        rocked = f" ({dropped} heading(s) where the chassis rested two ways were left out)" if dropped else ""
+        return LevellingOutcome(None, False, f"not levelled: {err}{rocked}")
+    station = LevelStation(**{**station.as_dict(), "repeat": repeatability(kept), "dropped": dropped})
     bp, br = odometry.tilt_bias
     total = (bp + station.pitch, br + station.roll)
     if max(abs(total[0]), abs(total[1])) > options.max_bias:

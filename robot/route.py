@@ -103,7 +103,7 @@ class Levelling:
         unit="rad",
         gt=0.0,
         le=0.1,
-        doc="two stands facing one way disagreeing more: not applied (the robot moved onto other ground)",
+        doc="a heading whose two stands disagree more is left out (the chassis rests two ways there)",
     )
     max_bias: float = param(default=0.05, unit="rad", gt=0.0, le=0.2, doc="a larger result is not applied")
 

@@ -189,6 +189,7 @@ def _straight_route(twins, length: float, *, waypoints: int = 2, **keys) -> Rout
     yaw = math.atan2(T0[1, 0], T0[0, 0])
     ahead = np.outer(np.linspace(0.0, length, waypoints), [math.cos(yaw), math.sin(yaw)]) + T0[:2, 3]
     start = {"x": float(T0[0, 3]), "y": float(T0[1, 3]), "z": float(T0[2, 3]), "yaw": yaw}
+    keys.setdefault("levelling", {"enabled": False})  # the spin has tests of its own (test_levelling_hil.py)
     return from_mapping(Route, {"waypoints": ahead.tolist(), "start": start, **keys})
 
 
@@ -291,7 +292,8 @@ def _check_standard_readers(rec, frames: int) -> None:
 
 @pytest.mark.slow
 def test_continuous_capture_stamps_frames_on_the_odometry_clock(twins, tmp_path):
-    route = from_mapping(Route, {"waypoints": [[0, 0], [1.2, 0]], "capture": "continuous", "speed": 0.25})
+    route = from_mapping(Route, {"waypoints": [[0, 0], [1.2, 0]], "capture": "continuous", "speed": 0.25,
+                                 "levelling": {"enabled": False}})  # fmt: skip
     rec = tmp_path / "cont"
     res = _capture(twins, route, rec, latency=0.0)
     assert res.completed and res.frames >= 2 and res.frames_without_pose == 0

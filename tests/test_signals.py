@@ -13,7 +13,7 @@ from conftest import ROOT
 from tunnelbot.drivers.recording import RecordingReader
 from tunnelbot.robot.demo import Twins, demo_world
 
-ROUTE = "capture: continuous\nspeed: 0.2\nwaypoints:\n  - [0.0, 0.0]\n  - [4.0, 0.0]\n"
+ROUTE = "levelling: {enabled: false}\ncapture: continuous\nspeed: 0.2\nwaypoints:\n  - [0.0, 0.0]\n  - [4.0, 0.0]\n"
 
 pytestmark = [pytest.mark.hil, pytest.mark.slow]
 

@@ -9,8 +9,10 @@ the route follower, the braking to each station, the levelling spin (``robot.lev
 — and renders the Kinect frames at the stations (``hil_mocks.kinect_sim``). What it leaves out is
 timing: the link, the boards' motor loops and the camera's delivery.
 
-    from survey_sim import simulate_survey
+    from .survey_sim import simulate_survey
     s = simulate_survey(24.0, seed=3)      # frames, odometry, truth, levelling stations
+
+``bench/survey.py`` measures survey accuracy on it; the levelling spin's tests run on it.
 """
 
 from __future__ import annotations
@@ -19,29 +21,26 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-
-from tunnelbot.hil_mocks.kinect_sim import KinectSim  # noqa: E402
-from tunnelbot.hil_mocks.vehicle import TrackedVehicle, VehicleParams  # noqa: E402
-from tunnelbot.hil_mocks.world import TunnelWorld, WorldConfig  # noqa: E402
-from tunnelbot.recon.kinect_geometry import DepthCamera, camera_from, undistort_normalized  # noqa: E402
-from tunnelbot.recon.levelling import LevelStation  # noqa: E402
-from tunnelbot.recon.pipeline import RGBDFrame, Sensor  # noqa: E402
-from tunnelbot.recon.pointcloud import CameraIntrinsics, ray_table  # noqa: E402
-from tunnelbot.recon.trajectory import Trajectory  # noqa: E402
-from tunnelbot.robot.capture import slow_on_the_same_arc  # noqa: E402
-from tunnelbot.robot.config import load_config  # noqa: E402
-from tunnelbot.robot.demo import FLIPPERS_RAISED, demo_world  # noqa: E402
-from tunnelbot.robot.drive import DriveController, RouteFollower, wrap_angle  # noqa: E402
-from tunnelbot.robot.kinematics import TrackKinematics  # noqa: E402
-from tunnelbot.robot.levelling import level  # noqa: E402
-from tunnelbot.robot.odometry import Odometry, OdometryNoise  # noqa: E402
-from tunnelbot.robot.route import Levelling, route_from_centreline  # noqa: E402
-from tunnelbot.typed_yaml import from_mapping  # noqa: E402
+from ..hil_mocks.kinect_sim import KinectSim
+from ..hil_mocks.vehicle import TrackedVehicle, VehicleParams
+from ..hil_mocks.world import TunnelWorld, WorldConfig
+from ..recon.kinect_geometry import DepthCamera, camera_from, undistort_normalized
+from ..recon.levelling import LevelStation
+from ..recon.pipeline import RGBDFrame, Sensor
+from ..recon.pointcloud import CameraIntrinsics, ray_table
+from ..recon.trajectory import Trajectory
+from ..typed_yaml import from_mapping
+from .capture import slow_on_the_same_arc
+from .config import load_config
+from .demo import FLIPPERS_RAISED, demo_world
+from .drive import DriveController, RouteFollower, wrap_angle
+from .kinematics import TrackKinematics
+from .levelling import level
+from .odometry import Odometry, OdometryNoise
+from .route import Levelling, route_from_centreline
 
 PHYSICS_DT = 0.002  # s
 TELEMETRY_EVERY = 5  # physics steps: 100 Hz telemetry, as the host board sends it
