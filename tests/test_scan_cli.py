@@ -17,7 +17,10 @@ from conftest import ROOT, run_cli
 from tunnelbot.drivers.recording import RecordingReader
 from tunnelbot.robot.demo import Twins, demo_world
 
-ROUTE = "levelling: {{enabled: false}}\ncapture: {mode}\nscan_spacing: 0.4\nspeed: {speed}\nwaypoints:\n  - [0.0, 0.0]\n  - [{length}, 0.0]\n"
+ROUTE = (  # not levelled: the spin has tests of its own (test_levelling_spin.py, test_demo.py)
+    "levelling: {{enabled: false}}\ncapture: {mode}\nscan_spacing: 0.4\nspeed: {speed}\n"
+    "waypoints:\n  - [0.0, 0.0]\n  - [{length}, 0.0]\n"
+)
 
 
 @pytest.fixture
