@@ -1,9 +1,14 @@
 """Reconstruction bench: our prior-fused ICP against open3d ICP, open3d RGB-D odometry and KISS-ICP.
 
-Two data sets, every method on the same frames and the same depth-derived clouds (ours also
-runs its depth filter chain, as `reconstruct` does; its "raw depth" row is without it):
+Every method on the same frames and the same depth-derived clouds (ours also runs its depth
+filter chain, as `reconstruct` does; its "raw depth" row is without it). Ours runs with ONE
+configuration, the defaults, everywhere: the scene's lengths follow its range (recon.scale).
 
-(a) ../shared/data/7scenes-kitchen-a (real Kinect v1, 300 frames, poses = reference).
+(a1) ../shared/data/7scenes-kitchen-a (real Kinect v1, 300 frames, poses = reference).
+(a2) the same, every 10th frame, with a simulated wheel odometry (the reference's increments,
+     translation x1.03, 1 cm and 0.5 deg RMS noise a step), from frame 0 and from frame 5.
+(a3) the same scene at 0.4 times its size (depth and reference scaled: 0.4-1.2 m views), every
+     2nd frame, behind a grid of one-pixel depth holes every 4th row and column.
 (b) a simulated roadway from the twins' world (hil_mocks.world + vehicle + kinect_sim): the
     vehicle drives the centreline with track slip and stops, through a featureless span and a
     curve; the wheel odometry is the robot's own (robot.odometry.Odometry) on 100 Hz encoder
@@ -11,8 +16,9 @@ runs its depth filter chain, as `reconstruct` does; its "raw depth" row is witho
     readings, with the configured effective gauge — on this soft floor the tracks skid in the
     curve and the odometry over-turns ~12x; ground truth is the vehicle's true pose.
 
-Printed per method: ATE RMSE after rigid (Umeyama, no scale) alignment, RPE (per frame),
-and median / p90 time per frame for everything after the depth frame arrives (cloud,
+Printed per method: ATE RMSE after a fitted rigid (Umeyama, no scale) alignment, named as
+aligned, RPE (per frame); for the roadway also what a surveyor reads, tied at the start station
+(end error, % of distance, height, 10 m segment error); and median / p90 time per frame for everything after the depth frame arrives (cloud,
 downsampling, normals where the method needs them, registration, map update).
 
     .venv/bin/python bench/recon.py                 # both, all frames
@@ -23,6 +29,7 @@ downsampling, normals where the method needs them, registration, map update).
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import sys
 import time
@@ -34,10 +41,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
 
-from tunnelbot.recon.metrics import compare  # noqa: E402
-from tunnelbot.recon.pipeline import FrameRegistrar, ReconConfig, RGBDFrame, Sensor, make_prior  # noqa: E402
+from tunnelbot.recon.metrics import compare, survey_errors  # noqa: E402
+from tunnelbot.recon.pipeline import ReconConfig, RGBDFrame, Sensor, reconstruct  # noqa: E402
 from tunnelbot.recon.pointcloud import CameraIntrinsics, CloudConfig, depth_to_points, ray_table  # noqa: E402
-from tunnelbot.recon.registration import RegistrationConfig  # noqa: E402
 from tunnelbot.recon.trajectory import Trajectory, invert  # noqa: E402
 
 IR: dict[int, np.ndarray] = {}
@@ -62,20 +68,18 @@ def _filter_note(cfg: ReconConfig) -> str:
     return "" if cfg.depth_filter.registration else ", raw depth"
 
 
-def run_ours(name, frames, sensor, cfg, prior_kind, odometry=None) -> Result:
-    prior = make_prior(prior_kind, cfg, odometry)
-    T0 = odometry.interpolate(frames[0].timestamp) if (odometry is not None and prior_kind == "odometry") else None
-    reg = FrameRegistrar(cfg, sensor, prior, T_world_start=T0)
-    ms = []
-    for f in frames:
-        t0 = time.perf_counter()
-        reg.register_frame(f)
-        ms.append((time.perf_counter() - t0) * 1e3)
-    r = Result(name, reg.times, reg.poses, ms)
-    st = reg.stats[1:]
+def run_ours(name, frames, sensor, cfg, prior_kind, odometry=None, levelling=None) -> Result:
+    """Ours through the library call ``reconstruct`` (what the command line runs), without fusion."""
+    res = reconstruct(lambda: iter(frames), sensor, replace(cfg, prior=prior_kind), odometry=odometry,
+                      levelling=levelling, fuse=False, source=name)  # fmt: skip
+    tr = res.after
+    r = Result(name, tr.times, list(tr.poses), [s.t_total for s in res.stats])
+    st = res.stats[1:]
+    sc = res.metrics.get("scale") or {}
     r.extra = {
         "degenerate": sum(s.degenerate for s in st),
         "gated": sum(s.gated for s in st),
+        "scale": sc.get("factor"),
         "parts": {
             k: float(np.median([getattr(s, k) for s in st]))
             for k in ("t_cloud", "t_voxel", "t_prior", "t_icp", "t_map")
@@ -161,9 +165,13 @@ def run_kiss(frames, clouds, T_start, voxel=0.05) -> Result:
     return Result(f"KISS-ICP (voxel {voxel * 100:.0f} cm)", [f.timestamp for f in frames], poses, ms)
 
 
-def table(title: str, results: list[Result], gt: Trajectory) -> None:
+def table(title: str, results: list[Result], gt: Trajectory, *, survey: bool = False) -> None:
+    """ATE after a fitted 6-DoF alignment (named as aligned) and RPE; with ``survey`` also the errors a
+    surveyor reads, tied at the start station (end error, % of distance, height, 10 m segments)."""
     print(f"\n{title}")
-    hdr = f"{'method':40s} {'ATE cm':>8s} {'ATE %dist':>9s} {'RPE mm':>8s} {'RPE mrad':>9s} {'med ms':>7s} {'p90 ms':>7s}  notes"  # noqa: E501
+    hdr = (f"{'method':44s} {'ATE cm':>7s} {'ATE %d':>6s} {'RPE mm':>7s} {'RPE mrad':>8s}"
+           + (f" {'end cm':>7s} {'end %':>6s} {'dz cm':>6s} {'10m %':>6s}" if survey else "")
+           + f" {'med ms':>7s} {'p90 ms':>7s}  notes")  # fmt: skip
     print(hdr)
     print("-" * len(hdr))
     for r in results:
@@ -173,23 +181,87 @@ def table(title: str, results: list[Result], gt: Trajectory) -> None:
         note = r.note
         if r.extra:
             note += f"degenerate {r.extra['degenerate']}, gated {r.extra['gated']}"
+            if r.extra.get("scale") is not None:
+                note += f", lengths x{r.extra['scale']:.2f}"
+        cols = ""
+        if survey:
+            s = survey_errors(r.traj, gt)
+            seg = s.segment(10.0)
+            seg_t = f"{seg.translation_percent:6.2f}" if seg is not None else f"{'-':>6s}"
+            cols = (f" {100 * s.end_error_m:7.2f} {s.end_error_percent or 0:6.2f} {100 * s.end_height_error_m:+6.1f}"
+                    f" {seg_t}")  # fmt: skip
         print(
-            f"{r.name:40s} {e.ate_rmse_m * 100:8.2f} {pct:9.2f} {e.rpe_trans_m * 1000:8.2f} {e.rpe_rot_rad * 1000:9.2f}"
-            f" {np.median(ms):7.1f} {np.percentile(ms, 90):7.1f}  {note}"
+            f"{r.name:44s} {e.ate_rmse_m * 100:7.2f} {pct:6.2f} {e.rpe_trans_m * 1000:7.2f} {e.rpe_rot_rad * 1000:8.2f}"
+            f"{cols} {np.median(ms):7.1f} {np.percentile(ms, 90):7.1f}  {note}"
         )
     ours = [r for r in results if r.extra]
-    for r in ours:
+    for r in ours[:1]:
         p = r.extra["parts"]
         print(
-            f"  where the time goes ({r.name}): cloud {p['t_cloud']:.1f} + voxel {p['t_voxel']:.1f} + prior {p['t_prior']:.1f}"  # noqa: E501
-            f" + ICP {p['t_icp']:.1f} + map update {p['t_map']:.1f} ms (medians; map update mean {r.extra['map_mean']:.1f} ms)"  # noqa: E501
+            f"  where the time goes ({r.name}): cloud {p['t_cloud']:.1f} + voxel {p['t_voxel']:.1f} + prior"
+            f" {p['t_prior']:.1f} + ICP {p['t_icp']:.1f} + map update {p['t_map']:.1f} ms (medians; map update mean"
+            f" {r.extra['map_mean']:.1f} ms)"
         )
     print(f"  distance travelled (ground truth): {compare(results[0].traj, gt).distance_m:.2f} m, {len(gt)} frames")
     sys.stdout.flush()
 
 
 # ---------------------------------------------------------------------------------------------
+def simulated_odometry(gt: Trajectory, seed: int, *, scale: float = 1.03, trans: float = 0.01, rot_deg: float = 0.5):
+    """A wheel odometry made from the reference: its increments with the translation x ``scale`` and
+    ``trans`` m / ``rot_deg`` deg RMS of noise per step (the survey-accuracy issue's model)."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    P = gt.poses
+    T, out = P[0].copy(), [P[0].copy()]
+    for a, b in itertools.pairwise(P):
+        d = invert(a) @ b
+        d[:3, 3] *= scale
+        n = np.eye(4)
+        n[:3, :3] = Rotation.from_rotvec(rng.normal(0, np.radians(rot_deg) / np.sqrt(3), 3)).as_matrix()
+        n[:3, 3] = rng.normal(0, trans / np.sqrt(3), 3)
+        T = T @ d @ n
+        out.append(T.copy())
+    return Trajectory(gt.times.copy(), np.array(out))
+
+
+def _scene(raw, step: int = 1, offset: int = 0, depth_scale: float = 1.0, holes: int = 0):
+    """Frames and reference of a 7-Scenes sequence, thinned, and scaled (a scene ``depth_scale`` times the
+    size: depth and the reference's translations) with a grid of one-pixel holes every ``holes`` pixels."""
+    sel = raw[offset::step]
+    frames = []
+    for f in sel:
+        d = f.depth * np.float32(depth_scale)
+        if holes:
+            d = d.copy()
+            d[::holes, :] = 0
+            d[:, ::holes] = 0
+        frames.append(RGBDFrame(f.timestamp, d, f.color, f.index))
+    P = np.array([f.T_world_camera for f in sel])
+    P[:, :3, 3] *= depth_scale
+    return frames, Trajectory(np.array([f.timestamp for f in sel]), P)
+
+
+def _peers(args, results, frames, sensor, T0, *, voxel: float, kiss_voxel: float) -> None:
+    rays = ray_table(sensor.intrinsics)
+    cc = CloudConfig(min_depth=0.05)
+
+    def clouds(f):
+        return depth_to_points(f.depth, rays, cc, stride=2)
+
+    if "o3d-icp" in args.peers:
+        results.append(run_o3d_icp(frames, sensor, clouds, T0, voxel=voxel))
+        results[-1].name = f"open3d ICP f2f pt2plane {voxel * 100:g} cm"
+    if "kiss" in args.peers:
+        results.append(run_kiss(frames, clouds, T0, voxel=kiss_voxel))
+    if "o3d-rgbd" in args.peers:
+        results.append(run_o3d_rgbd(frames, sensor, T0))
+
+
 def seven_scenes(args) -> None:
+    """(a) 7-Scenes kitchen-a with the defaults: every frame; every 10th with a simulated wheel odometry;
+    and the same scene at 0.4 times its size (0.4-1.2 m views) behind a grid of one-pixel depth holes."""
     from tunnelbot.drivers.rgbd_dataset import FrameDirectory
 
     path = DATA / "7scenes-kitchen-a"
@@ -200,32 +272,40 @@ def seven_scenes(args) -> None:
     i = ds.intrinsics
     sensor = Sensor(CameraIntrinsics(width=i.width, height=i.height, fx=i.fx, fy=i.fy, cx=i.cx, cy=i.cy))
     raw = [ds.read(k) for k in ds.indices]
-    frames = [RGBDFrame(f.timestamp, f.depth, f.color, f.index) for f in raw]
-    gt = Trajectory.from_lists([f.timestamp for f in raw], [f.T_world_camera for f in raw])
-    rays = ray_table(sensor.intrinsics)
-    cc = CloudConfig()
-
-    def clouds(f):
-        return depth_to_points(f.depth, rays, cc, stride=2)
-
-    T0 = gt.poses[0]
     cfg = ReconConfig()
+
+    frames, gt = _scene(raw)
+    T0 = gt.poses[0]
     results = []
-    for kind, c in (("constant-velocity", cfg), ("constant-velocity", _raw_depth(cfg)), ("none", cfg)):
-        r = run_ours(f"ours, prior {kind}" + _filter_note(c), frames, sensor, c, kind)
+    for kind, c in (("auto", cfg), ("auto", _raw_depth(cfg)), ("none", cfg)):
+        r = run_ours(f"ours, defaults, prior {kind}" + _filter_note(c), frames, sensor, c, kind)
         r.traj = r.traj.transformed(T_left=T0)
         results.append(r)
-    if "o3d-icp" in args.peers:
-        results.append(run_o3d_icp(frames, sensor, clouds, T0))
-    if "kiss" in args.peers:
-        results.append(run_kiss(frames, clouds, T0, voxel=0.05))
-    if "o3d-rgbd" in args.peers:
-        results.append(run_o3d_rgbd(frames, sensor, T0))
-    table(
-        f"(a) 7-Scenes kitchen-a, {len(frames)} frames, 640x480 (no odometry: the odometry prior does not apply)",
-        results,
-        gt,
-    )
+    _peers(args, results, frames, sensor, T0, voxel=0.02, kiss_voxel=0.05)
+    table(f"(a1) 7-Scenes kitchen-a, {len(frames)} frames, 640x480, no odometry (target: ours <= 2.3 cm)", results, gt)
+
+    for offset, seed in ((0, 0), (5, 1)):
+        frames, gt = _scene(raw, step=10, offset=offset)
+        odo = simulated_odometry(gt, seed)
+        T0 = gt.poses[0]
+        results = [Result("simulated wheel odometry alone", odo.times, list(odo.poses), [])]
+        results.append(run_ours("ours, defaults, prior auto (the odometry)", frames, sensor, cfg, "auto", odo))
+        r = run_ours("ours, defaults, prior constant-velocity", frames, sensor, cfg, "constant-velocity")
+        r.traj = r.traj.transformed(T_left=T0)
+        results.append(r)
+        _peers(args, results, frames, sensor, T0, voxel=0.02, kiss_voxel=0.05)
+        table(f"(a2) 7-Scenes kitchen-a every 10th frame from {offset} ({len(frames)}), simulated odometry"
+              f" (x1.03, 1 cm + 0.5 deg a step, seed {seed}); target: ours <= 1.2 cm and <= the odometry",
+              results, gt)  # fmt: skip
+
+    frames, gt = _scene(raw, step=2, depth_scale=0.4, holes=4)
+    T0 = gt.poses[0]
+    results = [run_ours("ours, defaults, prior auto", frames, sensor, cfg, "auto")]
+    results[0].traj = results[0].traj.transformed(T_left=T0)
+    _peers(args, results, frames, sensor, T0, voxel=0.008, kiss_voxel=0.02)
+    table(f"(a3) close range: kitchen-a at 0.4 x its size (0.4-1.2 m views), every 2nd frame ({len(frames)}),"
+          " one-pixel holes every 4th row and column; same defaults (peers' voxels set by hand for this scale)",
+          results, gt)  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------------
@@ -390,10 +470,7 @@ def sim_bench(args) -> None:
     def clouds(f):
         return depth_to_points(f.depth, rays, cc, sensor.T_base_camera, stride=2)
 
-    reg = RegistrationConfig(
-        map_voxel=0.05, source_voxel=0.08, keyframe_distance=0.15, final_correspondence=0.05, kernel=0.02
-    )
-    cfg = ReconConfig(registration=reg)
+    cfg = ReconConfig()  # the defaults, as for every other scene
     T0 = gt.poses[0]
     results = []
     odo_f = Trajectory(odo.times.copy(), odo.poses.copy())
@@ -422,9 +499,10 @@ def sim_bench(args) -> None:
         results.append(r)
     table(
         f"(b) simulated roadway: {len(frames)} frames, Kinect v2 512x424 at {args.sim_rate:g} Hz, stop-and-go,"
-        f" featureless {wcfg.featureless_length:.0f} m, curve {wcfg.curvature} 1/m",
+        f" featureless {wcfg.featureless_length:.0f} m, curve {wcfg.curvature} 1/m (defaults)",
         results,
         gt,
+        survey=True,
     )
 
 

@@ -106,29 +106,36 @@ class Cloud:
         return Cloud(self.points[idx], self.normals[idx])
 
 
-def fill_pinholes(depth_mm: np.ndarray, max_edge_ratio: float = 0.05) -> np.ndarray:
-    """``depth_mm`` with each invalid pixel whose four direct neighbours are valid and agree (within
-    ``max_edge_ratio`` of their depth) set to their mean.
+def fill_pinholes(depth_mm: np.ndarray, max_edge_ratio: float = 0.05, passes: int = 2) -> np.ndarray:
+    """``depth_mm`` with each invalid pixel between two valid, agreeing neighbours (left and right, or
+    above and below, within ``max_edge_ratio`` of their depth) set to their mean; ``passes`` times,
+    so a hole where a row and a column of holes cross is filled from the pixels filled around it.
 
     Why: some sensors leave a regular grid of one-pixel holes (a structured-light pattern's
-    gaps). The strided sampling of the clouds, and the neighbour differences the normals are
-    taken from, then land on holes: a frame with plenty of depth yields no points at all. A hole
-    between agreeing neighbours is a surface the sensor saw around it; an edge is left alone.
+    gaps, rows or columns the readout skips). The strided sampling of the clouds, and the
+    neighbour differences the normals are taken from, then land on holes: a frame with plenty
+    of depth yields no points at all. A hole between agreeing neighbours is a surface the sensor
+    saw around it; a hole at an edge, or wider than one pixel, is left alone.
     """
     d = np.asarray(depth_mm, dtype=np.float32)
     if d.ndim != 2 or min(d.shape) < 3:
         return d
-    hole = ~(d > 0)
-    if not hole[1:-1, 1:-1].any():
-        return d
-    n = np.stack([d[:-2, 1:-1], d[2:, 1:-1], d[1:-1, :-2], d[1:-1, 2:]])
-    ok = np.all(n > 0, axis=0)
-    lo, hi = n.min(axis=0), n.max(axis=0)
-    fill = hole[1:-1, 1:-1] & ok & (hi - lo <= max_edge_ratio * lo)
-    if not fill.any():
-        return d
-    out = d.copy()
-    out[1:-1, 1:-1][fill] = n.mean(axis=0)[fill]
+    out = d
+    for _ in range(passes):
+        hole = ~(out[1:-1, 1:-1] > 0)
+        if not hole.any():
+            break
+        fill = np.zeros_like(hole)
+        value = np.zeros(hole.shape, np.float32)
+        for a, b in ((out[1:-1, :-2], out[1:-1, 2:]), (out[:-2, 1:-1], out[2:, 1:-1])):
+            lo, hi = np.minimum(a, b), np.maximum(a, b)
+            ok = hole & ~fill & (lo > 0) & (hi - lo <= max_edge_ratio * lo)
+            value[ok] = 0.5 * (a[ok] + b[ok])
+            fill |= ok
+        if not fill.any():
+            break
+        out = out.copy()
+        out[1:-1, 1:-1][fill] = value[fill]
     return out
 
 
