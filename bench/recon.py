@@ -18,8 +18,9 @@ configuration, the defaults, everywhere: the scene's lengths follow its range (r
 
 Printed per method: ATE RMSE after a fitted rigid (Umeyama, no scale) alignment, named as
 aligned, RPE (per frame); for the roadway also what a surveyor reads, tied at the start station
-(end error, % of distance, height, 10 m segment error); and median / p90 time per frame for everything after the depth frame arrives (cloud,
-downsampling, normals where the method needs them, registration, map update).
+(end error, % of distance, height, 10 m segment error); and median / p90 time per frame for
+everything after the depth frame arrives (cloud, downsampling, normals where the method needs
+them, registration, map update).
 
     .venv/bin/python bench/recon.py                 # both, all frames
     .venv/bin/python bench/recon.py --frames 60     # quick
