@@ -81,11 +81,6 @@ def run_ours(name, frames, sensor, cfg, prior_kind, odometry=None, levelling=Non
         "degenerate": sum(s.degenerate for s in st),
         "gated": sum(s.gated for s in st),
         "scale": sc.get("factor"),
-        "parts": {
-            k: float(np.median([getattr(s, k) for s in st]))
-            for k in ("t_cloud", "t_voxel", "t_prior", "t_icp", "t_map")
-        },
-        "map_mean": float(np.mean([s.t_map for s in st])),
     }
     return r
 
@@ -194,14 +189,6 @@ def table(title: str, results: list[Result], gt: Trajectory, *, survey: bool = F
         print(
             f"{r.name:44s} {e.ate_rmse_m * 100:7.2f} {pct:6.2f} {e.rpe_trans_m * 1000:7.2f} {e.rpe_rot_rad * 1000:8.2f}"
             f"{cols} {np.median(ms):7.1f} {np.percentile(ms, 90):7.1f}  {note}"
-        )
-    ours = [r for r in results if r.extra]
-    for r in ours[:1]:
-        p = r.extra["parts"]
-        print(
-            f"  where the time goes ({r.name}): cloud {p['t_cloud']:.1f} + voxel {p['t_voxel']:.1f} + prior"
-            f" {p['t_prior']:.1f} + ICP {p['t_icp']:.1f} + map update {p['t_map']:.1f} ms (medians; map update mean"
-            f" {r.extra['map_mean']:.1f} ms)"
         )
     print(f"  distance travelled (ground truth): {compare(results[0].traj, gt).distance_m:.2f} m, {len(gt)} frames")
     sys.stdout.flush()

@@ -1,12 +1,12 @@
 """The reconstruction pipeline: register every frame, optimise the pose graph, fuse, write outputs.
 
-:class:`FrameRegistrar` reads like the algorithm (KISS-ICP's ``register_frame`` is the
-model): preprocess → cloud → voxelize → prior increment → fused ICP → map update. Each
-step is a small object or function built from a typed, frozen config; ``ReconConfig``
-loads from YAML with the project's schema loader (the CLI does that: this room imports
-nothing else of ours). Input is plain data — depth in millimetres, optional color,
-timestamps, optional odometry and ground truth — so any dataset or recording reader
-feeds it.
+:func:`reconstruct` is the library call the command line, the demo and the benches make. It
+registers each frame with :class:`~.registrar.FrameRegistrar` (whose ``register_frame``
+reads like the algorithm, KISS-ICP's being the model) and times it; each step is a small
+object or function built from a typed, frozen config. ``ReconConfig`` loads from YAML with the
+project's schema loader (the CLI does that: this room imports nothing else of ours). Input is
+plain data (:mod:`.frames`) — depth in millimetres, optional color, timestamps, optional
+odometry and ground truth — so any dataset or recording reader feeds it.
 """
 
 from __future__ import annotations
@@ -22,24 +22,18 @@ from pathlib import Path
 
 import numpy as np
 
-from .depth_filter import DepthFilterConfig, DepthPreprocessor
+from .depth_filter import DepthFilterConfig
 from .errors import InputDataError, ReconError
+from .frames import Preprocess, RGBDFrame, Sensor, depth_preprocess
 from .fusion import FusionConfig, TSDFFusion
 from .levelling import LevelStation, level_odometry
 from .metrics import compare, survey_errors
+from .pivots import pivot_turn_ratio
 from .pointcloud import (
-    CameraIntrinsics,
-    Cloud,
     CloudConfig,
-    depth_to_cloud,
-    depth_to_points,
-    fill_pinholes,
-    ray_table,
-    voxel_downsample,
 )
 from .posegraph import LoopClosure, PoseGraphConfig, find_loop_closures, optimise
 from .priors import (
-    PIVOT,
     ConstantVelocityConfig,
     ConstantVelocityPrior,
     MotionPrior,
@@ -48,13 +42,12 @@ from .priors import (
     OdometryPrior,
     PriorKind,
     SlipCalibration,
-    TiltBiasConfig,
-    estimate_tilt_bias,
-    pivot_turn_ratio,
 )
-from .registration import LocalMap, RegistrationConfig, RegistrationResult, register
+from .registrar import FrameRegistrar, FrameStats
+from .registration import RegistrationConfig
 from .scale import ScaleConfig, scale_factor, scaled, scene_range
-from .trajectory import Trajectory, invert, rotation_angle, write_tum
+from .tilt_bias import TiltBiasConfig, estimate_tilt_bias
+from .trajectory import Trajectory, write_tum
 
 log = logging.getLogger(__name__)
 
@@ -69,41 +62,6 @@ __all__ = [
     "make_prior",
     "reconstruct",
 ]
-
-
-Preprocess = Callable[[np.ndarray, "np.ndarray | None"], np.ndarray]
-"""``preprocess(depth_mm, color) -> depth_mm``: depth filters plug in here, before the cloud."""
-
-
-class _MillimetreFilter:
-    """:class:`~.depth_filter.DepthPreprocessor` (metres) as a :data:`Preprocess` (millimetres), timed.
-
-    ``use_color``: guide the MRF by the frame's colour. Only fusion frames carry colour
-    registered to their depth (a recording's are registered for fusion; a frame directory's,
-    such as 7-Scenes', need not be), so registration filters on depth alone.
-    """
-
-    def __init__(self, config: DepthFilterConfig, intrinsics: CameraIntrinsics, *, use_color: bool):
-        i = intrinsics
-        self.chain = DepthPreprocessor(i.fx, i.fy, i.cx, i.cy, config)
-        self.use_color = use_color
-        self.ms: list[float] = []
-
-    def __call__(self, depth_mm: np.ndarray, color: np.ndarray | None) -> np.ndarray:
-        t0 = time.perf_counter()
-        if not self.use_color or (color is not None and color.shape[:2] != depth_mm.shape):
-            color = None  # the MRF then weighs depth jumps alone
-        out = self.chain(np.asarray(depth_mm, dtype=np.float32) * np.float32(0.001), color) * np.float32(1000.0)
-        self.ms.append((time.perf_counter() - t0) * 1e3)
-        return out
-
-
-def depth_preprocess(config: DepthFilterConfig, intrinsics: CameraIntrinsics, stage: str) -> Preprocess | None:
-    """The configured depth filter chain as a :data:`Preprocess` for ``stage`` ("registration" or
-    "fusion"), or None when the config does not filter that stage."""
-    if stage not in ("registration", "fusion"):
-        raise ValueError(f"depth_preprocess: stage must be 'registration' or 'fusion', got {stage!r}")
-    return _MillimetreFilter(config, intrinsics, use_color=stage == "fusion") if getattr(config, stage) else None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -124,224 +82,32 @@ class ReconConfig:
     samples: int = field(default=3, metadata={"ge": 0, "le": 100, "doc": "input frames saved as PNG"})
 
 
-@dataclass(frozen=True)
-class RGBDFrame:
-    """One input frame in the project's units."""
-
-    timestamp: float  # s
-    depth: np.ndarray  # (H, W) float32 mm, 0 invalid
-    color: np.ndarray | None = None  # (H, W, 3) uint8 BGR registered to depth, or None
-    index: int = 0
-
-
-@dataclass(frozen=True)
-class Sensor:
-    """The depth camera: intrinsics, where it sits on the body, and (optionally) undistorted rays."""
-
-    intrinsics: CameraIntrinsics
-    T_base_camera: np.ndarray = field(default_factory=lambda: np.eye(4))
-    rays: np.ndarray | None = None  # (H, W, 3) z = 1 rays; pinhole when None
-
-    def ray_table(self) -> np.ndarray:
-        if self.rays is None:
-            return ray_table(self.intrinsics)
-        if self.rays.shape != (self.intrinsics.height, self.intrinsics.width, 3):
-            raise InputDataError(
-                f"ray table: expected ({self.intrinsics.height}, {self.intrinsics.width}, 3), found {self.rays.shape}"
-            )
-        return self.rays.astype(np.float32)
-
-
 def make_prior(
-    kind: PriorKind, config: ReconConfig, odometry: Trajectory | None = None, covariances=None, source: str = "input"
+    kind: PriorKind,
+    config: ReconConfig,
+    odometry: Trajectory | None = None,
+    covariances=None,
+    source: str = "input",
+    *,
+    gravity: bool = True,
 ) -> MotionPrior:
-    """The prior named ``kind``; odometry without odometry data is a one-line error."""
+    """The prior named ``kind``; odometry without odometry data is a one-line error. ``gravity``: the
+    odometry's attitude is a tilt sensor's (see :class:`~.priors.OdometryPrior`)."""
     if kind == "odometry":
         if odometry is None or len(odometry) < 2:
             raise InputDataError(
                 f"{source}: --prior odometry needs timestamped odometry poses, found none"
                 " (use --prior constant-velocity or --prior none)"
             )
-        return OdometryPrior(odometry, config.odometry_noise, covariances, config.slip_calibration)
+        return OdometryPrior(odometry, config.odometry_noise, covariances, config.slip_calibration, gravity=gravity)
     if kind == "constant-velocity":
         return ConstantVelocityPrior(config.constant_velocity)
     if kind == "none":
         return NoPrior()
     if kind == "auto":
         return make_prior("odometry" if odometry is not None and len(odometry) >= 2 else "constant-velocity",
-                          config, odometry, covariances, source)  # fmt: skip
+                          config, odometry, covariances, source, gravity=gravity)  # fmt: skip
     raise InputDataError(f"prior: expected one of 'odometry', 'constant-velocity', 'none', found {kind!r}")
-
-
-@dataclass
-class FrameStats:
-    """Per-frame bookkeeping (times in ms)."""
-
-    t_cloud: float = 0.0
-    t_voxel: float = 0.0
-    t_prior: float = 0.0
-    t_icp: float = 0.0
-    t_map: float = 0.0
-    t_total: float = 0.0
-    degenerate: bool = False
-    n_unconstrained: int = 0
-    gated: bool = False
-    keyframe: bool = False
-    correspondences: int = 0
-    rmse: float = float("nan")
-
-
-class FrameRegistrar:
-    """Registers frames one at a time against a local map, seeded and steadied by the prior."""
-
-    def __init__(
-        self,
-        config: ReconConfig,
-        sensor: Sensor,
-        prior: MotionPrior,
-        *,
-        preprocess: Preprocess | None = None,
-        T_world_start: np.ndarray | None = None,
-    ):
-        self.config = config
-        self.sensor = sensor
-        self.prior = prior
-        # the hook given, else the configured filter chain (None: raw depth)
-        self.preprocess = (
-            preprocess
-            if preprocess is not None
-            else depth_preprocess(config.depth_filter, sensor.intrinsics, "registration")
-        )
-        self.rays = sensor.ray_table()
-        reg = config.registration
-        self.map = LocalMap(reg.map_voxel, reg.map_radius, reg.max_map_points, reg.map_store_points)
-        self.T_start = np.eye(4) if T_world_start is None else np.asarray(T_world_start, dtype=float)
-        self.times: list[float] = []
-        self.poses: list[np.ndarray] = []
-        self.informations: list[np.ndarray] = []  # increment k -> k+1
-        self.stats: list[FrameStats] = []
-        self.results: list[RegistrationResult | None] = []
-        self.keyframes: list[tuple[int, float, Cloud]] = []
-        self._last_kf: np.ndarray | None = None
-        self._turned_away: list[bool] = []  # per frame: facing away from the last keyframe by a pivot
-
-    def cloud(self, frame: RGBDFrame) -> Cloud:
-        """Body-frame cloud with normals of one frame (after the preprocessing hook)."""
-        depth = frame.depth
-        if self.preprocess is not None:
-            depth = self.preprocess(depth, frame.color)
-        return depth_to_cloud(depth, self.rays, self.config.cloud, self.sensor.T_base_camera)
-
-    def register_frame(self, frame: RGBDFrame) -> np.ndarray:
-        """The frame's ``T_world_base``; updates the local map when the frame is a keyframe."""
-        reg = self.config.registration
-        st = FrameStats()
-        t0 = time.perf_counter()
-        depth = frame.depth
-        if self.config.cloud.fill_pinholes:
-            depth = fill_pinholes(depth, self.config.cloud.max_edge_ratio)
-        depth = depth if self.preprocess is None else self.preprocess(depth, frame.color)
-        pts = depth_to_points(depth, self.rays, self.config.cloud, self.sensor.T_base_camera,
-                              stride=self.config.cloud.source_stride)  # fmt: skip
-        t1 = time.perf_counter()
-        if len(pts) < reg.min_correspondences:
-            raise InputDataError(
-                f"frame {frame.index} (t={frame.timestamp:.3f} s): expected a depth image with valid pixels in"
-                f" [{self.config.cloud.min_depth}, {self.config.cloud.max_depth}] m, found {len(pts)} usable points"
-            )
-        source = voxel_downsample(pts, reg.source_voxel)
-        if len(source) > reg.max_source_points:
-            source = source[np.linspace(0, len(source) - 1, reg.max_source_points).astype(np.int64)]
-        t2 = time.perf_counter()
-        result: RegistrationResult | None = None
-        if not self.poses:
-            T = self.T_start.copy()
-            t3 = t4 = t2
-        else:
-            last_inc = last_dt = None
-            if len(self.poses) >= 2:
-                last_inc = invert(self.poses[-2]) @ self.poses[-1]
-                last_dt = self.times[-1] - self.times[-2]
-            j = len(self.poses) - 1
-            inc = self.prior.increment(self.times[j], frame.timestamp, last_inc, last_dt)
-            if rotation_angle(inc.T) > PIVOT:  # a pivot since the last frame: is there a better frame to predict from?
-                j = self._reference(frame.timestamp)
-                if j != len(self.poses) - 1:
-                    inc = self.prior.increment(self.times[j], frame.timestamp, last_inc, last_dt)
-            self.map.focus_on(self._view_point(self.poses[j] @ inc.T))
-            t3 = time.perf_counter()
-            result = register(source, self.map, self.poses[j], inc, reg)
-            T = result.T_world_base
-            observe = getattr(self.prior, "observe", None)
-            if observe is not None and not result.gated and not result.yaw_searched:  # calibrate where ICP sees
-                observe(self.times[j], frame.timestamp, invert(self.poses[j]) @ T, result.information_icp)
-            t4 = time.perf_counter()
-            self.informations.append(np.linalg.inv(result.covariance))  # of the increment from frame j
-            st.gated = result.gated
-            st.correspondences = result.correspondences
-            st.rmse = result.rmse
-            if result.degeneracy is not None:
-                st.degenerate = result.degeneracy.degenerate
-                st.n_unconstrained = result.degeneracy.n_unconstrained
-        key = self._last_kf is None
-        turned_away = False
-        if not key:
-            D = invert(self._last_kf) @ T
-            ang = rotation_angle(D)
-            key = np.linalg.norm(D[:3, 3]) > reg.keyframe_distance or ang > reg.keyframe_angle
-            # a look-back: pivoted away from the last keyframe without leaving it. Registered against the map
-            # from the other side, to a fraction of a degree; its cloud would become what the next look-back
-            # matches (the same side seen again) instead of the map, and the errors would add up. A pivot at a
-            # junction that drives on makes keyframes again once it is look_back_reach away.
-            turned_away = bool(ang > PIVOT and np.linalg.norm(D[:3, 3]) < reg.look_back_reach)
-            key = key and not turned_away
-        if key:
-            cloud = depth_to_cloud(depth, self.rays, self.config.cloud, self.sensor.T_base_camera)
-            self.map.add(cloud.transformed(T), T[:3, 3], self._view_point(T))
-            self._last_kf = T.copy()
-            _, kidx = voxel_downsample(cloud.points, reg.map_voxel * 1.5, return_index=True)
-            self.keyframes.append((len(self.poses), frame.timestamp, cloud.subset(kidx)))
-        t5 = time.perf_counter()
-        st.keyframe = bool(key)
-        self._turned_away.append(turned_away)
-        st.t_cloud, st.t_voxel = (t1 - t0) * 1e3, (t2 - t1) * 1e3
-        st.t_prior, st.t_icp, st.t_map = (t3 - t2) * 1e3, (t4 - t3) * 1e3, (t5 - t4) * 1e3
-        st.t_total = (t5 - t0) * 1e3
-        self.times.append(frame.timestamp)
-        self.poses.append(T)
-        self.stats.append(st)
-        self.results.append(result)
-        return T
-
-    def _reference(self, t: float, window: int = 12) -> int:
-        """Index of the frame to predict from: the last, unless the wheels turned far since it (a pivot).
-
-        WHY: after a look-back (pivot, scan, pivot back) the wheels' yaw error of the two pivots
-        largely cancels, so the frame before the look-back predicts the next forward frame to
-        a fraction of a degree, where the look-back frame (registered to ~0.2 degrees at best)
-        plus a pivot of odometry would be degrees off. Odometry priors only (they have
-        ``raw_increment``).
-        """
-        raw = getattr(self.prior, "raw_increment", None)
-        last = len(self.poses) - 1
-        if raw is None or last < 1:
-            return last
-        best, a_best = last, rotation_angle(raw(self.times[last], t))
-        for k in range(last - 1, max(-1, last - window), -1):
-            if self._turned_away[k]:
-                continue  # a look-back frame: predicting from it would chain look-backs together
-            a = rotation_angle(raw(self.times[k], t))
-            if a < a_best:
-                best, a_best = k, a
-        return best if a_best <= PIVOT else last
-
-    def _view_point(self, T_world_base: np.ndarray) -> np.ndarray:
-        """Where the camera looks: ``map_focus`` along its optical axis (the local map's focus)."""
-        T = T_world_base @ self.sensor.T_base_camera
-        return T[:3, 3] + self.config.registration.map_focus * T[:3, 2]
-
-    def trajectory(self) -> Trajectory:
-        return Trajectory(np.array(self.times), np.array(self.poses))
 
 
 @dataclass
@@ -368,12 +134,6 @@ def _timing(stats: list[FrameStats]) -> dict:
     return {
         "registration_median_ms": _median(tot),
         "registration_p90_ms": float(np.percentile(tot, 90)) if len(tot) else float("nan"),
-        "cloud_median_ms": _median([s.t_cloud for s in reg]),
-        "voxel_median_ms": _median([s.t_voxel for s in reg]),
-        "prior_median_ms": _median([s.t_prior for s in reg]),
-        "icp_median_ms": _median([s.t_icp for s in reg]),
-        "map_update_median_ms": _median([s.t_map for s in reg]),
-        "map_update_mean_ms": float(np.mean([s.t_map for s in reg])) if reg else float("nan"),
     }
 
 
@@ -404,6 +164,7 @@ def reconstruct(
     progress: Callable[[Iterable], Iterable] | None = None,
     source: str = "input",
     levelling: Sequence[LevelStation] | None = None,
+    odometry_gravity: bool = True,
 ) -> ReconResult:
     """Register all frames, optimise the pose graph, and (with ``fuse``) fuse them into a TSDF.
 
@@ -411,7 +172,8 @@ def reconstruct(
     disk twice instead of held in memory. ``ground_truth`` (same body frame as the
     estimate) gives the survey errors and ATE/RPE in ``metrics``. ``levelling``: the levelling
     stations of the run (:mod:`.levelling`); the bias the odometry still carries is taken out of
-    it first, and the metrics say whether the gradient was levelled.
+    it first, and the metrics say whether the gradient was levelled. ``odometry_gravity``: its
+    roll and pitch come from a tilt sensor (the robot's do; a dataset's odometry need not).
     """
     if config.prior == "auto":
         has_odometry = odometry is not None and len(odometry) >= 2
@@ -448,7 +210,7 @@ def reconstruct(
             tilt_bias_info = tb.as_dict()
             odometry = tb.corrected(odometry)
     if prior is None:
-        prior = make_prior(config.prior, config, odometry, odometry_covariances, source)
+        prior = make_prior(config.prior, config, odometry, odometry_covariances, source, gravity=odometry_gravity)
     T0 = None
     if odometry is not None and prior.kind == "odometry":
         T0 = odometry.interpolate(odometry.times[0])
@@ -480,7 +242,9 @@ def reconstruct(
             continue
         if odometry is not None and prior.kind == "odometry" and not registrar.poses:
             registrar.T_start = odometry.interpolate(frame.timestamp)
+        t0 = time.perf_counter()
         registrar.register_frame(frame)
+        registrar.stats[-1].t_total = (time.perf_counter() - t0) * 1e3
     if not registrar.poses:
         raise InputDataError(f"{source}: expected at least one frame, found none")
     before = registrar.trajectory()
@@ -636,6 +400,12 @@ def write_outputs(
     if result.fusion is not None:
         pcd = result.fusion.point_cloud()
         mesh = result.fusion.mesh()
+        if len(pcd.points) == 0:  # open3d cannot write an empty cloud; the trajectory is still worth having
+            log.warning("%s: the map is empty (no surface was seen by fusion.weight_threshold frames):"
+                        " no map.ply or mesh.ply written", out)  # fmt: skip
+            result.metrics["map_points"] = 0
+            pcd = None
+    if result.fusion is not None and pcd is not None:
         if not o3d.io.write_point_cloud(str(out / "map.ply"), pcd):
             raise ReconError(f"{out / 'map.ply'}: open3d could not write the point cloud")
         if not o3d.io.write_triangle_mesh(str(out / "mesh.ply"), mesh):

@@ -25,7 +25,8 @@ from .depth_filter import MRFDenoiser, describe_depth_filter
 from .errors import InputDataError, ReconError
 from .levelling import describe_levelling
 from .metrics import describe_survey
-from .priors import describe_pivot_turn, describe_tilt_bias
+from .pivots import describe_pivot_turn
+from .tilt_bias import describe_tilt_bias
 
 __all__ = ["ReportInputs", "build_report", "read_recon_dir", "read_tum"]
 

@@ -83,6 +83,7 @@ class _Source:
     truth: dict | None
     steering_efficiency: float | None = None  # the robot config's, when the input recorded it
     levelling: list = field(default_factory=list)  # recon.levelling.LevelStation of each levelling the robot applied
+    odometry_gravity: bool = True  # the odometry's roll and pitch are a tilt sensor's (a user's TUM file: no)
 
 
 def _open_directory(
@@ -135,7 +136,8 @@ def _open_directory(
         ks = sorted(truth)
         return Trajectory.from_lists([truth[k][0] for k in ks], [truth[k][1] for k in ks])
 
-    return _Source(str(path), Sensor(intr, T_base_camera), frames, len(ds), odometry, covariances, ground_truth, None)
+    return _Source(str(path), Sensor(intr, T_base_camera), frames, len(ds), odometry, covariances, ground_truth, None,
+                   odometry_gravity=False)  # fmt: skip
 
 
 def _open_recording(path: Path, stride: int, limit: int | None) -> _Source:
@@ -252,7 +254,9 @@ def _run(args: argparse.Namespace) -> int:
         truth_metrics,
         write_outputs,
     )
-    from ..recon.priors import describe_pivot_turn, describe_tilt_bias, steering_hint, tilt_mount_hint
+    from ..recon.pivots import describe_pivot_turn, steering_suggestion
+    from ..recon.tilt_bias import describe_tilt_bias, tilt_mount_suggestion
+    from .hints import word
 
     if args.stride < 1:
         raise InputDataError(f"--stride: expected an integer >= 1, found {args.stride}")
@@ -298,6 +302,7 @@ def _run(args: argparse.Namespace) -> int:
         progress=progress,
         source=src.name,
         levelling=src.levelling,
+        odometry_gravity=src.odometry_gravity,
     )
     gt = src.ground_truth()
     if gt is not None:
@@ -349,12 +354,10 @@ def _run(args: argparse.Namespace) -> int:
         if pt is not None:
             line += f", pivots turned {pt}"
         print(line)
-        hint = tilt_mount_hint(m.get("tilt_bias"))  # where it belongs, so the live odometry does not carry it
-        if hint is not None:
-            print(f"{out}: {hint}")
-        hint = steering_hint(m.get("pivot_turn"), src.steering_efficiency)
-        if hint is not None:
-            print(f"{out}: {hint}")
+        # where each belongs in the robot's config, so the live odometry does not carry it
+        for s in (tilt_mount_suggestion(m.get("tilt_bias")), steering_suggestion(m.get("pivot_turn"))):
+            if s is not None:
+                print(f"{out}: {word(s, steering_efficiency=src.steering_efficiency)}")
     if result.metrics.get("frames_outside_odometry"):
         log.warning(
             "%s: %d frame(s) outside the odometry's time span were left out (no prior to register them with)",

@@ -651,7 +651,7 @@ def _true_pivot_turn(out: Path) -> dict | None:
     """The pivots' true turn per odometry turn: the twin's ground truth at the frames in place of
     the registered poses (what ``metrics["pivot_turn"]`` estimates). Over every pivot between two
     frames: the estimate leaves out those with a frame the geometry did not pin down."""
-    from ..recon.priors import pivot_turn_ratio
+    from ..recon.pivots import pivot_turn_ratio
     from ..recon.trajectory import read_tum
 
     if not ((out / "odometry.tum").is_file() and (out / "groundtruth.tum").is_file()):
@@ -706,7 +706,8 @@ def format_summary(summary: dict, out: Path) -> str:
         f" {a['degenerate_frames']} degenerate frame(s)",
     ]
     from ..recon.levelling import describe_levelling
-    from ..recon.priors import describe_pivot_turn, describe_tilt_bias
+    from ..recon.pivots import describe_pivot_turn
+    from ..recon.tilt_bias import describe_tilt_bias
 
     tb, tb_true = describe_tilt_bias(a.get("tilt_bias")), a.get("tilt_bias_true_rad")
     if (lv := describe_levelling(a.get("levelling"))) is not None:

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from test_capture import _capture, _straight_route
 from tunnelbot.drivers.recording import RecordingReader
-from tunnelbot.recon.priors import TiltBiasConfig, estimate_tilt_bias, pivot_turn_ratio
+from tunnelbot.recon.pivots import pivot_turn_ratio
+from tunnelbot.recon.tilt_bias import TiltBiasConfig, estimate_tilt_bias
 from tunnelbot.recon.trajectory import Trajectory
 from tunnelbot.robot.cli import main
 from tunnelbot.robot.demo import FLIPPERS_RAISED, Twins, demo_world, recon_config

@@ -5,8 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from test_tilt_bias import _run
-from tunnelbot.recon.priors import describe_pivot_turn, pivot_turn_ratio, steering_hint
+from tunnelbot.recon.pivots import describe_pivot_turn, pivot_turn_ratio, steering_suggestion
 from tunnelbot.recon.trajectory import Trajectory
+from tunnelbot.robot.hints import word
+
+
+def steering_hint(info, steering_efficiency=None):
+    """recon's suggestion worded by the robot, as `reconstruct` prints it."""
+    s = steering_suggestion(info)
+    return None if s is None else word(s, steering_efficiency=steering_efficiency)
 
 
 def _frames_at_stands(true: Trajectory) -> Trajectory:

@@ -82,10 +82,75 @@ def test_directory_without_frames(capsys, tmp_path):
     )
 
 
-def test_missing_frame(capsys, tmp_path):
-    src = write_frames(tmp_path / "in", n=4)
-    (src / "frame-000002.depth.png").unlink()
-    assert "frame-000002.depth.png missing" in _err(capsys, src, "--out", tmp_path / "o")
+def _tum(path, poses, times):
+    from scipy.spatial.transform import Rotation
+
+    with open(path, "w") as f:
+        for ti, T in zip(times, poses, strict=True):
+            q = Rotation.from_matrix(T[:3, :3]).as_quat()
+            f.write(f"{ti:.6f} {T[0, 3]:.6f} {T[1, 3]:.6f} {T[2, 3]:.6f} {q[0]:.7f} {q[1]:.7f} {q[2]:.7f} {q[3]:.7f}\n")
+    return path
+
+
+def _poses(src, ks):
+    return [np.loadtxt(src / f"frame-{k:06d}.pose.txt") for k in ks]
+
+
+def test_a_directory_thinned_to_every_other_frame_is_read_with_its_timing(tmp_path):
+    src = write_frames(tmp_path / "in", n=7)
+    for k in (1, 3, 5):  # frame-000000, -000002, -000004, -000006: a common way datasets are subsampled
+        for ext in ("depth.png", "color.png", "pose.txt"):
+            (src / f"frame-{k:06d}.{ext}").unlink()
+    out = tmp_path / "out"
+    assert main(["-q", "reconstruct", str(src), "--out", str(out), "--no-fusion", "--no-report"]) == 0
+    traj = read_tum(out / "trajectory.tum")
+    assert np.allclose(traj.times, [0, 2 / 30, 4 / 30, 6 / 30])  # frame number over the frame rate
+
+
+def test_a_users_odometry_file_seeds_the_registration_matched_by_time(tmp_path):
+    src = write_frames(tmp_path / "in", n=6)
+    (src / "timestamps.txt").write_text("".join(f"{k} {10 + 0.2 * k:.3f}\n" for k in range(6)))
+    # the camera's odometry: the reference, 5 % long, sampled twice as often as the frames
+    ks = np.arange(11) / 2
+    P = []
+    for k in ks:
+        a, b = _poses(src, [int(np.floor(k)), min(5, int(np.ceil(k)))])
+        T = a.copy()
+        T[:3, 3] = a[:3, 3] + (k - np.floor(k)) * (b[:3, 3] - a[:3, 3])
+        T[:3, 3] = _poses(src, [0])[0][:3, 3] + 1.05 * (T[:3, 3] - _poses(src, [0])[0][:3, 3])
+        P.append(T)
+    odo = _tum(tmp_path / "odometry.tum", P, 10 + 0.2 * ks)
+    out = tmp_path / "out"
+    assert main(["-q", "reconstruct", str(src), "--out", str(out), "--odometry", str(odo), "--no-fusion"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["prior"] == "odometry" and m["frames"] == 6  # auto: the input carries odometry
+    assert m["ate_rmse_m"] < m["odometry"]["ate_rmse_m"]  # the geometry corrects the 5 % scale
+
+
+@pytest.mark.parametrize(
+    ("text", "fragment"),
+    [
+        ("0 0 0 0 0 0 0 1\n0 0 0 0 0 0 0 1\n", "line 2: expected times increasing"),
+        ("0 0 0 0 0 0 1\n", "line 1: expected 8, 14 or 44 numbers"),
+        ("0 0 0 nan 0 0 0 1\n1 0 0 0 0 0 0 1\n", "line 1: expected finite numbers"),
+        ("0 0 0 0 0 0 0 1\n0.02 0 0 0 0 0 0 1\n", "expected odometry over every frame"),
+        ("", "expected at least one pose line"),
+    ],
+)
+def test_a_bad_odometry_file_is_one_line_and_nothing_is_written(capsys, tmp_path, text, fragment):
+    src = write_frames(tmp_path / "in", n=3)
+    odo = tmp_path / "bad.tum"
+    odo.write_text(text)
+    err = _err(capsys, src, "--out", tmp_path / "o", "--odometry", odo)
+    assert str(odo) in err and fragment in err, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_bad_timestamps_file_is_one_line(capsys, tmp_path):
+    src = write_frames(tmp_path / "in", n=3)
+    (src / "timestamps.txt").write_text("0 0.0\n1 0.1\n")
+    err = _err(capsys, src, "--out", tmp_path / "o")
+    assert "timestamps.txt" in err and "frame-000002" in err
 
 
 def test_mismatched_intrinsics(capsys, tmp_path):

@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 from test_recon_scenes import INTR, T_BASE_CAMERA, Renderer, corridor
 from tunnelbot.recon.pipeline import ReconConfig, RGBDFrame, Sensor, reconstruct
 from tunnelbot.recon.pointcloud import CloudConfig
-from tunnelbot.recon.priors import TiltBiasConfig, _spots, _stands, estimate_tilt_bias
+from tunnelbot.recon.tilt_bias import TiltBiasConfig, _spots, _stands, estimate_tilt_bias
 from tunnelbot.recon.trajectory import Trajectory
 
 RATE = 100.0  # Hz, the odometry stream
@@ -262,7 +262,13 @@ def test_reconstruction_takes_the_bias_out_of_the_odometry_and_says_so():
 
 
 def test_a_removed_estimate_says_what_to_add_to_the_sensors_mount():
-    from tunnelbot.recon.priors import tilt_mount_hint
+    from tunnelbot.recon.tilt_bias import tilt_mount_suggestion
+    from tunnelbot.robot.hints import word
+
+    def tilt_mount_hint(info):
+        s = tilt_mount_suggestion(info)
+        return None if s is None else word(s)
+
     from tunnelbot.robot.odometry import rpy_to_matrix, tilt_in_base
 
     info = {"status": "removed", "pitch_rad": -0.0098, "roll_rad": -0.0090, "spots": 8, "spread_rad": 0.001}
@@ -277,7 +283,7 @@ def test_a_removed_estimate_says_what_to_add_to_the_sensors_mount():
 
 
 def test_metrics_written_before_spots_still_describe_their_evidence():
-    from tunnelbot.recon.priors import describe_tilt_bias
+    from tunnelbot.recon.tilt_bias import describe_tilt_bias
 
     old = {"status": "removed", "pitch_rad": 0.0042, "roll_rad": -0.0017, "pairs": 6, "spread_rad": 0.001}
     assert describe_tilt_bias(old) == ("removed", "pitch +4.2, roll -1.7 mrad (6 pairs of stands)")
