@@ -299,7 +299,7 @@ class SerialLink:
         return self._ms.by_name["HELLO"](
             protocol_version=self._ms.protocol_version,
             spec_hash=self._ms.spec_hash,
-            board_kind=self._ms.enums["board_kind"](0),
+            board_kind=self._ms.enums["board_kind"]["pc"],
             board_id=0,
             firmware_version="tunnelbot-pc",
             uptime=0.0,
@@ -347,6 +347,8 @@ class SerialLink:
                             pc=err.pc,
                             board=err.board,
                         ) from None
+                    if d.seq == 0:  # the board's boot HELLO, not an answer: it booted after our HELLO
+                        self._write(port, self._our_hello())  # (the HELLO rule: no motion without one)
                     self._count_lost_while_away(d.msg, d.seq, rx_ns)
                     self.hello = d.msg
                     self._hello_host_ns = rx_ns
@@ -532,6 +534,8 @@ class SerialLink:
             except Exception:
                 log.exception("frame listener failed")
         name = msg.NAME
+        if (name == "HELLO" and seq == 0) or (name == "NACK" and msg.code == self._ms.enums["nack_code"]["no_hello"]):
+            self._send_hello()  # the board (re)booted and forgot our HELLO: it refuses motion until it has one
         if name == "ACK" or name == "NACK":
             with self._state_lock:
                 p = self._pending.get(msg.acked_seq)
@@ -592,6 +596,12 @@ class SerialLink:
             if hello.uptime + 0.5 < expected_uptime:
                 self._c["board_resets"] += 1
                 self._emit_state("reset", f"{self.address}: board restarted (uptime {hello.uptime:.3f} s)", hello)
+
+    def _send_hello(self) -> None:
+        try:
+            self.send(self._our_hello())
+        except LinkLostError:
+            pass  # the reconnect's handshake sends one
 
     def _name_of(self, msg_id: int) -> str:
         cls = self._ms.by_id.get(msg_id)

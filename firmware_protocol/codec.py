@@ -41,6 +41,7 @@ __all__ = [
     "EncodeError",
     "FrameDecoder",
     "ProtocolError",
+    "Rejected",
     "SpecMismatchError",
     "VersionMismatchError",
     "can_decode",
@@ -87,6 +88,24 @@ class Decoded:
 
     msg: Any
     seq: int
+
+
+@dataclass(frozen=True, slots=True)
+class Rejected:
+    """A frame whose CRC is good, so its ``seq`` and ``msg_id`` are trusted, that the spec does not allow.
+
+    Only a decoder built with ``rejects=True`` (the board's side) returns these, so the board can
+    answer them with NACK; the PC's decoder counts and drops them. A frame whose CRC fails is never
+    one: nothing in it can be trusted, not even who to answer.
+    """
+
+    seq: int
+    msg_id: int
+    #: why, as the :class:`DecoderStats` counter it was counted under
+    reason: str  # "unknown_id" | "bad_length" | "bad_version" | "bad_value"
+    #: the first field the spec refuses (reason ``bad_value``), e.g. ``"param"``; None otherwise
+    field: str | None
+    detail: str  # one line for a log: what was wrong, where
 
 
 class _DecodedTwin:
@@ -486,6 +505,11 @@ def _build_or_raise(w: Wire, payload: bytes) -> Any:
 
 
 def _explain_raw(w: Wire, values: tuple) -> str:
+    return _first_bad(w, values)[1]
+
+
+def _first_bad(w: Wire, values: tuple) -> tuple[str | None, str]:
+    """(field name, 'MSG.field[i]: what is wrong') of the first raw value the spec refuses."""
     ms = _set_of(w)
     i = 0
     for f in w.spec.fields:
@@ -499,20 +523,20 @@ def _explain_raw(w: Wire, values: tuple) -> str:
                 raw = int.from_bytes(raw, "little", signed=ft.base[0] == "i")
             if ft.is_str:
                 if b"\x00" in raw.rstrip(b"\x00"):
-                    return f"{name}: bytes after the string terminator"
+                    return f.name, f"{name}: bytes after the string terminator"
                 continue
             if ft.is_float:
                 if not -F32_MAX <= raw <= F32_MAX:
-                    return f"{name}: {raw!r} is not a finite number"
+                    return f.name, f"{name}: {raw!r} is not a finite number"
                 continue
             lo, hi = f.raw_bounds
             if not lo <= raw <= hi:
-                return f"{name}: raw value {raw} outside [{lo}, {hi}]"
+                return f.name, f"{name}: raw value {raw} outside [{lo}, {hi}]"
             if f.enum and raw not in ms.spec.enums[f.enum].values.values():
-                return f"{name}: raw value {raw} is not a {ms.enums[f.enum].__name__}"
+                return f.name, f"{name}: raw value {raw} is not a {ms.enums[f.enum].__name__}"
             if f.flags and raw & ~ms.spec.flags[f.flags].mask:
-                return f"{name}: raw value {raw:#x} sets undefined {ms.flags[f.flags].__name__} bits"
-    return f"{w.name}: invalid values"
+                return f.name, f"{name}: raw value {raw:#x} sets undefined {ms.flags[f.flags].__name__} bits"
+    return None, f"{w.name}: invalid values"
 
 
 # --------------------------------------------------------------------- streaming decoder
@@ -551,6 +575,11 @@ class FrameDecoder:
     Never raises on line data: every broken frame is counted in :attr:`stats` and the
     decoder resynchronises at the next 0x00. Sequence numbers are tracked across all
     messages of the peer (HELLO restarts the tracking: a board sends it after a reset).
+
+    With ``rejects=True`` (the board's side) a frame whose CRC is good but whose content the
+    spec refuses (unknown id, wrong length, another protocol version, a bad value) is also
+    returned, in stream order, as a :class:`Rejected` carrying its seq and id, so the board
+    can answer it with NACK instead of leaving the PC to time out. It is counted as before.
     """
 
     def __init__(
@@ -559,14 +588,15 @@ class FrameDecoder:
         *,
         max_frame: int | None = None,
         messages: m.MessageSet | None = None,
+        rejects: bool = False,
     ) -> None:
         ms = messages or m.DEFAULT
         register(ms)
         self.messages = ms
         self._spec_hash = ms.spec_hash if spec_hash is None else spec_hash
-        largest = max(_WIRES[c].size for c in ms.by_id.values())
-        #: longest COBS-encoded frame accepted (delimiter excluded)
-        self.max_frame = max_encoded_size(largest) - 2 if max_frame is None else max_frame
+        self._rejects = rejects
+        #: longest COBS-encoded frame accepted (delimiter excluded): the spec's max_payload
+        self.max_frame = max_encoded_size(ms.spec.serial.max_payload) - 2 if max_frame is None else max_frame
         self.stats = DecoderStats()
         self._table = {mid: (_WIRES[c].size, _WIRES[c].unpack_from, _WIRES[c].build) for mid, c in ms.by_id.items()}
         self._hello = ms.by_name["HELLO"].MSG_ID
@@ -601,36 +631,47 @@ class FrameDecoder:
             return b""
         return tail
 
-    def _reject(self, part: bytes) -> None:
-        """Count why a frame was dropped (the slow path; never raises)."""
+    def _reject(self, part: bytes) -> Rejected | None:
+        """Count why a frame was dropped (the slow path; never raises); a Rejected when its CRC is good."""
         stats = self.stats
         if len(part) > self.max_frame:
             stats.oversize += 1
-            return
+            return None
         try:
             body = _cobs_decode(part)
         except Exception:
             stats.cobs_errors += 1
-            return
+            return None
         n = len(body)
         if n < HEADER_SIZE + CRC_SIZE:
             stats.bad_length += 1
-            return
+            return None
         mid = body[3]
         if _crc(body, 0 if mid == self._hello else self._spec_hash) != CRC_RESIDUE:
             stats.crc_errors += 1
-            return
+            return None
+        seq = body[1] | body[2] << 8
         entry = self._table.get(mid)
+        field: str | None = None
         if entry is None:
             stats.unknown_id += 1
-            return
-        if body[4] != n - HEADER_SIZE - CRC_SIZE or entry[0] != body[4]:
+            reason, detail = "unknown_id", f"message id {mid:#04x} is not in the spec"
+        elif body[4] != n - HEADER_SIZE - CRC_SIZE or entry[0] != body[4]:
             stats.bad_length += 1
-            return
-        if body[0] != self._version and mid != self._hello:
+            reason = "bad_length"
+            size = n - HEADER_SIZE - CRC_SIZE
+            detail = f"message id {mid:#04x}: {size} payload bytes (len byte {body[4]}), expected {entry[0]}"
+        elif body[0] != self._version and mid != self._hello:
             stats.bad_version += 1
-            return
-        stats.bad_value += 1
+            reason, detail = "bad_version", f"header version {body[0]}, expected {self._version}"
+        else:
+            stats.bad_value += 1
+            reason = "bad_value"
+            w = _WIRES[self.messages.by_id[mid]]
+            field, detail = _first_bad(w, w.unpack_from(body, HEADER_SIZE))
+        if not self._rejects:
+            return None
+        return Rejected(seq=seq, msg_id=mid, reason=reason, field=field, detail=detail)
 
     def reset(self) -> None:
         """Forget any partial frame and the sequence tracking (stats are kept)."""
@@ -638,19 +679,18 @@ class FrameDecoder:
         self._skipping = False
         self._expect = None
 
-    def _slow(self, part: bytes) -> Decoded | None:
-        """A part the fast path refused: a HELLO (CRC seeded with 0), or counted and dropped."""
+    def _slow(self, part: bytes) -> Decoded | Rejected | None:
+        """A part the fast path refused: a HELLO (CRC seeded with 0), or counted (and reported or dropped)."""
         try:
             body = _cobs_decode(part)
             if body[3] == self._hello and _crc(body, 0) == CRC_RESIDUE:
                 return self._hello_frame(body)
         except Exception:  # noqa: S110 - _reject below classifies and counts it
             pass
-        self._reject(part)
-        return None
+        return self._reject(part)
 
-    def feed(self, data: bytes) -> list[Decoded]:
-        """Decode every frame completed by ``data``."""
+    def feed(self, data: bytes) -> list[Decoded | Rejected]:
+        """Decode every frame completed by ``data`` (Rejected items only with ``rejects=True``)."""
         stats = self.stats
         stats.bytes += len(data)
         if self._buf:
@@ -660,11 +700,12 @@ class FrameDecoder:
         if self._skipping or len(tail) > self.max_frame:
             tail = self._runaway(parts, tail)
         self._buf = tail
-        out: list[Decoded] = []
+        out: list[Decoded | Rejected] = []
         if not parts:
             return out
         fast, seed = self._ctx
         expect = self._expect
+        rejected = 0
         for part in parts:
             if not part:
                 continue
@@ -680,6 +721,10 @@ class FrameDecoder:
                 d = self._slow(part)
                 if d is None:
                     continue
+                if d.__class__ is Rejected:
+                    out.append(d)  # type: ignore[arg-type]
+                    rejected += 1
+                    continue
                 expect = None  # a HELLO: the board (re)started, its sequence starts afresh
             seq = d.seq
             if seq != expect and expect is not None:
@@ -690,7 +735,7 @@ class FrameDecoder:
             expect = (seq + 1) & 0xFFFF
             out.append(d)
         self._expect = expect
-        stats.frames += len(out)
+        stats.frames += len(out) - rejected
         return out
 
 

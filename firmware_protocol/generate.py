@@ -20,6 +20,7 @@ from pathlib import Path
 
 from . import codec
 from . import messages as m
+from .reference import markdown
 from .spec import CAN_ID_SPACING, CRC_SIZE, F32_MAX, HEADER_SIZE, FieldSpec, MessageSpec, Spec
 
 GENERATED = Path(__file__).with_name("generated")
@@ -74,7 +75,13 @@ def _upper(name: str) -> str:
 
 
 def _max_serial_payload(spec: Spec) -> int:
-    return max(msg.size for msg in spec.serial_messages)
+    """The largest payload a receiver accepts: the spec's max_payload (every message fits it)."""
+    return spec.serial.max_payload
+
+
+def _c_float(x: float) -> str:
+    text = repr(float(x))
+    return text + "f"
 
 
 def _field_comment(f: FieldSpec) -> str:
@@ -122,8 +129,34 @@ extern "C" {{
 #define TB_SERIAL_DEFAULT_BAUDRATE {spec.serial.default_baudrate}UL
 #define TB_CAN_DEFAULT_BITRATE {spec.can.default_bitrate}UL
 #define TB_CAN_ID_SPACING 0x{CAN_ID_SPACING:x}u
+/* Timing both ends keep to (s, Hz) */
+#define TB_BOOT_TIME_S {_c_float(spec.serial.boot_time)}
+#define TB_BOARD_HEARTBEAT_RATE_HZ {_c_float(spec.serial.board_heartbeat_rate)}
+#define TB_PC_HEARTBEAT_PERIOD_S {_c_float(spec.serial.pc_heartbeat_period)}
+#define TB_HELLO_RETRY_PERIOD_S {_c_float(spec.serial.hello_retry_period)}
+#define TB_CAN_HOST_COMMAND_RATE_HZ {_c_float(spec.can.host_command_rate)}
+#define TB_CAN_SLAVE_STATUS_RATE_HZ {_c_float(spec.can.slave_status_rate)}
+#define TB_CAN_SLAVE_TIMEOUT_S {_c_float(spec.can.slave_timeout)}
+#define TB_CAN_SLAVE_HOST_TIMEOUT_S {_c_float(spec.can.slave_host_timeout)}
 """
     )
+    out.append(
+        "/* ---- motor wiring (six-motor order): slave id, channel, inverted (target and counts negated on CAN) */"
+    )
+    for i, mo in enumerate(spec.can.motors):
+        pre = f"TB_MOTOR_{_upper(mo.name)}"
+        out.append(f"#define {pre} {i}u")
+        out.append(f"#define {pre}_SLAVE {mo.slave}u")
+        out.append(f"#define {pre}_CHANNEL {mo.channel}u")
+        out.append(f"#define {pre}_INVERTED {int(mo.inverted)}")
+    out.append(f"#define TB_MOTOR_COUNT {len(spec.can.motors)}u")
+    out.append("\n/* ---- host parameters: boot value, SET_PARAM range (inclusive, as float32), read-only */")
+    for name, ps in spec.parameters.items():
+        pre = f"TB_PARAM_{_upper(name)}"
+        out.append(f"#define {pre}_DEFAULT {_c_float(ps.default)} /* {ps.unit} */")
+        out.append(f"#define {pre}_MIN {_c_float(ps.range[0])}")
+        out.append(f"#define {pre}_MAX {_c_float(ps.range[1])}")
+        out.append(f"#define {pre}_READ_ONLY {int(ps.read_only)}")
     out.append("/* ---- enums */")
     for name, e in spec.enums.items():
         out.append(f"/* {e.description} */")
@@ -202,9 +235,21 @@ typedef struct {
     uint32_t seq_gaps, lost_frames;
 } tb_decoder_stats_t;
 
+/* Why a frame with a good CRC was refused (the board answers it with NACK; see protocol.md) */
+typedef enum {
+    TB_REJECT_NONE = 0,
+    TB_REJECT_UNKNOWN_ID = 1,
+    TB_REJECT_BAD_LENGTH = 2,
+    TB_REJECT_BAD_VERSION = 3,
+    TB_REJECT_BAD_VALUE = 4,
+} tb_reject_t;
+
 /* Byte-at-a-time decoder: call tb_decoder_feed() from the UART RX interrupt (or a ring-buffer
  * drain). It returns true when the byte completed a valid frame; msg_id, seq and msg are then
- * valid until the next call. Never fails on garbage: it counts and resynchronises at 0x00. */
+ * valid until the next call. Never fails on garbage: it counts and resynchronises at 0x00.
+ * When it returns false and `rejected` is set, the byte ended a frame whose CRC is good (so its
+ * id and seq are trusted) that the spec refuses: reject_id, reject_seq and reject_reason say
+ * which and why, and until the next call buf holds its body (header at 0, payload at TB_HEADER_SIZE). */
 typedef struct {
     uint8_t buf[TB_MAX_BODY];
     size_t len;
@@ -216,6 +261,10 @@ typedef struct {
     uint8_t msg_id;
     uint16_t seq;
     tb_message_t msg;
+    bool rejected;
+    uint8_t reject_reason; /* tb_reject_t */
+    uint8_t reject_id;
+    uint16_t reject_seq;
     tb_decoder_stats_t stats;
 } tb_decoder_t;
 
@@ -490,6 +539,14 @@ size_t tb_encode_frame(uint8_t msg_id, uint16_t seq, const uint8_t *payload, siz
     d->spec_hash = spec_hash;
 }
 
+static bool tb_decoder_refuse(tb_decoder_t *d, tb_reject_t reason) {
+    d->rejected = true;
+    d->reject_reason = (uint8_t)reason;
+    d->reject_id = d->buf[3];
+    d->reject_seq = (uint16_t)tb_get(d->buf + 1, 2);
+    return false;
+}
+
 static bool tb_decoder_finish(tb_decoder_t *d) {
     const uint8_t *b = d->buf;
     size_t n = d->len;
@@ -500,25 +557,25 @@ static bool tb_decoder_finish(tb_decoder_t *d) {
         return false;
     }
     if (tb_crc32c(b[3] == TB_MSG_HELLO ? 0u : d->spec_hash, b, n) != 0x48674BC7UL) {
-        d->stats.crc_errors++; /* corruption, or a peer built from another spec */
+        d->stats.crc_errors++; /* corruption, or a peer built from another spec: nothing to answer */
         return false;
     }
     size = tb_payload_size(b[3]);
     if (size < 0) {
         d->stats.unknown_id++;
-        return false;
+        return tb_decoder_refuse(d, TB_REJECT_UNKNOWN_ID);
     }
     if ((size_t)b[4] != n - TB_HEADER_SIZE - TB_CRC_SIZE || b[4] != (uint8_t)size) {
         d->stats.bad_length++;
-        return false;
+        return tb_decoder_refuse(d, TB_REJECT_BAD_LENGTH);
     }
     if (b[0] != TB_PROTOCOL_VERSION && b[3] != TB_MSG_HELLO) {
         d->stats.bad_version++;
-        return false;
+        return tb_decoder_refuse(d, TB_REJECT_BAD_VERSION);
     }
     if (!tb_unpack(b[3], b + TB_HEADER_SIZE, b[4], &d->msg)) {
         d->stats.bad_value++;
-        return false;
+        return tb_decoder_refuse(d, TB_REJECT_BAD_VALUE);
     }
     seq = (uint16_t)tb_get(b + 1, 2);
     if (d->have_seq && seq != d->expect && b[3] != TB_MSG_HELLO) {
@@ -538,6 +595,7 @@ static bool tb_decoder_finish(tb_decoder_t *d) {
 
 bool tb_decoder_feed(tb_decoder_t *d, uint8_t byte) {
     bool ok = false;
+    d->rejected = false;
     if (byte == 0) { /* delimiter: end of a frame (an empty one between back-to-back frames is skipped) */
         if (d->overflow) {
             d->stats.oversize++;
@@ -835,78 +893,6 @@ def message_from_fields(name: str, fields: dict) -> object:
 
         kwargs[f.name] = tuple(conv(x) for x in v) if f.ftype.is_array else conv(v)
     return cls(**kwargs)
-
-
-# ============================================================================= Markdown
-def markdown(spec: Spec) -> str:
-    o: list[str] = [_banner(spec, "<!--").replace("\n", " -->\n")]
-    o.append("# tunnelbot wire protocol reference\n")
-    o.append(
-        f"Protocol version **{spec.protocol_version}**, spec hash **`{spec.spec_hash:08x}`** "
-        "(CRC-32C of the canonical, comment-free, key-sorted spec). Every field's Python value is in its unit; "
-        "the wire carries `round(value / scale)` in its type, little-endian. `range` is checked on encode and on "
-        "decode (a value outside it on the wire is a corrupt frame).\n"
-    )
-    o.append("## Serial link (PC ↔ host board)\n")
-    o.append(f"{spec.serial.description} Default {spec.serial.default_baudrate} baud.\n")
-    o.append("```\n0x00 COBS( ver/flags u8 | seq u16 | msg_id u8 | len u8 | payload[len] | CRC-32C u32 ) 0x00\n```\n")
-    o.append(
-        "- `ver/flags`: low nibble the protocol version, high nibble reserved (0).\n"
-        "- `seq`: per sender, +1 per frame (wraps); the receiver counts gaps. HELLO restarts it.\n"
-        "- CRC-32C (Castagnoli, reflected, as in iSCSI/ext4) over header + payload, **seeded with the spec hash** "
-        "(`crc = crc32c(body, initial=spec_hash)`); HELLO is seeded with 0 and its layout never changes, so two "
-        "ends built from different specs read each other's HELLO and report \"spec mismatch: PC <hash>, board "
-        '<hash>" instead of silently dropping every frame.\n'
-        "- COBS makes 0x00 the only delimiter: after any corruption the receiver is in sync at the next frame. "
-        "Each frame is sent between two delimiters, so garbage or a truncated frame never costs the next one.\n"
-        f"- Largest frame: {codec.max_encoded_size(_max_serial_payload(spec))} bytes "
-        f"(payload ≤ {_max_serial_payload(spec)}).\n"
-    )
-    o.append("## CAN bus (host ↔ slave boards)\n")
-    o.append(
-        f"{spec.can.description} Default {spec.can.default_bitrate} bit/s. Arbitration id = base id + slave id "
-        f"(slaves {', '.join(map(str, spec.can.slave_ids))}); data = the packed fields, DLC = message size. The last "
-        "byte is a rolling 8-bit counter per (message, sender): lost or repeated frames are detectable. The CAN "
-        "database `tunnelbot.dbc` describes the same frames for CAN tools.\n"
-    )
-    for link, title in (("serial", "Serial messages"), ("can", "CAN messages")):
-        o.append(f"## {title}\n")
-        for msg in spec.messages:
-            if msg.link != link:
-                continue
-            ident = f"id 0x{msg.id:02x}" if link == "serial" else f"CAN id 0x{msg.base_id:03x} + slave id"
-            ack = ", answered by ACK/NACK" if msg.ack else ""
-            o.append(f"### {msg.name} ({ident}, {msg.direction}{ack}, {msg.size} bytes)\n")
-            o.append(f"{msg.description}\n")
-            if not msg.fields:
-                o.append("No fields.\n")
-                continue
-            o.append("| offset | field | type | unit | scale | range | meaning |")
-            o.append("| --- | --- | --- | --- | --- | --- | --- |")
-            offset = 0
-            for f in msg.fields:
-                meaning = f.description
-                if f.enum:
-                    meaning = (meaning + " " if meaning else "") + f"enum `{f.enum}`"
-                if f.flags:
-                    meaning = (meaning + " " if meaning else "") + f"flags `{f.flags}`"
-                rng = f"[{f.range[0]:g}, {f.range[1]:g}]" if f.range else ""
-                scale = f"{f.scale:g}" if f.scale else ""
-                o.append(
-                    f"| {offset} | `{f.name}` | `{f.type}` | {f.unit or ''} | {scale} | {rng} | "
-                    f"{meaning.replace('|', '/')} |"
-                )
-                offset += f.ftype.size
-            o.append("")
-    o.append("## Enums\n")
-    for name, e in spec.enums.items():
-        o.append(f"### `{name}`\n\n{e.description}\n")
-        o.append(" · ".join(f"`{k}` = {v}" for k, v in e.values.items()) + "\n")
-    o.append("## Flags\n")
-    for name, fl in spec.flags.items():
-        o.append(f"### `{name}`\n\n{fl.description}\n")
-        o.append(" · ".join(f"bit {b}: `{k}`" for k, b in fl.bits.items()) + "\n")
-    return "\n".join(o)
 
 
 # ============================================================================= DBC

@@ -87,6 +87,8 @@ def _make_class(msg: MessageSpec, spec: Spec, spec_hash: int, enums: dict, flags
             kw["default"] = spec_hash
         elif msg.link == "can" and f.name == "counter":
             kw["default"] = 0
+        elif msg.name == "ACK" and f.name == "flags":
+            kw["default"] = flags[f.flags](0)  # an ACK that changed nothing in the command
         fields.append((f.name, _annotation(f, enums, flags), dataclasses.field(**kw)))
     namespace: dict[str, Any] = {"NAME": msg.name, "LINK": msg.link, "SPEC": msg, "DIRECTION": msg.direction}
     if msg.link == "serial":

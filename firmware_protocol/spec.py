@@ -27,6 +27,8 @@ __all__ = [
     "FieldSpec",
     "FieldType",
     "MessageSpec",
+    "MotorSpec",
+    "ParamSpec",
     "Spec",
     "canonical_bytes",
     "compute_hash",
@@ -227,18 +229,23 @@ class MessageSpec:
 class EnumSpec:
     description: str = ""
     values: dict[str, int]
+    #: what each value means (optional; the reference prints it), keyed by value name
+    meanings: dict[str, str] = dataclasses.field(default_factory=dict)
 
     def validate(self, fail: FailFn) -> None:
         _check_table(self.values, "values", fail, 0, None)
+        _check_meanings(self.meanings, self.values, fail)
 
 
 @dataclass(frozen=True, kw_only=True)
 class FlagsSpec:
     description: str = ""
     bits: dict[str, int]
+    meanings: dict[str, str] = dataclasses.field(default_factory=dict)
 
     def validate(self, fail: FailFn) -> None:
         _check_table(self.bits, "bits", fail, 0, 63)
+        _check_meanings(self.meanings, self.bits, fail)
 
     @property
     def mask(self) -> int:
@@ -259,11 +266,35 @@ def _check_table(table: dict[str, int], key: str, fail: FailFn, lo: int, hi: int
         seen[value] = name
 
 
+def _check_meanings(meanings: dict[str, str], table: dict[str, int], fail: FailFn) -> None:
+    for name in meanings:
+        if name not in table:
+            fail(f"meanings.{name}", "a name of the table (" + ", ".join(table) + ")", repr(name))
+
+
 @dataclass(frozen=True, kw_only=True)
 class SerialSpec:
+    """The serial link's framing limits and the timing both ends keep to."""
+
     description: str = ""
     default_baudrate: int = param(gt=0)
+    #: largest payload a receiver accepts; receivers size their buffers by it, every message fits it
     max_payload: int = param(ge=1, le=255)
+    boot_time: float = param(unit="s", gt=0.0, le=10.0)
+    board_heartbeat_rate: float = param(unit="Hz", gt=0.0, le=1000.0)
+    pc_heartbeat_period: float = param(unit="s", gt=0.0, le=10.0)
+    hello_retry_period: float = param(unit="s", gt=0.0, le=10.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class MotorSpec:
+    """One motor of the host firmware's wiring: which slave channel drives it, and in which sense."""
+
+    name: str
+    kind: Literal["track", "flipper"]
+    slave: int = param(ge=1, le=CAN_ID_SPACING - 1)
+    channel: int = param(ge=0, le=1)
+    inverted: bool = False
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -271,6 +302,11 @@ class CanSpec:
     description: str = ""
     default_bitrate: int = param(gt=0)
     slave_ids: tuple[int, ...] = param(min_len=1)
+    host_command_rate: float = param(unit="Hz", gt=0.0, le=10000.0)
+    slave_status_rate: float = param(unit="Hz", gt=0.0, le=10000.0)
+    slave_timeout: float = param(unit="s", gt=0.0, le=10.0)
+    slave_host_timeout: float = param(unit="s", gt=0.0, le=10.0)
+    motors: tuple[MotorSpec, ...] = param(min_len=1)
 
     def validate(self, fail: FailFn) -> None:
         for i, sid in enumerate(self.slave_ids):
@@ -278,6 +314,39 @@ class CanSpec:
                 fail(f"slave_ids[{i}]", f"a slave id 1..{CAN_ID_SPACING - 1}", str(sid))
         if len(set(self.slave_ids)) != len(self.slave_ids):
             fail("slave_ids", "unique slave ids", str(list(self.slave_ids)))
+        seen: set[tuple[int, int]] = set()
+        names: set[str] = set()
+        for i, mo in enumerate(self.motors):
+            if not _NAME_RE.match(mo.name) or mo.name in names:
+                fail(f"motors[{i}].name", "a unique lower_snake_case name", repr(mo.name))
+            names.add(mo.name)
+            if mo.slave not in self.slave_ids:
+                fail(f"motors[{i}].slave", f"one of slave_ids {list(self.slave_ids)}", str(mo.slave))
+            if (mo.slave, mo.channel) in seen:
+                where = f"slave {mo.slave} channel {mo.channel}"
+                fail(f"motors[{i}].channel", "a slave channel no other motor uses", where)
+            seen.add((mo.slave, mo.channel))
+
+
+@dataclass(frozen=True, kw_only=True)
+class ParamSpec:
+    """One host parameter: its unit, boot value and the range SET_PARAM accepts."""
+
+    unit: str
+    default: float
+    range: tuple[float, float]
+    read_only: bool = False
+    forwarded_to: Literal["none", "track", "flipper", "all"] = "none"
+    description: str = ""
+
+    def validate(self, fail: FailFn) -> None:
+        lo, hi = self.range
+        if not -F32_MAX <= lo <= hi <= F32_MAX:
+            fail("range", "[low, high] with low <= high, both float32", f"[{lo!r}, {hi!r}]")
+        if not lo <= self.default <= hi:
+            fail("default", f"a value in the range [{lo!r}, {hi!r}]", repr(self.default))
+        if self.read_only and self.forwarded_to != "none":
+            fail("forwarded_to", "none for a read-only parameter", self.forwarded_to)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -289,9 +358,20 @@ class Spec:
     can: CanSpec
     enums: dict[str, EnumSpec]
     flags: dict[str, FlagsSpec]
+    #: one entry per ``param_id`` value, in any order
+    parameters: dict[str, ParamSpec]
     messages: tuple[MessageSpec, ...] = param(min_len=1)
 
     def validate(self, fail: FailFn) -> None:
+        if "param_id" not in self.enums:
+            fail("enums", "a param_id enum (the host parameters)", "none")
+        ids = self.enums["param_id"].values
+        for name in self.parameters:
+            if name not in ids:
+                fail(f"parameters.{name}", "a name of enums.param_id", repr(name))
+        for name in ids:
+            if name not in self.parameters:
+                fail("parameters", f"an entry for every param_id (missing {name})", f"{len(self.parameters)} entries")
         names: dict[str, int] = {}
         ids: dict[int, str] = {}
         bases: dict[int, str] = {}

@@ -2,9 +2,18 @@
 
 Behaviour (what a driver and its tests can rely on):
 
-* **HELLO** on every boot (power-on and after a reset), and in answer to the PC's HELLO.
-  A PC HELLO with another spec hash still gets an answer (seeded with 0, so the PC can read
-  it and report the mismatch) plus a LOG error; the PC's other frames then fail their CRC.
+* **HELLO** on every boot (power-on and after a reset; seq 0, the first frame), and in answer
+  to every PC HELLO (without restarting its seq). A PC HELLO with another spec hash or protocol
+  version still gets an answer (seeded with 0, so the PC can read it and report the mismatch)
+  plus a LOG error. **Motion needs a matching HELLO**: MOTOR_TARGETS, SET_PARAM and CLEAR_ESTOP
+  are refused with NACK ``no_hello`` until a PC HELLO since this boot, and with ``spec_mismatch``
+  after one that does not match, until a matching one (a PC that sends the wrong hash in its
+  HELLO but seeds its CRCs right would otherwise drive a board it believes is another build).
+* **Every frame with a good CRC is answered.** Its seq and id are trusted, so a frame the
+  firmware does not act on gets a NACK saying why (``unknown_message``, ``bad_length``,
+  ``spec_mismatch`` for another header version, ``unknown_param``, ``bad_value``) instead of a
+  silent drop that leaves the PC to time out. A frame whose CRC fails is dropped unanswered
+  (nothing in it, not even who to answer, can be trusted); ACK / NACK are never answered.
 * **Heartbeat watchdog.** Motors run only while the PC's HEARTBEATs arrive: more than
   ``watchdog_timeout`` after the last one, all targets drop to zero (tracks held at 0 m/s,
   flippers hold their angle), ``status.watchdog_stop`` is set, a FAULT ``watchdog_stop`` and a
@@ -13,15 +22,20 @@ Behaviour (what a driver and its tests can rely on):
   (NACK ``not_ready``). The board sends its own HEARTBEAT at 10 Hz, echoing the PC's time.
 * **E-stop latch.** ESTOP zeroes the targets and latches ``status.estop``; MOTOR_TARGETS is
   refused (NACK ``estopped``) until CLEAR_ESTOP, after which motors stay at zero until a
-  fresh MOTOR_TARGETS.
+  fresh MOTOR_TARGETS. Fail-safe: any frame with ESTOP's id and a good CRC latches, whatever
+  else is wrong with it.
 * **Range stop.** When the range sensor reads below ``range_stop_distance`` while the tracks
   are commanded forward (mean target > 0), the track targets drop to zero, ``status.range_stop``
   is set and a FAULT ``range_stop`` (detail: range in mm) goes out. Reversing or turning on the
   spot stays allowed; the flag clears when the obstacle is 10 % (at least 5 cm) farther than the
   limit again (or a non-forward command is accepted); driving on needs a fresh MOTOR_TARGETS.
-* **Parameters.** SET_PARAM / GET_PARAM answer PARAM_VALUE then ACK, or NACK ``bad_value``
-  for a value outside the parameter's range; loop gains, report rate and speed limits are
-  forwarded to the slaves with SLAVE_PARAM_SET.
+* **Clamping is said.** Track and flipper targets beyond the board's limits (``max_track_speed``,
+  ``max_flipper_speed``, the read-only flipper angle limits) are clamped and the ACK's flags say
+  which; so is a forward command held at zero by the range stop.
+* **Parameters** (the spec's parameter table: defaults, ranges, read-only, forwarding).
+  SET_PARAM / GET_PARAM answer PARAM_VALUE then ACK, or NACK ``bad_value`` for a value outside
+  the parameter's range (bounds compared as float32) and ``read_only_param``; parameters are
+  forwarded to the slaves with SLAVE_PARAM_SET as the spec says.
 * **Telemetry** at ``telemetry_rate`` (sampled on the 1 kHz firmware tick): encoder counts
   accumulated from the slaves' 24-bit reports, currents, tilt, range, status bits.
 * **Faults.** FAULT for watchdog and range stops, a slave lost or back after bus-off, slave
@@ -58,28 +72,30 @@ __all__ = ["PARAM_LIMITS", "HostBoard", "HostSettings"]
 log = logging.getLogger(__name__)
 
 P = m.ParamId
-#: Accepted range of each host parameter (SI units); SET_PARAM outside it is NACKed bad_value.
-PARAM_LIMITS: dict[int, tuple[float, float]] = {
-    P.TRACK_KP: (0.0, 1e4),
-    P.TRACK_KI: (0.0, 1e5),
-    P.TRACK_KD: (0.0, 1e3),
-    P.FLIPPER_KP: (0.0, 1e5),
-    P.FLIPPER_KI: (0.0, 1e5),
-    P.FLIPPER_KD: (0.0, 1e3),
-    P.WATCHDOG_TIMEOUT: (0.005, 10.0),
-    P.TELEMETRY_RATE: (1.0, 1000.0),
-    P.RANGE_STOP_DISTANCE: (0.0, 10.0),
-    P.MAX_TRACK_SPEED: (0.01, 5.0),
-    P.SLAVE_REPORT_RATE: (1.0, 1000.0),
-    P.MAX_FLIPPER_SPEED: (0.01, 20.0),
-}
-_TRACK_PARAMS = {P.TRACK_KP, P.TRACK_KI, P.TRACK_KD, P.MAX_TRACK_SPEED}
-_FLIPPER_PARAMS = {P.FLIPPER_KP, P.FLIPPER_KI, P.FLIPPER_KD, P.MAX_FLIPPER_SPEED}
-_ALL_SLAVES_PARAMS = {P.SLAVE_REPORT_RATE}
+_PARAMS = {P[name.upper()]: ps for name, ps in m.SPEC.parameters.items()}
+#: Accepted range of each host parameter (SI units, the spec's); SET_PARAM outside it is NACKed bad_value.
+PARAM_LIMITS: dict[int, tuple[float, float]] = {pid: ps.range for pid, ps in _PARAMS.items()}
+#: the same bounds as float32, as the value on the wire is: the bound itself is accepted
+_F32_LIMITS = {pid: (codec.round_f32(lo), codec.round_f32(hi)) for pid, (lo, hi) in PARAM_LIMITS.items()}
+_READ_ONLY = frozenset(pid for pid, ps in _PARAMS.items() if ps.read_only)
+#: which motor kinds' slaves each forwarded parameter goes to (SLAVE_PARAM_SET)
+_FORWARD_KINDS = {"track": {"track"}, "flipper": {"flipper"}, "all": {"track", "flipper"}}
+_FORWARDED = {pid: _FORWARD_KINDS[ps.forwarded_to] for pid, ps in _PARAMS.items() if ps.forwarded_to != "none"}
 
 S = m.Status
 F = m.FaultCode
+N = m.NackCode
+A = m.AckFlags
 _OFF, _VEL, _POS = m.ControlMode.OFF, m.ControlMode.VELOCITY, m.ControlMode.POSITION
+_ESTOP_ID = m.Estop.MSG_ID
+#: answers: never answered themselves, so a peer that echoes what it hears cannot make a loop
+_ANSWER_IDS = frozenset({m.Ack.MSG_ID, m.Nack.MSG_ID})
+_BOARD_ONLY = frozenset(c.MSG_ID for c in m.MESSAGES_BY_ID.values() if c.DIRECTION == "board_to_pc")
+#: commands refused until the PC's matching HELLO since this boot (the HELLO rule)
+_NEED_HELLO = (m.MotorTargets, m.SetParam, m.ClearEstop)
+_PARAM_IDS = frozenset({m.GetParam.MSG_ID, m.SetParam.MSG_ID})
+#: a target beyond a limit by more than this share of it is clamped and flagged (the limit is float32)
+_LIMIT_SLACK = 1e-6
 
 
 class ResetCause(enum.IntEnum):
@@ -100,15 +116,15 @@ class HostSettings:
     motor_inverted: tuple[bool, ...]
     motor_kind: tuple[str, ...]  # "track" / "flipper"
     slave_ids: tuple[int, ...] = (1, 2, 3)
-    flipper_min_angle: float = -math.pi / 2
-    flipper_max_angle: float = math.pi / 2
+    flipper_min_angle: float = m.SPEC.parameters["flipper_min_angle"].default  # rad, the arms' mechanical stops
+    flipper_max_angle: float = m.SPEC.parameters["flipper_max_angle"].default
     firmware_version: str = "1.0.0-sim"
     board_kind: int = int(m.BoardKind.SIMULATOR)
-    heartbeat_rate: float = 10.0  # Hz, the board's own HEARTBEAT
-    slave_command_rate: float = 100.0  # Hz, SLAVE_TARGETS to each slave
-    slave_timeout: float = 0.1  # s without any frame from a slave -> slave_lost
+    heartbeat_rate: float = m.SPEC.serial.board_heartbeat_rate  # Hz, the board's own HEARTBEAT
+    slave_command_rate: float = m.SPEC.can.host_command_rate  # Hz, SLAVE_TARGETS to each slave
+    slave_timeout: float = m.SPEC.can.slave_timeout  # s without any frame from a slave -> slave_lost
     sensor_rate: float = 100.0  # Hz, tilt and range sampling
-    boot_time: float = 0.05  # s from reset release to HELLO
+    boot_time: float = m.SPEC.serial.boot_time  # s from reset release to HELLO
 
 
 @dataclass
@@ -151,11 +167,14 @@ class HostBoard:
         self.read_tilt = read_tilt
         self.read_range = read_range
         self.clock = clock  # time.monotonic() of a received chunk -> simulation time
-        self.decoder = codec.FrameDecoder()
+        #: the board's decoder reports frames with a good CRC it refuses, so it can NACK them
+        self.decoder = codec.FrameDecoder(rejects=True)
         #: held for every state change: the 1 kHz step, the main-loop poll and the UART interrupt
         self.lock = threading.RLock()
         self._now: Callable[[], float] | None = None
         self.stats = {"rx_frames": 0, "tx_frames": 0, "can_tx": 0, "can_rx": 0, "can_errors": 0, "resets": 0}
+        #: NACKs sent, by code name (what a test or a bench reads to see the board's refusals)
+        self.nacks: dict[str, int] = {}
         self.alive = False
         self._power_on_at: float | None = 0.0
         self._boot(0.0, ResetCause.POWER_ON, announce=False)
@@ -165,8 +184,13 @@ class HostBoard:
         st = self.settings
         self.boot_t = t
         self.cause = cause
-        self.params: dict[int, float] = dict(st.params)
+        # the spec's defaults, the build's values over them, the wiring's limits for the read-only ones
+        self.params: dict[int, float] = {pid: ps.default for pid, ps in _PARAMS.items()} | dict(st.params)
+        self.params[P.FLIPPER_MIN_ANGLE] = st.flipper_min_angle
+        self.params[P.FLIPPER_MAX_ANGLE] = st.flipper_max_angle
         self.seq = 0
+        #: the PC's HELLO since this boot: None (none yet), True (matches this build), False (another spec)
+        self.pc_hello: bool | None = None
         self.decoder.reset()
         self.last_hb: float | None = None
         self.pc_time = 0
@@ -348,7 +372,10 @@ class HostBoard:
         for d in self.decoder.feed(data):
             self.stats["rx_frames"] += 1
             try:
-                self._on_serial(t, d.msg, d.seq, t_rx)
+                if isinstance(d, codec.Rejected):
+                    self._on_rejected(t, d)
+                else:
+                    self._on_serial(t, d.msg, d.seq, t_rx)
             except ProtocolError as err:  # a reply we could not encode: a firmware bug, say so
                 log.error("host twin: %s", err)
 
@@ -446,11 +473,33 @@ class HostBoard:
         return -1 if idx is None else idx
 
     # -- serial commands -----------------------------------------------------------------
-    def _ack(self, msg: object, seq: int) -> None:
-        self.send(m.Ack(acked_id=type(msg).MSG_ID, acked_seq=seq))
+    def _ack(self, msg: object, seq: int, flags: int = 0) -> None:
+        self.send(m.Ack(acked_id=type(msg).MSG_ID, acked_seq=seq, flags=A(flags)))
 
-    def _nack(self, msg: object, seq: int, code: m.NackCode) -> None:
-        self.send(m.Nack(acked_id=type(msg).MSG_ID, acked_seq=seq, code=code))
+    def _nack(self, msg_id: int, seq: int, code: m.NackCode) -> None:
+        self.nacks[code.name.lower()] = self.nacks.get(code.name.lower(), 0) + 1
+        self.send(m.Nack(acked_id=msg_id, acked_seq=seq, code=code))
+
+    def _on_rejected(self, t: float, r: codec.Rejected) -> None:
+        """A frame with a good CRC the spec refuses: answer it (the PC would otherwise wait for a timeout)."""
+        log.debug("host twin: refused frame seq %d: %s", r.seq, r.detail)
+        if r.msg_id == _ESTOP_ID:  # fail-safe: whatever is wrong with it, the PC asked to stop
+            self.log_line(m.LogLevel.WARNING, f"e-stop latched from a malformed ESTOP ({r.detail})")
+            self._latch_estop(t, r.seq)
+            return
+        if r.msg_id in _ANSWER_IDS:
+            return
+        if r.reason == "unknown_id" or r.msg_id in _BOARD_ONLY:
+            code = N.UNKNOWN_MESSAGE
+        elif r.reason == "bad_length":
+            code = N.BAD_LENGTH
+        elif r.reason == "bad_version":
+            code = N.SPEC_MISMATCH
+        elif r.msg_id in _PARAM_IDS and r.field == "param":
+            code = N.UNKNOWN_PARAM
+        else:
+            code = N.BAD_VALUE
+        self._nack(r.msg_id, r.seq, code)
 
     def _on_serial(self, t: float, msg: object, seq: int, t_rx: float | None = None) -> None:
         if isinstance(msg, m.Heartbeat):
@@ -458,23 +507,22 @@ class HostBoard:
             arrived = t if t_rx is None else t_rx
             self.last_hb = arrived if self.last_hb is None else max(self.last_hb, arrived)
             self.pc_time = msg.sender_time
-        elif isinstance(msg, m.Hello):
-            if msg.spec_hash != m.SPEC_HASH or msg.protocol_version != m.PROTOCOL_VERSION:
-                self.log_line(
-                    m.LogLevel.ERROR,
-                    f"spec mismatch: PC {msg.spec_hash:08x} v{msg.protocol_version}, "
-                    f"board {m.SPEC_HASH:08x} v{m.PROTOCOL_VERSION}",
-                )
-            self.hello(t)
-        elif isinstance(msg, m.MotorTargets):
+            return
+        if isinstance(msg, m.Hello):
+            self._on_hello(t, msg)
+            return
+        msg_id = type(msg).MSG_ID
+        if type(msg).DIRECTION != "pc_to_board":  # a board-to-PC message: not the PC's to send
+            if msg_id not in _ANSWER_IDS:
+                self._nack(msg_id, seq, N.UNKNOWN_MESSAGE)
+            return
+        if isinstance(msg, _NEED_HELLO) and not self.pc_hello:
+            self._nack(msg_id, seq, N.NO_HELLO if self.pc_hello is None else N.SPEC_MISMATCH)
+            return
+        if isinstance(msg, m.MotorTargets):
             self._on_targets(t, msg, seq)
         elif isinstance(msg, m.Estop):
-            if not self.estop:
-                self.log_line(m.LogLevel.WARNING, f"e-stop latched (source: {m.EstopSource(msg.source).name.lower()})")
-            self.estop = True
-            self.stop_all(t)
-            self._ack(msg, seq)
-            self.telemetry(t)
+            self._latch_estop(t, seq, m.EstopSource(msg.source).name.lower())
         elif isinstance(msg, m.ClearEstop):
             if self.estop:
                 self.log_line(m.LogLevel.INFO, "e-stop cleared; motors stay at zero until new targets")
@@ -483,40 +531,65 @@ class HostBoard:
         elif isinstance(msg, m.SetParam):
             self._on_set_param(t, msg, seq)
         elif isinstance(msg, m.GetParam):
-            pid = int(msg.param)
-            if pid not in self.params:
-                self._nack(msg, seq, m.NackCode.UNKNOWN_PARAM)
-                return
-            self.send(m.ParamValue(param=msg.param, value=self.params[pid]))
+            self.send(m.ParamValue(param=msg.param, value=self.params[int(msg.param)]))
             self._ack(msg, seq)
-        elif type(msg).DIRECTION in ("pc_to_board",):
-            self._nack(msg, seq, m.NackCode.UNKNOWN_MESSAGE)
-        # board-to-PC messages echoed back at us are ignored
+        else:  # a pc_to_board message this firmware does not implement
+            self._nack(msg_id, seq, N.UNKNOWN_MESSAGE)
+
+    def _on_hello(self, t: float, msg: m.Hello) -> None:
+        """Answer every HELLO (seq not restarted); only a matching one opens motion (the HELLO rule)."""
+        matches = msg.spec_hash == m.SPEC_HASH and msg.protocol_version == m.PROTOCOL_VERSION
+        if not matches:
+            self.log_line(
+                m.LogLevel.ERROR,
+                f"spec mismatch: PC {msg.spec_hash:08x} v{msg.protocol_version}, "
+                f"board {m.SPEC_HASH:08x} v{m.PROTOCOL_VERSION}: motion refused until a matching HELLO",
+            )
+        self.pc_hello = matches
+        self.hello(t)
+
+    def _latch_estop(self, t: float, seq: int, source: str = "unknown") -> None:
+        if not self.estop:
+            self.log_line(m.LogLevel.WARNING, f"e-stop latched (source: {source})")
+        self.estop = True
+        self.stop_all(t)
+        self.send(m.Ack(acked_id=_ESTOP_ID, acked_seq=seq))
+        self.telemetry(t)
 
     def _on_targets(self, t: float, msg: m.MotorTargets, seq: int) -> None:
         if self.estop:
-            self._nack(msg, seq, m.NackCode.ESTOPPED)
+            self._nack(msg.MSG_ID, seq, N.ESTOPPED)
             return
         if not self.heartbeat_alive(t):
-            self._nack(msg, seq, m.NackCode.NOT_READY)
+            self._nack(msg.MSG_ID, seq, N.NOT_READY)
             return
         if any(int(mo) == _POS for mo in msg.track_mode):
-            self._nack(msg, seq, m.NackCode.BAD_VALUE)
+            self._nack(msg.MSG_ID, seq, N.BAD_VALUE)
             return
+        flags = 0
         vmax = self.params[P.MAX_TRACK_SPEED]
         fmax = self.params[P.MAX_FLIPPER_SPEED]
-        lo, hi = self.settings.flipper_min_angle, self.settings.flipper_max_angle
+        lo, hi = self.params[P.FLIPPER_MIN_ANGLE], self.params[P.FLIPPER_MAX_ANGLE]
         modes = [int(x) for x in msg.track_mode] + [int(x) for x in msg.flipper_mode]
-        targets = [max(-vmax, min(vmax, v)) for v in msg.track_velocity]
+        targets = []
+        for mode, v in zip(msg.track_mode, msg.track_velocity, strict=True):
+            if int(mode) == _VEL and _beyond(abs(v), vmax):
+                flags |= A.TRACK_SPEED_LIMITED
+            targets.append(max(-vmax, min(vmax, v)))
         for mode, value in zip(msg.flipper_mode, msg.flipper_target, strict=True):
             if int(mode) == _POS:
+                if _beyond(value, hi) or _beyond(-value, -lo):
+                    flags |= A.FLIPPER_ANGLE_LIMITED
                 targets.append(max(lo, min(hi, value)))
             else:
+                if int(mode) == _VEL and _beyond(abs(value), fmax):
+                    flags |= A.FLIPPER_SPEED_LIMITED
                 targets.append(max(-fmax, min(fmax, value)))
         forward = self._forward(modes, targets)
         if forward and self.range is not None and self.range < self.params[P.RANGE_STOP_DISTANCE]:
             targets[0] = targets[1] = 0.0  # the hardware stop holds: no driving into the obstacle
             self.range_stop = True
+            flags |= A.RANGE_STOP_HELD
         elif self.range_stop and not forward:
             self.range_stop = False
         self.modes = modes
@@ -526,7 +599,7 @@ class HostBoard:
             self.watchdog_stop = False
             self.log_line(m.LogLevel.INFO, "watchdog stop cleared by new targets")
         self.next_command = t
-        self._ack(msg, seq)
+        self._ack(msg, seq, flags)
 
     @staticmethod
     def _forward(modes: list[int], targets: list[float]) -> bool:
@@ -536,13 +609,13 @@ class HostBoard:
 
     def _on_set_param(self, t: float, msg: m.SetParam, seq: int) -> None:
         pid = int(msg.param)
-        if pid not in PARAM_LIMITS:
-            self._nack(msg, seq, m.NackCode.UNKNOWN_PARAM)
+        if pid in _READ_ONLY:
+            self._nack(msg.MSG_ID, seq, N.READ_ONLY_PARAM)
             return
-        lo, hi = PARAM_LIMITS[pid]
+        lo, hi = _F32_LIMITS[pid]
         value = float(msg.value)
         if not (math.isfinite(value) and lo <= value <= hi):
-            self._nack(msg, seq, m.NackCode.BAD_VALUE)
+            self._nack(msg.MSG_ID, seq, N.BAD_VALUE)
             return
         self.params[pid] = value
         if pid == P.TELEMETRY_RATE:
@@ -552,15 +625,10 @@ class HostBoard:
         self._ack(msg, seq)
 
     def _forward_param(self, pid: int, value: float) -> None:
-        st = self.settings
-        if pid in _TRACK_PARAMS:
-            kinds = {"track"}
-        elif pid in _FLIPPER_PARAMS:
-            kinds = {"flipper"}
-        elif pid in _ALL_SLAVES_PARAMS:
-            kinds = {"track", "flipper"}
-        else:
+        kinds = _FORWARDED.get(pid)
+        if kinds is None:
             return
+        st = self.settings
         sids = sorted({st.motor_slave[i] for i in range(6) if st.motor_kind[i] in kinds})
         for sid in sids:
             counter = self.param_counters[sid]
@@ -669,3 +737,8 @@ class HostBoard:
                 self.log_line(m.LogLevel.ERROR, f"slave {link.slave_id} silent for {t - ref:.2f} s: motors stopped")
                 if self.targets_valid:
                     self.stop_all(t)
+
+
+def _beyond(value: float, limit: float) -> bool:
+    """``value`` exceeds ``limit`` by more than float32 rounding of the limit could explain."""
+    return value - limit > _LIMIT_SLACK * max(1.0, abs(limit))

@@ -112,11 +112,26 @@ class ProtocolClient:
         return seq
 
     def hello(self, timeout: float = 2.0) -> m.Hello:
-        """Open the link: send HELLO and return the board's answer."""
-        mark = self.mark()
-        self.send(m.Hello(board_kind=m.BoardKind.SIMULATOR, board_id=0, firmware_version="test-pc", uptime=0.0))
-        _, msg = self.wait_for(m.Hello, timeout=timeout, since=mark)
-        return msg
+        """Open the link: send HELLO and return the board's answer.
+
+        A board HELLO with seq 0 is its boot announcement, not an answer: our HELLO went out
+        before it listened, so it is said again (the board refuses motion without one).
+        """
+        deadline = time.monotonic() + timeout
+        while True:
+            mark = self.mark()
+            self.send(m.Hello(board_kind=m.BoardKind.PC, board_id=0, firmware_version="test-pc", uptime=0.0))
+            left = deadline - time.monotonic()
+            try:  # said again every hello_retry_period: a HELLO or its answer can be lost on the line
+                _, msg = self.wait_for(m.Hello, timeout=min(m.SPEC.serial.hello_retry_period, left), since=mark)
+            except TimeoutError:
+                if left <= m.SPEC.serial.hello_retry_period:
+                    raise
+                continue
+            with self._lock:
+                seq = next(q for _, x, q in self.received[mark:] if x is msg)
+            if seq != 0:
+                return msg
 
     def heartbeats(self, on: bool) -> float:
         """Start or stop the heartbeat thread; returns the time the last heartbeat was sent."""

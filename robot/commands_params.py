@@ -22,6 +22,8 @@ UNITS = {
     "max_track_speed": "m/s",
     "slave_report_rate": "Hz",
     "max_flipper_speed": "rad/s",
+    "flipper_min_angle": "rad",
+    "flipper_max_angle": "rad",
 }
 
 

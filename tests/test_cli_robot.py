@@ -13,6 +13,7 @@ import pytest
 from conftest import ROOT, run_cli
 from tunnelbot.drivers.errors import DriverError
 from tunnelbot.drivers.host_board import param_id
+from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
 from tunnelbot.hil_mocks.world import default_world_config
 
@@ -103,7 +104,7 @@ def test_params_set_list_and_refusals(twin):
     p = run_cli("params", "--robot", twin.serial_port, timeout=60)
     assert p.returncode == 0, p.stderr
     names = [ln.split()[0] for ln in p.stdout.splitlines()]
-    assert len(names) == 12 and "telemetry_rate" in names
+    assert names == [p.name.lower() for p in m.ParamId] and "telemetry_rate" in names
     assert "range_stop_distance  0.4 m" in p.stdout and "watchdog_timeout     0.1 s" in p.stdout
     p = run_cli("params", "--robot", twin.serial_port, "set", "watchdog_timeout", "99", timeout=60)
     one_line_error(p, "refused SET_PARAM: bad_value")

@@ -261,6 +261,10 @@ def test_a_user_can_query_a_slave_directly_on_can(sim, pc):
         bus.shutdown()
 
 
+#: the PC's HELLO: without one since the board's boot, motion is refused (NACK no_hello)
+PC_HELLO = m.Hello(board_kind=m.BoardKind.PC, board_id=0, firmware_version="test-pc", uptime=0.0)
+
+
 def _run_for(s, client: ProtocolClient, seconds: float) -> None:
     """Step the simulation clock by hand (10 ms ticks), keeping the PC's heartbeat alive."""
     for i in range(round(seconds / 0.01)):
@@ -293,6 +297,7 @@ def test_straight_drive_and_in_place_turn_follow_the_track_kinematics(make_sim):
     modes = {"track_mode": (m.ControlMode.VELOCITY,) * 2, "flipper_mode": (m.ControlMode.POSITION,) * 4}
     with ProtocolClient(sim.serial_port) as pc:
         _run_for(sim, pc, 0.2)
+        pc.send(PC_HELLO)
         start = sim.truth()
         enc0 = _latest_telemetry(sim, pc).encoder
         # straight: 0.5 m/s for 2 s
@@ -341,6 +346,7 @@ def test_physics_is_deterministic_for_a_seed(make_sim):
         with ProtocolClient(s.serial_port) as client:
             for _ in range(10):
                 s.tick()
+            client.send(PC_HELLO)
             client.send(m.Heartbeat(sender_time=1, echo_time=0))
             client.send(
                 m.MotorTargets(
@@ -376,6 +382,7 @@ def test_commands_are_answered_as_they_arrive_not_on_the_next_tick(make_sim):
         assert isinstance(client.command(m.GetParam(param=P.TELEMETRY_RATE), timeout=2.0), m.Ack)
         _, value = client.wait_for(m.ParamValue, since=mark)
         assert value.value == pytest.approx(s.config.telemetry_rate)
+        client.hello()
         client.send(m.Heartbeat(sender_time=1, echo_time=0))
         assert isinstance(client.drive(0.3, 0.3), m.Ack)
         assert s.ticks == ticks and s.time == t  # answered without the simulation moving

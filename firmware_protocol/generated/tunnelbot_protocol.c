@@ -1,5 +1,5 @@
 // Generated from firmware_protocol/spec.yaml by tunnelbot.firmware_protocol.generate; do not edit.
-// protocol_version 1, spec hash 712cd27c
+// protocol_version 1, spec hash 19eb99aa
 
 #include "tunnelbot_protocol.h"
 
@@ -134,7 +134,7 @@ static bool tb_get_str(const uint8_t *p, char *s, size_t n) {
 }
 
 size_t tb_pack_hello(const tb_hello_t *msg, uint8_t *out) {
-    if (!((int64_t)msg->board_kind <= 2
+    if (!((int64_t)msg->board_kind <= 3
           && tb_put_str(out + 7, msg->firmware_version, 16))) {
         return 0;
     }
@@ -158,7 +158,7 @@ bool tb_unpack_hello(const uint8_t *in, size_t len, tb_hello_t *msg) {
         return false;
     }
     msg->uptime = (uint32_t)tb_get(in + 23, 4);
-    return (int64_t)msg->board_kind <= 2;
+    return (int64_t)msg->board_kind <= 3;
 }
 
 size_t tb_pack_heartbeat(const tb_heartbeat_t *msg, uint8_t *out) {
@@ -361,7 +361,7 @@ bool tb_unpack_telemetry(const uint8_t *in, size_t len, tb_telemetry_t *msg) {
 
 size_t tb_pack_set_param(const tb_set_param_t *msg, uint8_t *out) {
     if (!((int64_t)msg->param >= 1
-          && (int64_t)msg->param <= 12
+          && (int64_t)msg->param <= 14
           && tb_f32_ok(msg->value))) {
         return 0;
     }
@@ -377,13 +377,13 @@ bool tb_unpack_set_param(const uint8_t *in, size_t len, tb_set_param_t *msg) {
     msg->param = (uint16_t)tb_get(in + 0, 2);
     msg->value = tb_get_f32(in + 2);
     return (int64_t)msg->param >= 1
-        && (int64_t)msg->param <= 12
+        && (int64_t)msg->param <= 14
         && tb_f32_ok(msg->value);
 }
 
 size_t tb_pack_get_param(const tb_get_param_t *msg, uint8_t *out) {
     if (!((int64_t)msg->param >= 1
-          && (int64_t)msg->param <= 12)) {
+          && (int64_t)msg->param <= 14)) {
         return 0;
     }
     tb_put(out + 0, (uint64_t)msg->param, 2);
@@ -396,12 +396,12 @@ bool tb_unpack_get_param(const uint8_t *in, size_t len, tb_get_param_t *msg) {
     }
     msg->param = (uint16_t)tb_get(in + 0, 2);
     return (int64_t)msg->param >= 1
-        && (int64_t)msg->param <= 12;
+        && (int64_t)msg->param <= 14;
 }
 
 size_t tb_pack_param_value(const tb_param_value_t *msg, uint8_t *out) {
     if (!((int64_t)msg->param >= 1
-          && (int64_t)msg->param <= 12
+          && (int64_t)msg->param <= 14
           && tb_f32_ok(msg->value))) {
         return 0;
     }
@@ -417,14 +417,18 @@ bool tb_unpack_param_value(const uint8_t *in, size_t len, tb_param_value_t *msg)
     msg->param = (uint16_t)tb_get(in + 0, 2);
     msg->value = tb_get_f32(in + 2);
     return (int64_t)msg->param >= 1
-        && (int64_t)msg->param <= 12
+        && (int64_t)msg->param <= 14
         && tb_f32_ok(msg->value);
 }
 
 size_t tb_pack_ack(const tb_ack_t *msg, uint8_t *out) {
+    if (!((((uint64_t)msg->flags) & ~(uint64_t)0xfULL) == 0)) {
+        return 0;
+    }
     tb_put(out + 0, (uint64_t)msg->acked_id, 1);
     tb_put(out + 1, (uint64_t)msg->acked_seq, 2);
-    return 3;
+    tb_put(out + 3, (uint64_t)msg->flags, 1);
+    return 4;
 }
 
 bool tb_unpack_ack(const uint8_t *in, size_t len, tb_ack_t *msg) {
@@ -433,12 +437,13 @@ bool tb_unpack_ack(const uint8_t *in, size_t len, tb_ack_t *msg) {
     }
     msg->acked_id = (uint8_t)tb_get(in + 0, 1);
     msg->acked_seq = (uint16_t)tb_get(in + 1, 2);
-    return true;
+    msg->flags = (uint8_t)tb_get(in + 3, 1);
+    return (((uint64_t)msg->flags) & ~(uint64_t)0xfULL) == 0;
 }
 
 size_t tb_pack_nack(const tb_nack_t *msg, uint8_t *out) {
     if (!((int64_t)msg->code >= 1
-          && (int64_t)msg->code <= 7)) {
+          && (int64_t)msg->code <= 9)) {
         return 0;
     }
     tb_put(out + 0, (uint64_t)msg->acked_id, 1);
@@ -455,7 +460,7 @@ bool tb_unpack_nack(const uint8_t *in, size_t len, tb_nack_t *msg) {
     msg->acked_seq = (uint16_t)tb_get(in + 1, 2);
     msg->code = (uint8_t)tb_get(in + 3, 1);
     return (int64_t)msg->code >= 1
-        && (int64_t)msg->code <= 7;
+        && (int64_t)msg->code <= 9;
 }
 
 size_t tb_pack_fault(const tb_fault_t *msg, uint8_t *out) {
@@ -624,7 +629,7 @@ bool tb_unpack_slave_status(const uint8_t *in, size_t len, tb_slave_status_t *ms
 
 size_t tb_pack_slave_param_set(const tb_slave_param_set_t *msg, uint8_t *out) {
     if (!((int64_t)msg->param >= 1
-          && (int64_t)msg->param <= 12
+          && (int64_t)msg->param <= 14
           && tb_f32_ok(msg->value))) {
         return 0;
     }
@@ -644,13 +649,13 @@ bool tb_unpack_slave_param_set(const uint8_t *in, size_t len, tb_slave_param_set
     msg->get_only = (uint8_t)tb_get(in + 5, 1);
     msg->counter = (uint8_t)tb_get(in + 6, 1);
     return (int64_t)msg->param >= 1
-        && (int64_t)msg->param <= 12
+        && (int64_t)msg->param <= 14
         && tb_f32_ok(msg->value);
 }
 
 size_t tb_pack_slave_param_value(const tb_slave_param_value_t *msg, uint8_t *out) {
     if (!((int64_t)msg->param >= 1
-          && (int64_t)msg->param <= 12
+          && (int64_t)msg->param <= 14
           && tb_f32_ok(msg->value))) {
         return 0;
     }
@@ -670,7 +675,7 @@ bool tb_unpack_slave_param_value(const uint8_t *in, size_t len, tb_slave_param_v
     msg->ok = (uint8_t)tb_get(in + 5, 1);
     msg->counter = (uint8_t)tb_get(in + 6, 1);
     return (int64_t)msg->param >= 1
-        && (int64_t)msg->param <= 12
+        && (int64_t)msg->param <= 14
         && tb_f32_ok(msg->value);
 }
 
@@ -926,6 +931,14 @@ void tb_decoder_init(tb_decoder_t *d, uint32_t spec_hash) {
     d->spec_hash = spec_hash;
 }
 
+static bool tb_decoder_refuse(tb_decoder_t *d, tb_reject_t reason) {
+    d->rejected = true;
+    d->reject_reason = (uint8_t)reason;
+    d->reject_id = d->buf[3];
+    d->reject_seq = (uint16_t)tb_get(d->buf + 1, 2);
+    return false;
+}
+
 static bool tb_decoder_finish(tb_decoder_t *d) {
     const uint8_t *b = d->buf;
     size_t n = d->len;
@@ -936,25 +949,25 @@ static bool tb_decoder_finish(tb_decoder_t *d) {
         return false;
     }
     if (tb_crc32c(b[3] == TB_MSG_HELLO ? 0u : d->spec_hash, b, n) != 0x48674BC7UL) {
-        d->stats.crc_errors++; /* corruption, or a peer built from another spec */
+        d->stats.crc_errors++; /* corruption, or a peer built from another spec: nothing to answer */
         return false;
     }
     size = tb_payload_size(b[3]);
     if (size < 0) {
         d->stats.unknown_id++;
-        return false;
+        return tb_decoder_refuse(d, TB_REJECT_UNKNOWN_ID);
     }
     if ((size_t)b[4] != n - TB_HEADER_SIZE - TB_CRC_SIZE || b[4] != (uint8_t)size) {
         d->stats.bad_length++;
-        return false;
+        return tb_decoder_refuse(d, TB_REJECT_BAD_LENGTH);
     }
     if (b[0] != TB_PROTOCOL_VERSION && b[3] != TB_MSG_HELLO) {
         d->stats.bad_version++;
-        return false;
+        return tb_decoder_refuse(d, TB_REJECT_BAD_VERSION);
     }
     if (!tb_unpack(b[3], b + TB_HEADER_SIZE, b[4], &d->msg)) {
         d->stats.bad_value++;
-        return false;
+        return tb_decoder_refuse(d, TB_REJECT_BAD_VALUE);
     }
     seq = (uint16_t)tb_get(b + 1, 2);
     if (d->have_seq && seq != d->expect && b[3] != TB_MSG_HELLO) {
@@ -974,6 +987,7 @@ static bool tb_decoder_finish(tb_decoder_t *d) {
 
 bool tb_decoder_feed(tb_decoder_t *d, uint8_t byte) {
     bool ok = false;
+    d->rejected = false;
     if (byte == 0) { /* delimiter: end of a frame (an empty one between back-to-back frames is skipped) */
         if (d->overflow) {
             d->stats.oversize++;
@@ -1194,6 +1208,7 @@ static const tb_field_info_t tb_fields_param_value[] = {
 static const tb_field_info_t tb_fields_ack[] = {
     {"acked_id", 1, 1, (uint16_t)offsetof(tb_ack_t, acked_id)},
     {"acked_seq", 2, 1, (uint16_t)offsetof(tb_ack_t, acked_seq)},
+    {"flags", 1, 1, (uint16_t)offsetof(tb_ack_t, flags)},
 };
 static const tb_field_info_t tb_fields_nack[] = {
     {"acked_id", 1, 1, (uint16_t)offsetof(tb_nack_t, acked_id)},
@@ -1254,7 +1269,7 @@ const tb_message_info_t tb_messages[] = {
     {"SET_PARAM", false, 0x30u, 6u, 2u, tb_fields_set_param},
     {"GET_PARAM", false, 0x31u, 2u, 1u, tb_fields_get_param},
     {"PARAM_VALUE", false, 0x32u, 6u, 2u, tb_fields_param_value},
-    {"ACK", false, 0x40u, 3u, 2u, tb_fields_ack},
+    {"ACK", false, 0x40u, 4u, 3u, tb_fields_ack},
     {"NACK", false, 0x41u, 4u, 3u, tb_fields_nack},
     {"FAULT", false, 0x50u, 15u, 4u, tb_fields_fault},
     {"LOG", false, 0x51u, 97u, 2u, tb_fields_log},

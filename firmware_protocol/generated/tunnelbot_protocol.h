@@ -1,5 +1,5 @@
 // Generated from firmware_protocol/spec.yaml by tunnelbot.firmware_protocol.generate; do not edit.
-// protocol_version 1, spec hash 712cd27c
+// protocol_version 1, spec hash 19eb99aa
 
 #ifndef TUNNELBOT_PROTOCOL_H
 #define TUNNELBOT_PROTOCOL_H
@@ -13,8 +13,8 @@ extern "C" {
 #endif
 
 #define TB_PROTOCOL_VERSION 1u
-#define TB_SPEC_HASH 0x712cd27cUL
-#define TB_SPEC_HASH16 0xd27cu
+#define TB_SPEC_HASH 0x19eb99aaUL
+#define TB_SPEC_HASH16 0x99aau
 #define TB_HEADER_SIZE 5u
 #define TB_CRC_SIZE 4u
 /* Largest serial payload / frame body (header + payload + CRC) / encoded frame incl. both 0x00 delimiters */
@@ -24,13 +24,107 @@ extern "C" {
 #define TB_SERIAL_DEFAULT_BAUDRATE 1000000UL
 #define TB_CAN_DEFAULT_BITRATE 1000000UL
 #define TB_CAN_ID_SPACING 0x80u
+/* Timing both ends keep to (s, Hz) */
+#define TB_BOOT_TIME_S 0.05f
+#define TB_BOARD_HEARTBEAT_RATE_HZ 10.0f
+#define TB_PC_HEARTBEAT_PERIOD_S 0.02f
+#define TB_HELLO_RETRY_PERIOD_S 0.25f
+#define TB_CAN_HOST_COMMAND_RATE_HZ 100.0f
+#define TB_CAN_SLAVE_STATUS_RATE_HZ 10.0f
+#define TB_CAN_SLAVE_TIMEOUT_S 0.1f
+#define TB_CAN_SLAVE_HOST_TIMEOUT_S 0.1f
 
+/* ---- motor wiring (six-motor order): slave id, channel, inverted (target and counts negated on CAN) */
+#define TB_MOTOR_LEFT_TRACK 0u
+#define TB_MOTOR_LEFT_TRACK_SLAVE 1u
+#define TB_MOTOR_LEFT_TRACK_CHANNEL 0u
+#define TB_MOTOR_LEFT_TRACK_INVERTED 0
+#define TB_MOTOR_RIGHT_TRACK 1u
+#define TB_MOTOR_RIGHT_TRACK_SLAVE 1u
+#define TB_MOTOR_RIGHT_TRACK_CHANNEL 1u
+#define TB_MOTOR_RIGHT_TRACK_INVERTED 1
+#define TB_MOTOR_FRONT_LEFT_FLIPPER 2u
+#define TB_MOTOR_FRONT_LEFT_FLIPPER_SLAVE 2u
+#define TB_MOTOR_FRONT_LEFT_FLIPPER_CHANNEL 0u
+#define TB_MOTOR_FRONT_LEFT_FLIPPER_INVERTED 0
+#define TB_MOTOR_FRONT_RIGHT_FLIPPER 3u
+#define TB_MOTOR_FRONT_RIGHT_FLIPPER_SLAVE 2u
+#define TB_MOTOR_FRONT_RIGHT_FLIPPER_CHANNEL 1u
+#define TB_MOTOR_FRONT_RIGHT_FLIPPER_INVERTED 1
+#define TB_MOTOR_REAR_LEFT_FLIPPER 4u
+#define TB_MOTOR_REAR_LEFT_FLIPPER_SLAVE 3u
+#define TB_MOTOR_REAR_LEFT_FLIPPER_CHANNEL 0u
+#define TB_MOTOR_REAR_LEFT_FLIPPER_INVERTED 0
+#define TB_MOTOR_REAR_RIGHT_FLIPPER 5u
+#define TB_MOTOR_REAR_RIGHT_FLIPPER_SLAVE 3u
+#define TB_MOTOR_REAR_RIGHT_FLIPPER_CHANNEL 1u
+#define TB_MOTOR_REAR_RIGHT_FLIPPER_INVERTED 1
+#define TB_MOTOR_COUNT 6u
+
+/* ---- host parameters: boot value, SET_PARAM range (inclusive, as float32), read-only */
+#define TB_PARAM_TRACK_KP_DEFAULT 20.0f /* V/(m/s) */
+#define TB_PARAM_TRACK_KP_MIN 0.0f
+#define TB_PARAM_TRACK_KP_MAX 10000.0f
+#define TB_PARAM_TRACK_KP_READ_ONLY 0
+#define TB_PARAM_TRACK_KI_DEFAULT 150.0f /* V/m */
+#define TB_PARAM_TRACK_KI_MIN 0.0f
+#define TB_PARAM_TRACK_KI_MAX 100000.0f
+#define TB_PARAM_TRACK_KI_READ_ONLY 0
+#define TB_PARAM_TRACK_KD_DEFAULT 0.0f /* V/(m/s^2) */
+#define TB_PARAM_TRACK_KD_MIN 0.0f
+#define TB_PARAM_TRACK_KD_MAX 1000.0f
+#define TB_PARAM_TRACK_KD_READ_ONLY 0
+#define TB_PARAM_FLIPPER_KP_DEFAULT 400.0f /* V/rad */
+#define TB_PARAM_FLIPPER_KP_MIN 0.0f
+#define TB_PARAM_FLIPPER_KP_MAX 100000.0f
+#define TB_PARAM_FLIPPER_KP_READ_ONLY 0
+#define TB_PARAM_FLIPPER_KI_DEFAULT 200.0f /* V/(rad s) */
+#define TB_PARAM_FLIPPER_KI_MIN 0.0f
+#define TB_PARAM_FLIPPER_KI_MAX 100000.0f
+#define TB_PARAM_FLIPPER_KI_READ_ONLY 0
+#define TB_PARAM_FLIPPER_KD_DEFAULT 5.0f /* V/(rad/s) */
+#define TB_PARAM_FLIPPER_KD_MIN 0.0f
+#define TB_PARAM_FLIPPER_KD_MAX 1000.0f
+#define TB_PARAM_FLIPPER_KD_READ_ONLY 0
+#define TB_PARAM_WATCHDOG_TIMEOUT_DEFAULT 0.1f /* s */
+#define TB_PARAM_WATCHDOG_TIMEOUT_MIN 0.005f
+#define TB_PARAM_WATCHDOG_TIMEOUT_MAX 10.0f
+#define TB_PARAM_WATCHDOG_TIMEOUT_READ_ONLY 0
+#define TB_PARAM_TELEMETRY_RATE_DEFAULT 100.0f /* Hz */
+#define TB_PARAM_TELEMETRY_RATE_MIN 1.0f
+#define TB_PARAM_TELEMETRY_RATE_MAX 1000.0f
+#define TB_PARAM_TELEMETRY_RATE_READ_ONLY 0
+#define TB_PARAM_RANGE_STOP_DISTANCE_DEFAULT 0.35f /* m */
+#define TB_PARAM_RANGE_STOP_DISTANCE_MIN 0.0f
+#define TB_PARAM_RANGE_STOP_DISTANCE_MAX 10.0f
+#define TB_PARAM_RANGE_STOP_DISTANCE_READ_ONLY 0
+#define TB_PARAM_MAX_TRACK_SPEED_DEFAULT 1.0f /* m/s */
+#define TB_PARAM_MAX_TRACK_SPEED_MIN 0.01f
+#define TB_PARAM_MAX_TRACK_SPEED_MAX 5.0f
+#define TB_PARAM_MAX_TRACK_SPEED_READ_ONLY 0
+#define TB_PARAM_SLAVE_REPORT_RATE_DEFAULT 100.0f /* Hz */
+#define TB_PARAM_SLAVE_REPORT_RATE_MIN 1.0f
+#define TB_PARAM_SLAVE_REPORT_RATE_MAX 1000.0f
+#define TB_PARAM_SLAVE_REPORT_RATE_READ_ONLY 0
+#define TB_PARAM_MAX_FLIPPER_SPEED_DEFAULT 1.0f /* rad/s */
+#define TB_PARAM_MAX_FLIPPER_SPEED_MIN 0.01f
+#define TB_PARAM_MAX_FLIPPER_SPEED_MAX 20.0f
+#define TB_PARAM_MAX_FLIPPER_SPEED_READ_ONLY 0
+#define TB_PARAM_FLIPPER_MIN_ANGLE_DEFAULT -1.5708f /* rad */
+#define TB_PARAM_FLIPPER_MIN_ANGLE_MIN -3.2f
+#define TB_PARAM_FLIPPER_MIN_ANGLE_MAX 3.2f
+#define TB_PARAM_FLIPPER_MIN_ANGLE_READ_ONLY 1
+#define TB_PARAM_FLIPPER_MAX_ANGLE_DEFAULT 1.5708f /* rad */
+#define TB_PARAM_FLIPPER_MAX_ANGLE_MIN -3.2f
+#define TB_PARAM_FLIPPER_MAX_ANGLE_MAX 3.2f
+#define TB_PARAM_FLIPPER_MAX_ANGLE_READ_ONLY 1
 /* ---- enums */
-/* What kind of board sent a HELLO. */
+/* What kind of device sent a HELLO. */
 typedef enum {
     TB_BOARD_KIND_HOST = 0,
     TB_BOARD_KIND_SLAVE = 1,
     TB_BOARD_KIND_SIMULATOR = 2,
+    TB_BOARD_KIND_PC = 3,
 } tb_board_kind_t;
 /* How a motor's target is interpreted. */
 typedef enum {
@@ -44,15 +138,17 @@ typedef enum {
     TB_ESTOP_SOURCE_OPERATOR_BUTTON = 1,
     TB_ESTOP_SOURCE_SUPERVISOR = 2,
 } tb_estop_source_t;
-/* Why the host refused a command. */
+/* Why the host refused a frame. A NACK answers a frame whose CRC is good (so its seq and id are trusted) that the board did not act on; a frame whose CRC fails is dropped unanswered. */
 typedef enum {
     TB_NACK_CODE_UNKNOWN_MESSAGE = 1,
     TB_NACK_CODE_BAD_VALUE = 2,
     TB_NACK_CODE_ESTOPPED = 3,
     TB_NACK_CODE_UNKNOWN_PARAM = 4,
     TB_NACK_CODE_READ_ONLY_PARAM = 5,
-    TB_NACK_CODE_BUSY = 6,
+    TB_NACK_CODE_BAD_LENGTH = 6,
     TB_NACK_CODE_NOT_READY = 7,
+    TB_NACK_CODE_NO_HELLO = 8,
+    TB_NACK_CODE_SPEC_MISMATCH = 9,
 } tb_nack_code_t;
 /* Faults a board reports. */
 typedef enum {
@@ -74,7 +170,7 @@ typedef enum {
     TB_LOG_LEVEL_WARNING = 2,
     TB_LOG_LEVEL_ERROR = 3,
 } tb_log_level_t;
-/* Parameters held by the host board (values are float32 in SI units). */
+/* Parameters held by the host board (values are float32 in SI units; see the parameter table). */
 typedef enum {
     TB_PARAM_ID_TRACK_KP = 1,
     TB_PARAM_ID_TRACK_KI = 2,
@@ -88,6 +184,8 @@ typedef enum {
     TB_PARAM_ID_MAX_TRACK_SPEED = 10,
     TB_PARAM_ID_SLAVE_REPORT_RATE = 11,
     TB_PARAM_ID_MAX_FLIPPER_SPEED = 12,
+    TB_PARAM_ID_FLIPPER_MIN_ANGLE = 13,
+    TB_PARAM_ID_FLIPPER_MAX_ANGLE = 14,
 } tb_param_id_t;
 /* A slave board's state machine. */
 typedef enum {
@@ -112,6 +210,12 @@ typedef enum {
 #define TB_STATUS_OVERCURRENT (1UL << 9)
 #define TB_STATUS_ENCODER_FAULT (1UL << 10)
 #define TB_STATUS_MASK 0x7ffUL
+/* What the board changed in a command it accepted (ACK.flags); 0 when it took the command as sent. */
+#define TB_ACK_FLAGS_TRACK_SPEED_LIMITED (1UL << 0)
+#define TB_ACK_FLAGS_FLIPPER_SPEED_LIMITED (1UL << 1)
+#define TB_ACK_FLAGS_FLIPPER_ANGLE_LIMITED (1UL << 2)
+#define TB_ACK_FLAGS_RANGE_STOP_HELD (1UL << 3)
+#define TB_ACK_FLAGS_MASK 0xfUL
 /* SLAVE_STATUS fault bits. */
 #define TB_SLAVE_FAULTS_OVERCURRENT (1UL << 0)
 #define TB_SLAVE_FAULTS_ENCODER_FAULT (1UL << 1)
@@ -139,7 +243,7 @@ typedef enum {
 #define TB_MSG_PARAM_VALUE 0x32u
 #define TB_PARAM_VALUE_SIZE 6u
 #define TB_MSG_ACK 0x40u
-#define TB_ACK_SIZE 3u
+#define TB_ACK_SIZE 4u
 #define TB_MSG_NACK 0x41u
 #define TB_NACK_SIZE 4u
 #define TB_MSG_FAULT 0x50u
@@ -195,31 +299,31 @@ typedef enum {
 #define TB_SLAVE_STATUS_UPTIME_RAW_MAX (16777215LL)
 
 /* ---- messages (raw wire units; see the field comments) */
-/* HELLO: Sent by the board on start and after every reset, and by the PC to open the link; the board answers with its own HELLO. Carries the spec hash so mismatched builds refuse each other. */
+/* HELLO: Sent by the board as its first frame after power-on or a reset, and by the PC to open the link; the board answers every HELLO with its own. Its CRC is seeded with 0 and its layout never changes, so two ends built from different specs read each other's HELLO and refuse each other naming both hashes. The board accepts MOTOR_TARGETS, SET_PARAM and CLEAR_ESTOP only after a PC HELLO whose protocol_version and spec_hash match its own. */
 typedef struct {
     uint8_t protocol_version; /* protocol_version of the sender's spec */
     uint32_t spec_hash; /* the sender's spec hash (CRC-32C of the canonical spec) */
-    uint8_t board_kind; /* tb_board_kind_t */
-    uint8_t board_id; /* 0 for the host, the slave id for a slave */
-    char firmware_version[16 + 1]; /* semantic version of the firmware, e.g. 1.4.2 */
-    uint32_t uptime; /* s / 0.001; raw 0..4294967295; time since the board started */
+    uint8_t board_kind; /* tb_board_kind_t; pc from the PC */
+    uint8_t board_id; /* 0 for the host (and from the PC), the slave id for a slave */
+    char firmware_version[16 + 1]; /* the sender's software version, e.g. 1.4.2 (free text; the board ignores the PC's) */
+    uint32_t uptime; /* s / 0.001; raw 0..4294967295; time since the sender started (the board's goes back after a reset; the PC may send 0) */
 } tb_hello_t;
 
-/* HEARTBEAT: Periodic keep-alive. The host stops the motors when the PC's heartbeats stop for watchdog_timeout. */
+/* HEARTBEAT: Periodic keep-alive, both ways, never answered. The host stops the motors when the PC's heartbeats stop for watchdog_timeout. */
 typedef struct {
     uint64_t sender_time; /* us; the sender's monotonic clock */
     uint64_t echo_time; /* us; sender_time of the last heartbeat received from the other end (for round-trip time), 0 if none */
 } tb_heartbeat_t;
 
-/* MOTOR_TARGETS: Targets for all six motors. Tracks run in velocity mode; flippers in position or velocity mode. A target clears a watchdog stop. */
+/* MOTOR_TARGETS: Targets for all six motors, in the robot's sense (positive forward, arms up). Tracks run in velocity mode (or off); flippers in position, velocity or off. Values beyond the board's limits are clamped and the ACK says so (ACK.flags). An accepted target clears a watchdog stop. */
 typedef struct {
     uint8_t track_mode[2]; /* tb_control_mode_t; left and right track mode */
     int16_t track_velocity[2]; /* m/s / 0.001; raw -5000..5000; left and right track surface speed, positive forward */
-    uint8_t flipper_mode[4]; /* tb_control_mode_t; front-left, front-right, rear-left, rear-right */
+    uint8_t flipper_mode[4]; /* tb_control_mode_t; front-left, front-right, rear-left, rear-right flipper mode */
     int16_t flipper_target[4]; /* rad or rad/s / 0.001; raw -3200..3200; arm angle (position mode, 0 = along the track, positive up) or angular speed (velocity mode) */
 } tb_motor_targets_t;
 
-/* ESTOP: Latch the emergency stop; motors off until CLEAR_ESTOP. */
+/* ESTOP: Latch the emergency stop; motors off until CLEAR_ESTOP. Fail-safe - a frame with this id and a good CRC latches the stop whatever else it holds (a wrong length, an undefined source, no HELLO yet) and is ACKed. */
 typedef struct {
     uint8_t source; /* tb_estop_source_t */
 } tb_estop_t;
@@ -232,41 +336,42 @@ typedef struct {
 /* TELEMETRY: The host's periodic state report (telemetry_rate, 100 Hz by default). */
 typedef struct {
     uint64_t board_time; /* us; host board monotonic clock at sampling */
-    int32_t encoder[6]; /* ticks; accumulated quadrature counts per motor (wraps at 2^31) */
-    int16_t current[6]; /* A / 0.001; raw -32000..32000; motor currents */
+    int32_t encoder[6]; /* ticks; accumulated quadrature counts per motor, in the motor's own sense (an inverted motor counts down while its part moves forward / up); wraps at 2^31; restart from the slaves' counts after a board reset */
+    int16_t current[6]; /* A / 0.001; raw -32000..32000; motor currents, in the motor's own sense */
     int16_t pitch; /* rad / 0.0001; raw -31416..31416; body pitch from the tilt sensor, positive nose down (REP-103 about y) */
     int16_t roll; /* rad / 0.0001; raw -31416..31416; body roll, positive left side up (about x) */
-    uint16_t range; /* m / 0.001; raw 0..65535; forward range sensor distance (valid when status.range_valid) */
+    uint16_t range; /* m / 0.001; raw 0..65535; forward range sensor distance (valid when status.range_valid, else 0) */
     uint16_t status; /* TB_STATUS_* bits */
 } tb_telemetry_t;
 
-/* SET_PARAM: Set a host parameter; answered by PARAM_VALUE (then ACK), or NACK. */
+/* SET_PARAM: Set a host parameter; answered by PARAM_VALUE with the value now held, then ACK; or by NACK (never clamped). */
 typedef struct {
     uint16_t param; /* tb_param_id_t */
     float value;
 } tb_set_param_t;
 
-/* GET_PARAM: Read a host parameter; answered by PARAM_VALUE, or NACK. */
+/* GET_PARAM: Read a host parameter; answered by PARAM_VALUE, then ACK; or by NACK. */
 typedef struct {
     uint16_t param; /* tb_param_id_t */
 } tb_get_param_t;
 
-/* PARAM_VALUE: A parameter's current value. */
+/* PARAM_VALUE: A parameter's current value (the answer to GET_PARAM and SET_PARAM). */
 typedef struct {
     uint16_t param; /* tb_param_id_t */
     float value;
 } tb_param_value_t;
 
-/* ACK: A command was accepted. */
+/* ACK: A command was accepted; flags say what the board changed in it. */
 typedef struct {
     uint8_t acked_id; /* message id of the command */
     uint16_t acked_seq; /* frame sequence number of the command */
+    uint8_t flags; /* TB_ACK_FLAGS_* bits; 0 when the command was taken as sent */
 } tb_ack_t;
 
-/* NACK: A command was refused, with the reason. */
+/* NACK: A frame with a good CRC was refused, with the reason. The board acted on nothing in it. */
 typedef struct {
-    uint8_t acked_id;
-    uint16_t acked_seq;
+    uint8_t acked_id; /* message id of the refused frame (whatever it was, even one not in the spec) */
+    uint16_t acked_seq; /* its frame sequence number */
     uint8_t code; /* tb_nack_code_t */
 } tb_nack_t;
 
@@ -274,38 +379,38 @@ typedef struct {
 typedef struct {
     uint16_t code; /* tb_fault_code_t */
     uint8_t source; /* 0 for the host, the slave id for a slave */
-    int32_t detail; /* code-specific detail (motor index, current in mA, ...) */
+    int32_t detail; /* code-specific detail (see fault_code) */
     uint64_t board_time; /* us */
 } tb_fault_t;
 
 /* LOG: Board diagnostics text. */
 typedef struct {
     uint8_t level; /* tb_log_level_t */
-    char text[96 + 1];
+    char text[96 + 1]; /* UTF-8, cut at a character boundary */
 } tb_log_t;
 
-/* SLAVE_TARGETS: Targets for the slave's two motors (same units as MOTOR_TARGETS). */
+/* SLAVE_TARGETS: Targets for the slave's two motors (channel 0, 1), sent at host_command_rate. Units as in MOTOR_TARGETS but in the motor's own sense - the host negates an inverted motor's target - and already clamped to the host's limits. */
 typedef struct {
     uint8_t mode[2]; /* tb_control_mode_t */
     int16_t target[2]; /* m/s or rad or rad/s / 0.001; raw -5000..5000 */
     uint8_t counter;
 } tb_slave_targets_t;
 
-/* SLAVE_ENCODERS: The slave's two encoder counts (24-bit, wrapping; the host accumulates the deltas). */
+/* SLAVE_ENCODERS: The slave's two encoder counts (channel 0, 1; 24-bit, wrapping; the host accumulates the deltas), at slave_report_rate. */
 typedef struct {
     int32_t encoder[2]; /* ticks */
     uint8_t state; /* tb_slave_state_t */
     uint8_t counter;
 } tb_slave_encoders_t;
 
-/* SLAVE_CURRENTS: The slave's two motor currents and supply voltage. */
+/* SLAVE_CURRENTS: The slave's two motor currents (motor's own sense) and supply voltage, at slave_report_rate. */
 typedef struct {
     int16_t current[2]; /* A / 0.001; raw -32000..32000 */
     uint16_t supply; /* V / 0.01; raw 0..65535 */
     uint8_t counter;
 } tb_slave_currents_t;
 
-/* SLAVE_STATUS: The slave's heartbeat. spec_hash16 (low 16 bits of the spec hash) catches a slave built from another spec. */
+/* SLAVE_STATUS: The slave's heartbeat, at slave_status_rate. spec_hash16 (low 16 bits of the spec hash) catches a slave built from another spec. */
 typedef struct {
     uint8_t state; /* tb_slave_state_t */
     uint8_t faults; /* TB_SLAVE_FAULTS_* bits */
@@ -420,9 +525,21 @@ typedef struct {
     uint32_t seq_gaps, lost_frames;
 } tb_decoder_stats_t;
 
+/* Why a frame with a good CRC was refused (the board answers it with NACK; see protocol.md) */
+typedef enum {
+    TB_REJECT_NONE = 0,
+    TB_REJECT_UNKNOWN_ID = 1,
+    TB_REJECT_BAD_LENGTH = 2,
+    TB_REJECT_BAD_VERSION = 3,
+    TB_REJECT_BAD_VALUE = 4,
+} tb_reject_t;
+
 /* Byte-at-a-time decoder: call tb_decoder_feed() from the UART RX interrupt (or a ring-buffer
  * drain). It returns true when the byte completed a valid frame; msg_id, seq and msg are then
- * valid until the next call. Never fails on garbage: it counts and resynchronises at 0x00. */
+ * valid until the next call. Never fails on garbage: it counts and resynchronises at 0x00.
+ * When it returns false and `rejected` is set, the byte ended a frame whose CRC is good (so its
+ * id and seq are trusted) that the spec refuses: reject_id, reject_seq and reject_reason say
+ * which and why, and until the next call buf holds its body (header at 0, payload at TB_HEADER_SIZE). */
 typedef struct {
     uint8_t buf[TB_MAX_BODY];
     size_t len;
@@ -434,6 +551,10 @@ typedef struct {
     uint8_t msg_id;
     uint16_t seq;
     tb_message_t msg;
+    bool rejected;
+    uint8_t reject_reason; /* tb_reject_t */
+    uint8_t reject_id;
+    uint16_t reject_seq;
     tb_decoder_stats_t stats;
 } tb_decoder_t;
 
