@@ -5,6 +5,11 @@ currents in A. The only hardware units are the raw encoder counts, kept in every
 next to their SI conversion, which uses geometry passed in as plain numbers
 (``metres_per_tick``, ``radians_per_flipper_tick``) so the driver needs no robot config.
 
+The board clamps targets beyond its limits (``max_track_speed``, ``max_flipper_speed``, the
+flipper angle limits) and says so in the ACK's flags; the driver warns once per kind of limit,
+naming the value it was clamped to (the limits are read from the board when the link comes up),
+and counts every such ACK in :attr:`HostBoard.limited`.
+
 Telemetry arrives on the link's reader thread. Each :class:`TelemetrySample` carries both
 clocks: ``board_time_us`` (the board's monotonic clock at sampling) and ``host_time_ns``
 (``time.monotonic_ns()`` when the frame was read). Samples go to the callbacks (called on
@@ -31,6 +36,18 @@ log = logging.getLogger(__name__)
 
 _TWO32 = 1 << 32
 _TWO31 = 1 << 31
+
+
+P = m.ParamId
+A = m.AckFlags
+#: ACK flag -> (what was limited, the parameters that hold the limit, their unit)
+_LIMITS: dict[A, tuple[str, tuple[P, ...], str]] = {
+    A.TRACK_SPEED_LIMITED: ("track speed", (P.MAX_TRACK_SPEED,), "m/s"),
+    A.FLIPPER_SPEED_LIMITED: ("flipper speed", (P.MAX_FLIPPER_SPEED,), "rad/s"),
+    A.FLIPPER_ANGLE_LIMITED: ("flipper angle", (P.FLIPPER_MIN_ANGLE, P.FLIPPER_MAX_ANGLE), "rad"),
+}
+#: the parameters the warnings name, read (without waiting) whenever the link comes up
+_LIMIT_PARAMS = tuple(pid for _, pids, _ in _LIMITS.values() for pid in pids)
 
 
 def _wrap_delta(new: int, old: int) -> int:
@@ -138,13 +155,26 @@ class HostBoard:
         self.params: dict[m.ParamId, float] = {}
         self.stats = {"telemetry": 0, "queue_dropped": 0, "faults": 0, "logs": 0}
         self.faults: list[FaultReport] = []
+        #: ACKs whose flags said the board changed the command, by flag name (track_speed_limited, ...)
+        self.limited: dict[str, int] = {}
+        self._warned: set[int] = set()
         self.link.add_listener(self._on_message)
+        self.link.add_frame_listener(self._on_frame)
         self.link.add_state_listener(self._on_state)
 
     # -- lifecycle -----------------------------------------------------------------------
     def open(self) -> HostBoard:
-        self.link.open()
+        self.link.open()  # its "connected" event reads the limits (_on_state)
         return self
+
+    def _read_limits(self) -> None:
+        """Ask for the limits a clamp warning names; the PARAM_VALUEs land in :attr:`params` (no waiting)."""
+        for pid in _LIMIT_PARAMS:
+            try:
+                self.link.send(m.GetParam(param=pid))
+            except DriverError as err:  # link down: the next "connected" asks again
+                log.debug("%s: reading %s: %s", self.address, pid.name.lower(), err)
+                return
 
     def close(self) -> None:
         self.link.close()
@@ -279,11 +309,50 @@ class HostBoard:
     def _on_state(self, ev: LinkEvent) -> None:
         if ev.kind in ("reset", "connected"):
             self._last = None  # counts restart: no velocity across the discontinuity
+            for pid in _LIMIT_PARAMS:  # a board that reset holds its defaults again
+                self.params.pop(pid, None)
+            if self.link.connected:
+                self._read_limits()
         for fn in list(self._state_callbacks):
             try:
                 fn(ev)
             except Exception:
                 log.exception("host board state callback failed")
+
+    def _on_frame(self, msg: Any, seq: int, rx_ns: int) -> None:
+        if msg.NAME == "ACK" and msg.flags:
+            self._on_limited(msg.flags)
+
+    def _on_limited(self, flags: Any) -> None:
+        """An accepted command the board changed: count it, and warn once per kind with the limit it hit."""
+        for flag in A:
+            if not flags & flag:
+                continue
+            name = flag.name.lower()
+            self.limited[name] = self.limited.get(name, 0) + 1
+            if flag in self._warned:
+                continue
+            self._warned.add(flag)
+            if flag == A.RANGE_STOP_HELD:
+                log.warning("%s: the board's range stop holds the tracks at zero (forward targets)", self.address)
+                continue
+            what, pids, unit = _LIMITS[flag]
+            values = [self.params.get(pid) for pid in pids]
+            if any(v is None for v in values):
+                limit = f"its {' / '.join(p.name.lower() for p in pids)} (not read yet)"
+            elif len(values) == 1:
+                limit = f"±{values[0]:g} {unit} ({pids[0].name.lower()})"
+            else:
+                limit = f"[{values[0]:g}, {values[1]:g}] {unit} ({' / '.join(p.name.lower() for p in pids)})"
+            asked = self._track_cmd if flag == A.TRACK_SPEED_LIMITED else self._flipper_cmd
+            log.warning(
+                "%s: the board limited the %s to %s; asked %s %s (warned once; HostBoard.limited counts them)",
+                self.address,
+                what,
+                limit,
+                ", ".join(f"{v:g}" for v in asked),
+                unit,
+            )
 
     def _on_message(self, msg: Any, seq: int, rx_ns: int) -> None:
         name = msg.NAME

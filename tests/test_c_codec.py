@@ -228,3 +228,71 @@ def test_c_decoder_survives_fault_injection_like_python(harness) -> None:
     ]
     assert [x.rstrip() for x in lines[:-1]] == [x.rstrip() for x in expected]
     assert all(d.msg == sent[d.seq] for d in py)
+
+
+_REASONS = {"unknown_id": 1, "bad_length": 2, "bad_version": 3, "bad_value": 4}  # tb_reject_t
+
+
+def _good_crc_frame(body: bytes) -> bytes:
+    """A frame around ``body`` with the CRC right (seed 0 for HELLO's id, as any sender would)."""
+    import crc32c
+    from cobs import cobs
+
+    seed = 0 if body[3] == m.Hello.MSG_ID else m.SPEC_HASH
+    return b"\x00" + cobs.encode(body + crc32c.crc32c(body, seed).to_bytes(4, "little")) + b"\x00"
+
+
+def _python_lines(stream: bytes) -> list[str]:
+    out = []
+    for d in codec.FrameDecoder(rejects=True).feed(stream):
+        if isinstance(d, codec.Rejected):
+            out.append(f"R {d.msg_id} {d.seq} {_REASONS[d.reason]}")
+        else:
+            raw = generate.payload_tokens(type(d.msg), codec.encode_payload(d.msg))
+            out.append(f"M {d.msg.MSG_ID} {d.seq} {' '.join(raw)}".rstrip())
+    return out
+
+
+def test_c_decoder_reports_refused_frames_with_their_seq_and_id_like_python(harness) -> None:
+    """The board's C decoder says which good-CRC frames it refused and why, so the firmware can NACK them."""
+    hb = m.Heartbeat(sender_time=1, echo_time=2)
+    stream = b"".join(
+        [
+            _good_crc_frame(struct.pack("<BHBB", 1, 10, 0x11, 1) + b"\x09"),  # ESTOP, undefined source
+            _good_crc_frame(struct.pack("<BHBB", 1, 11, 0x7E, 1) + b"\x01"),  # unknown id
+            _good_crc_frame(struct.pack("<BHBB", 1, 12, 0x31, 1) + b"\x07"),  # GET_PARAM one byte short
+            _good_crc_frame(struct.pack("<BHBB", 2, 13, 0x12, 0)),  # CLEAR_ESTOP of protocol version 2
+            _good_crc_frame(struct.pack("<BHBB", 1, 14, 0x31, 2) + b"\x63\x00"),  # GET_PARAM of param 99
+            codec.encode_frame(hb, 15, spec_hash=m.SPEC_HASH ^ 1),  # another spec: a CRC error, nothing to answer
+            codec.encode_frame(hb, 16),
+        ]
+    )
+    lines = harness.ask(f"DR {stream.hex()}")
+    assert lines[:-1] == _python_lines(stream)
+    assert lines[:5] == ["R 17 10 4", "R 126 11 1", "R 49 12 2", "R 18 13 3", "R 49 14 4"]
+    assert len(lines) == 7 and lines[5].startswith("M 2 16 ")
+    (r,) = [d for d in codec.FrameDecoder(rejects=True).feed(stream) if isinstance(d, codec.Rejected)][4:]
+    assert r.field == "param" and "99 is not a ParamId" in r.detail
+
+
+any_body = st.tuples(
+    st.sampled_from([1, 1, 1, 1, 0, 2]),  # header version, mostly right
+    st.integers(0, 0xFFFF),
+    st.sampled_from([c.MSG_ID for c in SERIAL] + [0x00, 0x7E, 0xFF]),
+    st.binary(max_size=60),
+    st.booleans(),  # len byte honest or not
+)
+
+
+@settings(max_examples=200, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(bodies=st.lists(any_body, min_size=1, max_size=6))
+def test_c_and_python_agree_on_every_good_crc_frame_accepted_or_refused(harness, bodies) -> None:
+    stream = b""
+    for ver, seq, mid, payload, honest in bodies:
+        cls = m.MESSAGES_BY_ID.get(mid)
+        if cls is not None and honest and len(payload) >= codec.wire(cls).size:
+            payload = payload[: codec.wire(cls).size]  # mostly the right size: many decode or fail on a value
+        length = len(payload) if honest else (len(payload) + 1) & 0xFF
+        stream += _good_crc_frame(struct.pack("<BHBB", ver, seq, mid, length) + payload)
+    lines = harness.ask(f"DR {stream.hex()}")
+    assert [x.rstrip() for x in lines[:-1]] == _python_lines(stream)

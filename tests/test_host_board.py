@@ -88,3 +88,28 @@ def test_params_and_bounded_queue(twin):
         assert len(q) == 5 and b.stats["queue_dropped"] > 0
         times = [s.board_time_us for s in q]
         assert times == sorted(times) and q[-1].board_time_us <= b.latest.board_time_us
+
+
+def test_a_clamped_target_is_warned_once_with_the_limit_and_counted(twin, caplog):
+    with board_for(twin) as b:
+        assert b.set_param("max_track_speed", 1.0) == 1.0
+        with caplog.at_level("WARNING", logger="tunnelbot.drivers.host_board"):
+            b.set_tracks(3.0, 3.0, wait=True)  # 3 m/s is inside the message's ±5 m/s but beyond the board's limit
+            b.set_tracks(2.0, 2.0, wait=True)
+            b.set_flipper_positions([2.0, 2.0, 0.0, 0.0], wait=True)
+            b.set_tracks(0.5, 0.5, wait=True)  # within every limit: nothing to say
+        warnings = [r.getMessage() for r in caplog.records if "the board limited" in r.getMessage()]
+        assert len(warnings) == 2, warnings
+        assert "track speed to ±1 m/s (max_track_speed); asked 3, 3 m/s" in warnings[0]
+        assert "flipper angle to [-1.5708, 1.5708] rad (flipper_min_angle / flipper_max_angle)" in warnings[1]
+        assert b.limited == {"track_speed_limited": 3, "flipper_angle_limited": 2}
+        assert wait_for(lambda: twin.truth()["track_speed"][0] > 0.3)
+        b.stop_motors(wait=True)
+
+
+def test_read_only_and_unknown_parameters_are_refused_by_name(twin):
+    with board_for(twin) as b:
+        assert b.get_param("flipper_max_angle") == pytest.approx(twin.config.flipper_max_angle, abs=1e-6)
+        with pytest.raises(CommandRejectedError, match="refused SET_PARAM: read_only_param"):
+            b.set_param("flipper_max_angle", 0.1)
+        assert b.get_param("flipper_max_angle") == pytest.approx(twin.config.flipper_max_angle, abs=1e-6)

@@ -92,6 +92,20 @@ def test_any_message_change_changes_the_hash() -> None:
         (lambda d: d["messages"][2]["fields"][1].update(colour=1), "messages[2].fields[1].colour", "unknown key"),
         (lambda d: d.pop("serial"), "serial", "required"),
         (lambda d: d["messages"][13]["fields"].pop(), "messages[13].fields", "counter"),
+        (lambda d: d["parameters"].pop("track_kd"), "parameters", "missing track_kd"),
+        (
+            lambda d: d["parameters"].update(warp={"unit": "c", "default": 1, "range": [0, 9]}),
+            "parameters.warp",
+            "a name",
+        ),
+        (
+            lambda d: d["parameters"]["watchdog_timeout"].update(default=11.0),
+            "parameters.watchdog_timeout.default",
+            "range",
+        ),
+        (lambda d: d["can"]["motors"][1].update(slave=9), "can.motors[1].slave", "one of slave_ids"),
+        (lambda d: d["can"]["motors"][1].update(channel=0), "can.motors[1].channel", "no other motor"),
+        (lambda d: d["enums"]["nack_code"]["meanings"].update(busy="x"), "enums.nack_code.meanings.busy", "a name"),
     ],
 )
 def test_malformed_spec_fails_naming_the_key(mutate, key, expected) -> None:
@@ -304,6 +318,39 @@ def test_each_drop_reason_is_counted() -> None:
     out = d.feed(b"\x01" * 10 + good)
     assert out == [codec.Decoded(msg=m.Estop(source=0), seq=1)]
     assert d.stats.oversize == 1 and d.stats.frames == 1
+
+
+def test_the_boards_decoder_reports_refused_good_crc_frames_with_seq_id_and_field() -> None:
+    """rejects=True (the board's side): every frame whose CRC is good but that the spec refuses comes back in
+    stream order with what it takes to NACK it; a CRC failure never does (nothing in it can be trusted)."""
+    frames = [
+        valid_body_frame(struct.pack("<BHBB", 1, 7, 0x7E, 1) + b"\x05"),  # unknown id
+        valid_body_frame(struct.pack("<BHBB", 1, 8, 0x31, 1) + b"\x07"),  # GET_PARAM, a byte short
+        valid_body_frame(struct.pack("<BHBB", 3, 9, 0x12, 0)),  # CLEAR_ESTOP, protocol version 3
+        valid_body_frame(struct.pack("<BHBB", 1, 10, 0x30, 6) + struct.pack("<Hf", 99, 1.0)),  # unknown param
+        valid_body_frame(struct.pack("<BHBB", 1, 11, 0x30, 6) + struct.pack("<Hf", 7, float("nan"))),
+        valid_body_frame(struct.pack("<BHBB", 1, 12, 0x10, 18) + struct.pack("<BBhh4B4h", 1, 1, 6000, 0, *[1] * 8)),
+        codec.encode_frame(m.Heartbeat(sender_time=1, echo_time=0), 13, spec_hash=m.SPEC_HASH ^ 1),  # CRC error
+        codec.encode_frame(m.ClearEstop(), 14),
+    ]
+    board = codec.FrameDecoder(rejects=True)
+    got = board.feed(b"".join(frames))
+    rejected = [d for d in got if isinstance(d, codec.Rejected)]
+    assert [(r.seq, r.msg_id, r.reason, r.field) for r in rejected] == [
+        (7, 0x7E, "unknown_id", None),
+        (8, 0x31, "bad_length", None),
+        (9, 0x12, "bad_version", None),
+        (10, 0x30, "bad_value", "param"),
+        (11, 0x30, "bad_value", "value"),
+        (12, 0x10, "bad_value", "track_velocity"),
+    ]
+    assert "track_velocity[0]: raw value 6000 outside [-5000, 5000]" in rejected[-1].detail
+    assert got[-1] == codec.Decoded(msg=m.ClearEstop(), seq=14)
+    s = board.stats
+    assert (s.frames, s.unknown_id, s.bad_length, s.bad_version, s.bad_value, s.crc_errors) == (1, 1, 1, 1, 3, 1)
+    pc = codec.FrameDecoder()  # the PC's side keeps counting and dropping
+    assert pc.feed(b"".join(frames)) == [got[-1]]
+    assert dataclasses.astuple(pc.stats) == dataclasses.astuple(board.stats)
 
 
 def test_sequence_gaps_are_counted() -> None:

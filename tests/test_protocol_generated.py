@@ -9,7 +9,7 @@ import sys
 
 import cantools
 import pytest
-from tunnelbot.firmware_protocol import codec, fault_injection, generate
+from tunnelbot.firmware_protocol import codec, fault_injection, generate, reference
 from tunnelbot.firmware_protocol import messages as m
 
 CAN = [c for c in m.MESSAGES if c.LINK == "can"]
@@ -81,3 +81,21 @@ def test_markdown_reference_lists_every_field_with_units() -> None:
         assert f"### {cls.NAME} (" in text
         for f in cls.SPEC.fields:
             assert f"| `{f.name}` | `{f.type}` | {f.unit or ''} |" in text
+
+
+def test_markdown_reference_gives_what_a_client_needs_exactly() -> None:
+    text = (generate.GENERATED / generate.MARKDOWN).read_text()
+    spec = m.SPEC
+    assert "1677721.5" in text and "4294967.295" in text and "e+0" not in text  # exact ranges, not %g
+    assert f"max_payload = {spec.serial.max_payload} bytes" in text
+    assert max(msg.size for msg in spec.serial_messages) == spec.serial.max_payload  # the spec's cap is the truth
+    assert f"`{spec.spec_hash ^ 0xFFFFFFFF:08x}`" in text  # the CRC register's start value, spelled out
+    for name, e in spec.enums.items():
+        for key, value in e.values.items():
+            assert f"| {value} | `{key}` |" in text, (name, key)
+    for key in spec.enums["nack_code"].values:  # every NACK code says when it is sent
+        assert spec.enums["nack_code"].meanings.get(key), key
+    for name, ps in spec.parameters.items():
+        assert f"| `{name}` | {ps.unit} | {reference.num(ps.default)} |" in text
+    for mo in spec.can.motors:
+        assert f"| `{mo.name}` | {mo.kind} | {mo.slave} | {mo.channel} | {'yes' if mo.inverted else 'no'} |" in text

@@ -519,3 +519,34 @@ def test_the_ground_truth_temp_file_is_removed_on_stop_and_a_given_path_kept(tmp
     sim.open()
     sim.stop()
     assert given.is_file() and given.read_text().startswith("#")
+
+
+def test_the_twins_and_the_shipped_config_are_built_as_the_spec_says():
+    """The spec documents the reference firmware (parameters, timing, wiring): the twins' defaults and
+    configs/tunnelbot.yaml, which a user may change for another robot, start from the same values."""
+    import dataclasses
+
+    from tunnelbot.hil_mocks.host_board import HostSettings
+    from tunnelbot.hil_mocks.simulation import SimConfig
+    from tunnelbot.robot.config import load_config
+
+    spec, cfg = m.SPEC, SimConfig()
+    meta = {f.name: f.metadata for f in dataclasses.fields(SimConfig)}
+    host_params = cfg.host_params()
+    for name, ps in spec.parameters.items():
+        assert getattr(cfg, name) == ps.default, name
+        assert (meta[name]["ge"], meta[name]["le"]) == ps.range or ps.read_only, name
+        if not ps.read_only:
+            assert host_params[int(P[name.upper()])] == ps.default
+    wiring = [(mo.slave, mo.channel, mo.inverted) for mo in spec.can.motors]
+    assert list(zip(cfg.motor_slave, cfg.motor_channel, cfg.motor_inverted, strict=True)) == wiring
+    assert (cfg.slave_status_rate, cfg.slave_host_timeout) == (spec.can.slave_status_rate, spec.can.slave_host_timeout)
+    hs = HostSettings(params={}, motor_slave=(), motor_channel=(), motor_inverted=(), motor_kind=())
+    assert (hs.heartbeat_rate, hs.boot_time) == (spec.serial.board_heartbeat_rate, spec.serial.boot_time)
+    assert (hs.slave_command_rate, hs.slave_timeout) == (spec.can.host_command_rate, spec.can.slave_timeout)
+    robot = load_config()
+    assert [(mo.name, mo.slave, mo.channel, mo.inverted) for mo in robot.motors] == [
+        (mo.name, mo.slave, mo.channel, mo.inverted) for mo in spec.can.motors
+    ]
+    assert robot.limits.watchdog_timeout == spec.parameters["watchdog_timeout"].default
+    assert robot.limits.heartbeat_period == spec.serial.pc_heartbeat_period

@@ -3,6 +3,8 @@
  *   E <msg_id> <seq> <raw tokens...>    -> "F <frame hex>" | "F ERR"   (fills the struct, tb_encode)
  *   D <stream hex>                      -> "M <msg_id> <seq> <raw tokens...>" per frame, then
  *                                          "S frames crc oversize bad_length unknown bad_value cobs bad_version gaps lost"
+ *   DR <stream hex>                     -> as D, plus "R <msg_id> <seq> <reason>" for each frame with a good CRC
+ *                                          the decoder refused (tb_reject_t), in stream order
  *   CE <base_id> <slave> <raw tokens>   -> "C <can_id> <data hex>" | "C ERR"
  *   CD <can_id> <data hex>              -> "CM <base_id> <slave> <raw tokens...>" | "CM ERR"
  *
@@ -132,7 +134,8 @@ int main(void) {
             printf("F ");
             for (i = 0; i < n; i++) printf("%02x", frame[i]);
             putchar('\n');
-        } else if (strcmp(cmd, "D") == 0) {
+        } else if (strcmp(cmd, "D") == 0 || strcmp(cmd, "DR") == 0) {
+            int report = cmd[1] == 'R';
             char *hex = strtok(NULL, " \n");
             size_t n = hex ? parse_hex(hex, bytes, sizeof bytes) : 0, i;
             tb_decoder_init(&dec, TB_SPEC_HASH);
@@ -142,6 +145,9 @@ int main(void) {
                     printf("M %u %u", (unsigned)dec.msg_id, (unsigned)dec.seq);
                     if (info) print_fields(info, (const uint8_t *)&dec.msg);
                     putchar('\n');
+                } else if (report && dec.rejected) {
+                    printf("R %u %u %u\n", (unsigned)dec.reject_id, (unsigned)dec.reject_seq,
+                           (unsigned)dec.reject_reason);
                 }
             }
             printf("S %" PRIu32 " %" PRIu32 " %" PRIu32 " %" PRIu32 " %" PRIu32 " %" PRIu32 " %" PRIu32 " %" PRIu32
