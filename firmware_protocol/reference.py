@@ -345,16 +345,18 @@ def markdown(spec: Spec) -> str:
         o.append(f"{msg.description}\n")
         o.extend(_message_table(msg, spec))
         o.append("")
-    o.append("## 9. Enums\n")
-    for name, e in spec.enums.items():
-        o.append(f"### `{name}`\n\n{e.description}\n")
-        o += ["| value | name | meaning |", "| --- | --- | --- |"]
-        o += [f"| {v} | `{k}` | {_cell(e.meanings.get(k, ''))} |" for k, v in e.values.items()]
-        o.append("")
-    o.append("## 10. Flags\n")
-    for name, fl in spec.flags.items():
-        o.append(f"### `{name}`\n\n{fl.description}\n")
-        o += ["| bit | name | meaning |", "| --- | --- | --- |"]
-        o += [f"| {b} | `{k}` | {_cell(fl.meanings.get(k, ''))} |" for k, b in fl.bits.items()]
-        o.append("")
+    enums = {n: (e.description, e.values, e.meanings) for n, e in spec.enums.items()}
+    o += _named_tables("## 9. Enums", "value", enums)
+    o += _named_tables("## 10. Flags", "bit", {n: (f.description, f.bits, f.meanings) for n, f in spec.flags.items()})
     return "\n".join(o)
+
+
+def _named_tables(title: str, column: str, tables: dict[str, tuple[str, dict[str, int], dict[str, str]]]) -> list[str]:
+    """One value | name | meaning table per enum (or bit table per flags set)."""
+    o = [f"{title}\n"]
+    for name, (description, values, meanings) in tables.items():
+        o.append(f"### `{name}`\n\n{description}\n")
+        o += [f"| {column} | name | meaning |", "| --- | --- | --- |"]
+        o += [f"| {v} | `{k}` | {_cell(meanings.get(k, ''))} |" for k, v in values.items()]
+        o.append("")
+    return o
