@@ -7,7 +7,7 @@ next to their SI conversion, which uses geometry passed in as plain numbers
 
 The board clamps targets beyond its limits (``max_track_speed``, ``max_flipper_speed``, the
 flipper angle limits) and says so in the ACK's flags; the driver warns once per kind of limit,
-naming the value it was clamped to (the limits are read from the board when the link comes up),
+naming the value it was clamped to (the limits are read from the board at :meth:`HostBoard.open`),
 and counts every such ACK in :attr:`HostBoard.limited`.
 
 Telemetry arrives on the link's reader thread. Each :class:`TelemetrySample` carries both
@@ -46,7 +46,7 @@ _LIMITS: dict[A, tuple[str, tuple[P, ...], str]] = {
     A.FLIPPER_SPEED_LIMITED: ("flipper speed", (P.MAX_FLIPPER_SPEED,), "rad/s"),
     A.FLIPPER_ANGLE_LIMITED: ("flipper angle", (P.FLIPPER_MIN_ANGLE, P.FLIPPER_MAX_ANGLE), "rad"),
 }
-#: the parameters the warnings name, read (without waiting) whenever the link comes up
+#: the parameters the warnings name, read at open
 _LIMIT_PARAMS = tuple(pid for _, pids, _ in _LIMITS.values() for pid in pids)
 
 
@@ -164,17 +164,21 @@ class HostBoard:
 
     # -- lifecycle -----------------------------------------------------------------------
     def open(self) -> HostBoard:
-        self.link.open()  # its "connected" event reads the limits (_on_state)
+        self.link.open()
+        self._read_limits()
         return self
 
     def _read_limits(self) -> None:
-        """Ask for the limits a clamp warning names; the PARAM_VALUEs land in :attr:`params` (no waiting)."""
+        """Read the limits a clamp warning names, one command at a time.
+
+        Not in the background: a PARAM_VALUE does not say which request it answers, so an
+        unawaited GET_PARAM's answer could complete a caller's SET_PARAM of the same parameter.
+        """
         for pid in _LIMIT_PARAMS:
             try:
-                self.link.send(m.GetParam(param=pid))
-            except DriverError as err:  # link down: the next "connected" asks again
+                self.get_param(pid)
+            except DriverError as err:  # a board that does not answer: the warnings say "not read"
                 log.debug("%s: reading %s: %s", self.address, pid.name.lower(), err)
-                return
 
     def close(self) -> None:
         self.link.close()
@@ -309,10 +313,8 @@ class HostBoard:
     def _on_state(self, ev: LinkEvent) -> None:
         if ev.kind in ("reset", "connected"):
             self._last = None  # counts restart: no velocity across the discontinuity
-            for pid in _LIMIT_PARAMS:  # a board that reset holds its defaults again
-                self.params.pop(pid, None)
-            if self.link.connected:
-                self._read_limits()
+        if ev.kind == "reset":  # the board holds its defaults again, not what was read or set
+            self.params.clear()
         for fn in list(self._state_callbacks):
             try:
                 fn(ev)
@@ -339,7 +341,7 @@ class HostBoard:
             what, pids, unit = _LIMITS[flag]
             values = [self.params.get(pid) for pid in pids]
             if any(v is None for v in values):
-                limit = f"its {' / '.join(p.name.lower() for p in pids)} (not read yet)"
+                limit = f"its {' / '.join(p.name.lower() for p in pids)} (not read since open or the board's reset)"
             elif len(values) == 1:
                 limit = f"±{values[0]:g} {unit} ({pids[0].name.lower()})"
             else:

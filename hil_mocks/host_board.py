@@ -484,8 +484,7 @@ class HostBoard:
         """A frame with a good CRC the spec refuses: answer it (the PC would otherwise wait for a timeout)."""
         log.debug("host twin: refused frame seq %d: %s", r.seq, r.detail)
         if r.msg_id == _ESTOP_ID:  # fail-safe: whatever is wrong with it, the PC asked to stop
-            self.log_line(m.LogLevel.WARNING, f"e-stop latched from a malformed ESTOP ({r.detail})")
-            self._latch_estop(t, r.seq)
+            self._latch_estop(t, r.seq, f"unknown: a malformed ESTOP, {r.detail}")
             return
         if r.msg_id in _ANSWER_IDS:
             return
@@ -548,7 +547,7 @@ class HostBoard:
         self.pc_hello = matches
         self.hello(t)
 
-    def _latch_estop(self, t: float, seq: int, source: str = "unknown") -> None:
+    def _latch_estop(self, t: float, seq: int, source: str) -> None:
         if not self.estop:
             self.log_line(m.LogLevel.WARNING, f"e-stop latched (source: {source})")
         self.estop = True
