@@ -229,7 +229,7 @@ def markdown(spec: Spec) -> str:
         f"The PC sends HEARTBEAT every **{num(hb_period)} s** ({num(1 / hb_period)} Hz; any period well below "
         f"`watchdog_timeout` works), `sender_time` = its monotonic clock in µs, `echo_time` = the `sender_time` "
         "of the board's last HEARTBEAT (0 before one arrived). The board's HEARTBEAT echoes the PC's last "
-        "`sender_time` the same way. HEARTBEATs are never answered.\n",
+        "`sender_time` the same way. A valid HEARTBEAT is never answered.\n",
         f"`watchdog_timeout` (default **{num(wd)} s**): while a MOTOR_TARGETS is in force and no PC HEARTBEAT "
         "arrived for longer than that, the board sets every target to zero (tracks held at 0 m/s, flippers hold "
         "their angle), sets `status.watchdog_stop` and sends at once a FAULT `watchdog_stop`, a LOG line and a "

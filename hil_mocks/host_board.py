@@ -9,7 +9,7 @@ Behaviour (what a driver and its tests can rely on):
   are refused with NACK ``no_hello`` until a PC HELLO since this boot, and with ``spec_mismatch``
   after one that does not match, until a matching one (a PC that sends the wrong hash in its
   HELLO but seeds its CRCs right would otherwise drive a board it believes is another build).
-* **Every frame with a good CRC is answered.** Its seq and id are trusted, so a frame the
+* **A good CRC earns an answer.** A frame whose CRC is good has a trusted seq and id, so one the
   firmware does not act on gets a NACK saying why (``unknown_message``, ``bad_length``,
   ``spec_mismatch`` for another header version, ``unknown_param``, ``bad_value``) instead of a
   silent drop that leaves the PC to time out. A frame whose CRC fails is dropped unanswered
