@@ -115,8 +115,9 @@ class Peer:
                 self.ignore_next -= 1
                 return
             if self.nack_next:
+                code = m.NackCode.ESTOPPED if self.nack_next is True else self.nack_next
                 self.nack_next = False
-                self.send(m.Nack(acked_id=msg.MSG_ID, acked_seq=d.seq, code=m.NackCode.ESTOPPED))
+                self.send(m.Nack(acked_id=msg.MSG_ID, acked_seq=d.seq, code=code))
                 return
             if msg.NAME in ("SET_PARAM", "GET_PARAM"):
                 self.send(m.ParamValue(param=msg.param, value=getattr(msg, "value", 0.25)))
@@ -236,6 +237,25 @@ def test_unplug_replug_and_board_reset_recover():
         link.command(targets())
         kinds = [e.kind for e in events]
         assert kinds.index("lost") < kinds.index("connected") < kinds.index("reset")
+
+
+def test_the_pc_says_hello_again_to_a_board_that_rebooted_or_asks_for_one():
+    """The board refuses motion without the PC's HELLO since its boot: its boot HELLO (seq 0) and a NACK
+    no_hello both get one at once, and its answers (seq > 0) do not, so the two never ping-pong."""
+    with Peer() as peer, SerialLink(peer.path) as link:
+        assert link.hello.board_kind == m.BoardKind.SIMULATOR
+        pc_hellos = [x for x in peer.received if x.NAME == "HELLO"]
+        assert pc_hellos and all(h.board_kind == m.BoardKind.PC for h in pc_hellos)
+        n = len(pc_hellos)
+        peer.reset()  # a boot HELLO, seq 0
+        assert wait_for(lambda: sum(1 for x in peer.received if x.NAME == "HELLO") == n + 1)
+        peer.nack_next = m.NackCode.NO_HELLO
+        with pytest.raises(CommandRejectedError, match="no_hello"):
+            link.command(targets())
+        assert wait_for(lambda: sum(1 for x in peer.received if x.NAME == "HELLO") == n + 2)
+        time.sleep(0.2)
+        assert sum(1 for x in peer.received if x.NAME == "HELLO") == n + 2  # the answers start nothing
+        link.command(targets())
 
 
 def test_heartbeats_can_be_paused():
