@@ -261,6 +261,10 @@ def test_a_user_can_query_a_slave_directly_on_can(sim, pc):
         bus.shutdown()
 
 
+#: the PC's HELLO: without one since the board's boot, motion is refused (NACK no_hello)
+PC_HELLO = m.Hello(board_kind=m.BoardKind.PC, board_id=0, firmware_version="test-pc", uptime=0.0)
+
+
 def _run_for(s, client: ProtocolClient, seconds: float) -> None:
     """Step the simulation clock by hand (10 ms ticks), keeping the PC's heartbeat alive."""
     for i in range(round(seconds / 0.01)):
@@ -293,6 +297,7 @@ def test_straight_drive_and_in_place_turn_follow_the_track_kinematics(make_sim):
     modes = {"track_mode": (m.ControlMode.VELOCITY,) * 2, "flipper_mode": (m.ControlMode.POSITION,) * 4}
     with ProtocolClient(sim.serial_port) as pc:
         _run_for(sim, pc, 0.2)
+        pc.send(PC_HELLO)
         start = sim.truth()
         enc0 = _latest_telemetry(sim, pc).encoder
         # straight: 0.5 m/s for 2 s
@@ -341,6 +346,7 @@ def test_physics_is_deterministic_for_a_seed(make_sim):
         with ProtocolClient(s.serial_port) as client:
             for _ in range(10):
                 s.tick()
+            client.send(PC_HELLO)
             client.send(m.Heartbeat(sender_time=1, echo_time=0))
             client.send(
                 m.MotorTargets(
@@ -376,6 +382,7 @@ def test_commands_are_answered_as_they_arrive_not_on_the_next_tick(make_sim):
         assert isinstance(client.command(m.GetParam(param=P.TELEMETRY_RATE), timeout=2.0), m.Ack)
         _, value = client.wait_for(m.ParamValue, since=mark)
         assert value.value == pytest.approx(s.config.telemetry_rate)
+        client.hello()
         client.send(m.Heartbeat(sender_time=1, echo_time=0))
         assert isinstance(client.drive(0.3, 0.3), m.Ack)
         assert s.ticks == ticks and s.time == t  # answered without the simulation moving
@@ -512,3 +519,34 @@ def test_the_ground_truth_temp_file_is_removed_on_stop_and_a_given_path_kept(tmp
     sim.open()
     sim.stop()
     assert given.is_file() and given.read_text().startswith("#")
+
+
+def test_the_twins_and_the_shipped_config_are_built_as_the_spec_says():
+    """The spec documents the reference firmware (parameters, timing, wiring): the twins' defaults and
+    configs/tunnelbot.yaml, which a user may change for another robot, start from the same values."""
+    import dataclasses
+
+    from tunnelbot.hil_mocks.host_board import HostSettings
+    from tunnelbot.hil_mocks.simulation import SimConfig
+    from tunnelbot.robot.config import load_config
+
+    spec, cfg = m.SPEC, SimConfig()
+    meta = {f.name: f.metadata for f in dataclasses.fields(SimConfig)}
+    host_params = cfg.host_params()
+    for name, ps in spec.parameters.items():
+        assert getattr(cfg, name) == ps.default, name
+        assert (meta[name]["ge"], meta[name]["le"]) == ps.range or ps.read_only, name
+        if not ps.read_only:
+            assert host_params[int(P[name.upper()])] == ps.default
+    wiring = [(mo.slave, mo.channel, mo.inverted) for mo in spec.can.motors]
+    assert list(zip(cfg.motor_slave, cfg.motor_channel, cfg.motor_inverted, strict=True)) == wiring
+    assert (cfg.slave_status_rate, cfg.slave_host_timeout) == (spec.can.slave_status_rate, spec.can.slave_host_timeout)
+    hs = HostSettings(params={}, motor_slave=(), motor_channel=(), motor_inverted=(), motor_kind=())
+    assert (hs.heartbeat_rate, hs.boot_time) == (spec.serial.board_heartbeat_rate, spec.serial.boot_time)
+    assert (hs.slave_command_rate, hs.slave_timeout) == (spec.can.host_command_rate, spec.can.slave_timeout)
+    robot = load_config()
+    assert [(mo.name, mo.slave, mo.channel, mo.inverted) for mo in robot.motors] == [
+        (mo.name, mo.slave, mo.channel, mo.inverted) for mo in spec.can.motors
+    ]
+    assert robot.limits.watchdog_timeout == spec.parameters["watchdog_timeout"].default
+    assert robot.limits.heartbeat_period == spec.serial.pc_heartbeat_period
