@@ -7,10 +7,17 @@ than the physics. Each motor is an ordinary brushed DC motor:
 * electrical: ``L di/dt = V - R i - k_e ω`` solved exactly over a step for the current ω
   (the electrical time constant L/R is shorter than the 1 ms step, so explicit Euler would
   blow up), then clamped to the driver's current limit (the H-bridge chops above it);
-* mechanical: ``J dω/dt = k_t i - b ω - τ_load / (N η)`` with Coulomb friction that can stop
-  the shaft but never reverse it (so a motor at rest stays at rest below breakaway torque);
-* gearbox of ratio N (motor turns per output turn) and efficiency η; load inertia at the
-  output (e.g. the vehicle's mass reflected through the sprocket) appears as J_load / N²;
+* mechanical: ``J dω/dt = k_t i - b ω - τ_out / N - friction``, integrated at the velocity
+  level with stick-slip: a shaft at rest stays at rest (exactly, no creep) until the net torque
+  beats its breakaway (``static_friction`` at the shaft plus the output's own, e.g. a track's
+  rolling resistance); a turning shaft feels the lower kinetic (Coulomb) friction, which can stop
+  it within a step but never reverse it;
+* gearbox of ratio N (motor turns per output turn). The mesh loses power in whichever direction
+  it flows: the motor driving the load sees ``τ_out / (N η)``; a load overhauling the motor
+  (gravity lowering an arm, a grade pushing the tracks) reaches the shaft as ``τ_out η_b / N``
+  with the backdrive efficiency ``η_b``. A worm stage is self-locking (``η_b = 0``): no load
+  turns it, and a motor stalled at its current limit against a load holds still. Load inertia
+  at the output (e.g. the vehicle's mass reflected through the sprocket) appears as J_load / N²;
 * quadrature encoder on the motor shaft: ``floor(θ · ticks_per_rev / 2π)`` counts.
 
 All quantities are SI and in the motor's own sense of rotation; the board that wired the
@@ -39,9 +46,11 @@ class MotorParams:
     torque_constant: float = 0.0573  # N·m/A, equal to the back-EMF constant in V·s/rad
     rotor_inertia: float = 5.0e-5  # kg·m² at the motor shaft
     viscous_friction: float = 1.0e-5  # N·m·s/rad at the motor shaft
-    coulomb_friction: float = 0.01  # N·m at the motor shaft
+    coulomb_friction: float = 0.01  # N·m at the motor shaft, kinetic
+    static_friction: float = 0.02  # N·m at the motor shaft, breakaway from rest (>= coulomb_friction)
     gear_ratio: float = 28.0  # motor turns per output turn
-    gear_efficiency: float = 0.85
+    gear_efficiency: float = 0.85  # motor driving the load
+    backdrive_efficiency: float = 0.8  # load overhauling the motor; 0: self-locking (worm)
     load_inertia: float = 0.0  # kg·m² at the output shaft
     ticks_per_rev: int = 2048  # quadrature counts per motor turn
     max_current: float = 20.0  # A, the driver's current limit
@@ -52,6 +61,16 @@ class MotorParams:
                 raise SimError(f"motor parameter {name}: expected a positive number, found {getattr(self, name)!r}")
         if not 0 < self.gear_efficiency <= 1:
             raise SimError(f"motor parameter gear_efficiency: expected (0, 1], found {self.gear_efficiency!r}")
+        if not 0 <= self.backdrive_efficiency <= self.gear_efficiency:
+            raise SimError(
+                f"motor parameter backdrive_efficiency: expected [0, gear_efficiency {self.gear_efficiency:g}], "
+                f"found {self.backdrive_efficiency!r}"
+            )
+        if not 0 <= self.coulomb_friction <= self.static_friction:
+            raise SimError(
+                f"motor parameter static_friction: expected >= coulomb_friction {self.coulomb_friction!r} >= 0, "
+                f"found {self.static_friction!r}"
+            )
         if self.ticks_per_rev < 1:
             raise SimError(f"motor parameter ticks_per_rev: expected >= 1, found {self.ticks_per_rev!r}")
 
@@ -70,14 +89,20 @@ class MotorParams:
 
     def steady_current(self, speed: float, output_load: float = 0.0) -> float:
         """Current (A) that holds ``speed`` (motor rad/s) against ``output_load`` (N·m at the output)."""
-        tau = output_load / (self.gear_ratio * self.gear_efficiency) + self.viscous_friction * speed
+        overhauled = output_load * speed < 0  # the load pushes along the motion: the backdrive efficiency applies
+        mesh = self.backdrive_efficiency if overhauled else 1.0 / self.gear_efficiency
+        tau = output_load * mesh / self.gear_ratio + self.viscous_friction * speed
         tau += math.copysign(self.coulomb_friction, speed) if speed else 0.0
         return tau / self.torque_constant
 
 
 def track_motor(*, gear_ratio: float = 28.0, ticks_per_rev: int = 2048, max_current: float = 20.0,
                 load_inertia: float = 0.0) -> MotorParams:  # fmt: skip
-    """A 24 V track drive: about 4000 rpm no-load, 80 A stall (limited by the driver)."""
+    """A 24 V track drive: about 4000 rpm no-load, 80 A stall (limited by the driver).
+
+    A planetary gearbox: it backdrives (a steep enough grade rolls an unpowered chassis down),
+    with a breakaway twice its running friction.
+    """
     return MotorParams(
         resistance=0.30,
         inductance=1.0e-4,
@@ -85,8 +110,10 @@ def track_motor(*, gear_ratio: float = 28.0, ticks_per_rev: int = 2048, max_curr
         rotor_inertia=5.0e-5,
         viscous_friction=1.0e-5,
         coulomb_friction=0.01,
+        static_friction=0.02,
         gear_ratio=gear_ratio,
         gear_efficiency=0.85,
+        backdrive_efficiency=0.8,
         load_inertia=load_inertia,
         ticks_per_rev=ticks_per_rev,
         max_current=max_current,
@@ -95,7 +122,11 @@ def track_motor(*, gear_ratio: float = 28.0, ticks_per_rev: int = 2048, max_curr
 
 def flipper_motor(*, gear_ratio: float = 160.0, ticks_per_rev: int = 2048, max_current: float = 8.0,
                   load_inertia: float = 0.05) -> MotorParams:  # fmt: skip
-    """A 24 V flipper drive: about 6000 rpm no-load through a worm-and-spur reduction."""
+    """A 24 V flipper drive: about 6000 rpm no-load through a worm-and-spur reduction.
+
+    The worm stage is self-locking: the arm's weight and the body resting on it cannot turn the
+    motor, so an unpowered arm stays where it is and an arm stalled at the current limit holds.
+    """
     return MotorParams(
         resistance=1.0,
         inductance=2.0e-4,
@@ -103,8 +134,10 @@ def flipper_motor(*, gear_ratio: float = 160.0, ticks_per_rev: int = 2048, max_c
         rotor_inertia=2.0e-5,
         viscous_friction=5.0e-6,
         coulomb_friction=0.005,
+        static_friction=0.01,
         gear_ratio=gear_ratio,
         gear_efficiency=0.6,
+        backdrive_efficiency=0.0,
         load_inertia=load_inertia,
         ticks_per_rev=ticks_per_rev,
         max_current=max_current,
@@ -128,8 +161,10 @@ class MotorBank:
         self.k = arr("torque_constant")
         self.b = arr("viscous_friction")
         self.tc = arr("coulomb_friction")
+        self.ts = arr("static_friction")
         self.N = arr("gear_ratio")
         self.eta = arr("gear_efficiency")
+        self.eta_b = arr("backdrive_efficiency")
         self.J = np.array([m.inertia for m in p])
         self.i_max = arr("max_current")
         self.ticks_per_rad = np.array([m.ticks_per_rev / (2 * math.pi) for m in p])
@@ -146,37 +181,64 @@ class MotorBank:
         return len(self.params)
 
     def step(self, dt: float, voltage: np.ndarray, output_load: np.ndarray | None = None,
-             output_friction: np.ndarray | None = None) -> None:  # fmt: skip
+             output_friction: np.ndarray | None = None,
+             output_breakaway: np.ndarray | None = None) -> None:  # fmt: skip
         """Advance ``dt`` seconds with ``voltage`` (V) applied.
 
         ``output_load`` is a signed torque at the output shaft that opposes positive rotation
         (gravity on a slope). ``output_friction`` is a non-negative torque at the output that
-        opposes whatever motion there is (rolling resistance, skid friction): it can stop the
-        shaft but not reverse it.
+        opposes whatever motion there is (rolling resistance): it can stop the shaft but not
+        reverse it; ``output_breakaway`` (>= it; default: the same) is what it holds at rest.
         """
+        n = len(self.params)
         if self._decay_dt != dt:
             self._decay = np.where(self.L > 0, np.exp(-self.R * dt / np.maximum(self.L, 1e-12)), 0.0)
             self._decay_dt = dt
-        v = np.asarray(voltage, dtype=np.float64)
-        self.voltage = v
-        w = self.speed
-        i_ss = (v - self.k * w) / self.R
-        i = i_ss + (self.current - i_ss) * self._decay
-        np.clip(i, -self.i_max, self.i_max, out=i)
-        self.current = i
-        gear = self.N * self.eta
-        torque = self.k * i - self.b * w
-        if output_load is not None:
-            torque = torque - np.asarray(output_load) / gear
-        w_new = w + dt * torque / self.J
-        friction = self.tc
-        if output_friction is not None:
-            friction = friction + np.abs(np.asarray(output_friction)) / gear
-        dw = dt * friction / self.J
-        w_new = np.where(np.abs(w_new) <= dw, 0.0, w_new - np.sign(w_new) * dw)
-        self.angle = self.angle + 0.5 * (w + w_new) * dt
-        self.speed = w_new
-        self.counts = np.floor(self.angle * self.ticks_per_rad).astype(np.int64)
+            self._per_motor = list(
+                zip(self.R.tolist(), self.k.tolist(), self.b.tolist(), self.tc.tolist(), self.ts.tolist(),
+                    self.N.tolist(), self.eta.tolist(), self.eta_b.tolist(), (dt / self.J).tolist(),
+                    self._decay.tolist(), self.i_max.tolist(), self.ticks_per_rad.tolist(), strict=True)
+            )  # fmt: skip
+        # Six motors: scalar Python is several times faster than numpy's per-call overhead on arrays of six.
+        volts = [float(x) for x in voltage]
+        loads = [0.0] * n if output_load is None else [float(x) for x in output_load]
+        fks = [0.0] * n if output_friction is None else [abs(float(x)) for x in output_friction]
+        fss = fks if output_breakaway is None else [abs(float(x)) for x in output_breakaway]
+        currents, speeds, angles = self.current.tolist(), self.speed.tolist(), self.angle.tolist()
+        counts = [0] * n
+        for j, (R, k, b, tc, ts, N, eta, eta_b, dt_J, decay, i_max, tpr) in enumerate(self._per_motor):
+            w = speeds[j]
+            i_ss = (volts[j] - k * w) / R
+            i = i_ss + (currents[j] - i_ss) * decay
+            i = i_max if i > i_max else (-i_max if i < -i_max else i)
+            currents[j] = i
+            drive = k * i - b * w
+            load, fk = loads[j], fks[j]
+            if w > 0.0 or w < 0.0:
+                # turning: kinetic friction against the motion; it can stop the shaft (stick), never reverse it
+                d = 1.0 if w > 0.0 else -1.0
+                tau = load + d * fk
+                refl = (tau * eta_b if tau * d < 0.0 else tau / eta) / N
+                w_new = w + dt_J * (drive - refl - d * tc)
+                if w_new * d <= 0.0:
+                    w_new = 0.0
+            else:
+                # at rest: it breaks away only where the net torque beats the static friction (one way at most)
+                fs = max(fss[j], fk)
+                tau = load + fs  # moving up: the output's friction opposes it
+                up = drive - (tau / eta if tau > 0.0 else tau * eta_b) / N - ts
+                tau = load - fs
+                down = drive - (tau / eta if tau < 0.0 else tau * eta_b) / N + ts
+                w_new = dt_J * up if up > 0.0 else (dt_J * down if down < 0.0 else 0.0)
+            a = angles[j] + 0.5 * (w + w_new) * dt
+            angles[j] = a
+            speeds[j] = w_new
+            counts[j] = math.floor(a * tpr)
+        self.voltage = np.array(volts)
+        self.current = np.array(currents)
+        self.speed = np.array(speeds)
+        self.angle = np.array(angles)
+        self.counts = np.array(counts, dtype=np.int64)
 
     # -- read-outs -----------------------------------------------------------------------
     @property

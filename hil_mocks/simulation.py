@@ -648,6 +648,8 @@ class Simulation:
             self._fire_events(t)
         self._poll_slaves(t)
         load = np.zeros(6)
+        rolling = np.zeros(6)  # the tracks' rolling resistance, at the sprockets: friction, not load
+        breakaway = np.zeros(6)
         vp = vehicle.params
         inertial = 0.5 * vp.mass * vp.sprocket_radius
         a_max = vp.traction * 9.81  # the ground cannot accelerate the body harder than traction allows
@@ -664,7 +666,8 @@ class Simulation:
             load[0] = lt[0] - a
             load[1] = lt[1] - a
             load[2:] = ft
-            bank.step(dt, volt, load * sign)
+            rolling[:2], breakaway[:2] = vehicle.rolling_friction()
+            bank.step(dt, volt, load * sign, rolling, breakaway)
             out = bank.output_speed * sign
             ang = bank.output_angle * sign
             vehicle.step(dt, float(out[0]), float(out[1]), (float(ang[2]), float(ang[3]), float(ang[4]), float(ang[5])))

@@ -39,6 +39,15 @@ Slip model
    The turning resistance is Coulomb friction regularised by the lateral sliding speed at the
    track ends (``slide_speed``), and slip may slow a turn but never reverse it.
 
+At rest
+-------
+Rolling resistance is friction, not a load: the motors get it from :meth:`TrackedVehicle.rolling_friction`
+(while rolling, the share of F above; from rest, ``rolling_breakaway`` of the weight), and it
+stops a track but never drives it. With the gearboxes' own static friction (``motor.py``) an
+unpowered chassis stays exactly where it is on grades up to about the breakaway (0.06 by
+default) whatever its mass, and rolls back on steeper ones; the grade, the turning resistance and
+the inertia stay signed loads (:meth:`TrackedVehicle.load_torque`).
+
 Bounds the tests hold the model to (flat floor, default parameters): straight drive
 0.5–1 m/s: ``v/(r·ω)`` in [0.98, 1.0], yaw rate < 1e-3 rad/s; in-place turn at an ideal
 1 rad/s: yaw rate / ideal in [0.75, 0.85] (0.80 nominal); turn efficiency falls as the turn
@@ -99,6 +108,9 @@ class VehicleParams:
     traction: float = param(default=0.7, gt=0.05, le=2.0, doc="μ: peak tractive force / normal load")
     shear_modulus: float = param(default=0.008, unit="m", gt=1e-4, le=1.0, doc="Janosi–Hanamoto K (rubber on rock)")
     rolling_resistance: float = param(default=0.04, ge=0.0, le=0.5, doc="rolling force / normal load")
+    rolling_breakaway: float = param(
+        default=0.06, ge=0.0, le=0.5, doc="force / normal load to set a track at rest rolling (>= rolling_resistance)"
+    )
     turning_friction: float = param(default=0.3, ge=0.0, le=2.0, doc="μ_t of the skid-steer resistance moment")
     slide_speed: float = param(default=0.02, unit="m/s", gt=1e-4, le=1.0, doc="regularises Coulomb friction")
     contact_period: float = param(default=0.005, unit="s", gt=0.0, le=0.1)
@@ -123,6 +135,9 @@ class VehicleParams:
             )
         if self.range_min >= self.range_max:
             fail("range_min", f"below range_max ({self.range_max:g} m)", f"{self.range_min:g} m")
+        if self.rolling_breakaway < self.rolling_resistance:
+            fail("rolling_breakaway", f">= rolling_resistance ({self.rolling_resistance:g})",
+                 f"{self.rolling_breakaway:g}")  # fmt: skip
         if self.min_steering_efficiency > self.steering_efficiency:
             fail("min_steering_efficiency", f"<= steering_efficiency ({self.steering_efficiency:g})",
                  f"{self.min_steering_efficiency:g}")  # fmt: skip
@@ -205,6 +220,7 @@ class TrackedVehicle:
         self.slip = (0.0, 0.0)
         self.blocked = False
         self._load = (0.0, 0.0)
+        self._rolling = self._breakaway = (0.0, 0.0)
         self._flipper_load = (0.0, 0.0, 0.0, 0.0)
         self._next_contact = 0.0
         self._range_t = -math.inf
@@ -372,21 +388,31 @@ class TrackedVehicle:
         n_l = max(0.0, W / 2 - transfer)
         n_r = max(0.0, W / 2 + transfer)
         v_sign = math.tanh((vl_t + vr_t) / 0.02)
-        F = p.mass * self.accel - p.mass * G * sth + p.rolling_resistance * W * v_sign
+        # grade and inertia are signed loads; rolling resistance is friction (held at rest: rolling_friction)
+        F_signed = p.mass * self.accel - p.mass * G * sth
+        F = F_signed + p.rolling_resistance * W * v_sign  # what the tracks deliver while rolling: sets their slip
         w_ideal = (vr_t - vl_t) / B
         # Coulomb turning resistance, regularised by the lateral sliding speed at the track ends (L/4·ω)
         Mr = p.turning_friction * W * p.track_length / 4 * math.tanh(w_ideal * p.track_length / 4 / p.slide_speed)
         f_l = F / 2 - Mr / B
         f_r = F / 2 + Mr / B
+        load_l = F_signed / 2 - Mr / B
+        load_r = F_signed / 2 + Mr / B
         cap_l, cap_r = p.traction * n_l, p.traction * n_r
         if self.blocked:
-            f_l = cap_l * math.copysign(1.0, vl_t) if abs(vl_t) > 1e-9 else f_l
-            f_r = cap_r * math.copysign(1.0, vr_t) if abs(vr_t) > 1e-9 else f_r
+            if abs(vl_t) > 1e-9:
+                f_l = load_l = cap_l * math.copysign(1.0, vl_t)
+            if abs(vr_t) > 1e-9:
+                f_r = load_r = cap_r * math.copysign(1.0, vr_t)
         u_l = self._ground_speed(vl_t, f_l, cap_l)
         u_r = self._ground_speed(vr_t, f_r, cap_r)
-        f_l = max(-cap_l, min(cap_l, f_l))
-        f_r = max(-cap_r, min(cap_r, f_r))
-        self._load = (f_l * r, f_r * r)
+        self._load = (max(-cap_l, min(cap_l, load_l)) * r, max(-cap_r, min(cap_r, load_r)) * r)
+        # the rolling part of F as friction on each track (the force the slip above is computed for); at rest
+        # the breakaway holds each track
+        rolling = 0.5 * p.rolling_resistance * W * abs(v_sign) * r
+        breakaway = 0.5 * p.rolling_breakaway * W * r
+        self._rolling = (rolling, rolling)
+        self._breakaway = (breakaway, breakaway)
         # resistance is reactive: slip can slow a turn but never reverse or speed it up
         d_t, d_g = vr_t - vl_t, u_r - u_l
         if d_t * d_g < 0 or abs(d_g) > abs(d_t):
@@ -480,14 +506,25 @@ class TrackedVehicle:
 
     # ---- loads and sensors --------------------------------------------------------------------
     def load_torque(self) -> tuple[float, float]:
-        """Torque (N·m) the ground applies at each sprocket, positive opposing forward rotation.
+        """Signed torque (N·m) the ground applies at each sprocket, positive opposing forward rotation.
 
-        Grade, rolling and turning resistance, the traction limit when blocked, and the body's
-        inertia ``m·accel/2·r`` (``accel``: the filtered acceleration of the tracks). A motor
-        model stepping at 1 ms is stabler with the inertia in its own J: subtract
+        Grade, turning resistance, the traction limit when blocked, and the body's inertia
+        ``m·accel/2·r`` (``accel``: the filtered acceleration of the tracks). A motor model
+        stepping at 1 ms is stabler with the inertia in its own J: subtract
         ``0.5·mass·sprocket_radius·accel`` from this and add :meth:`sprocket_inertia` to J.
+        Rolling resistance is not in it: it opposes whatever motion there is and holds a track
+        at rest, so it is :meth:`rolling_friction`.
         """
         return self._load
+
+    def rolling_friction(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """Rolling resistance (N·m, >= 0) at the (left, right) sprocket: (while rolling, breakaway from rest).
+
+        Coulomb friction, not a load: it stops a track but never drives it, so an unpowered
+        chassis stays put on a grade whose pull is below the breakaway (plus the gearboxes'
+        own friction) instead of creeping down it.
+        """
+        return self._rolling, self._breakaway
 
     def sprocket_inertia(self) -> float:
         """Vehicle inertia reflected to one sprocket (kg·m²): half the mass at the sprocket radius.

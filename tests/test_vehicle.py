@@ -57,7 +57,10 @@ def test_straight_drive_kinematics_within_slip_bounds(flat_world):
     assert dist == pytest.approx(veh.distance_travelled - da, rel=1e-6)
     assert dist == pytest.approx((veh.sprocket_angle[0] - sa[0]) * R * (1 - veh.slip[0]), rel=1e-4)
     assert abs(xb[1] - x0[1]) < 1e-6  # no lateral drift
-    assert veh.load_torque()[0] > 0  # rolling resistance opposes forward motion
+    # rolling resistance is friction on each track (half the weight on the flat), breaking away at more
+    rolling, breakaway = veh.rolling_friction()
+    assert rolling[0] == pytest.approx(P.rolling_resistance * P.mass * 9.80665 / 2 * R, rel=1e-6)
+    assert rolling[1] == pytest.approx(rolling[0]) and breakaway[0] > rolling[0]
 
 
 def test_in_place_turn_kinematics_within_slip_bounds(flat_world):
