@@ -2,7 +2,8 @@
 
 The channel is ``INTERFACE:CHANNEL`` as in the robot configuration: ``socketcan:can0`` on
 the robot (or a USB-CAN adapter's python-can interface, e.g. ``pcan:PCAN_USBBUS1``), or the
-twins' ``udp_multicast:239.a.b.c``. Every frame is decoded with the protocol codec; frames
+twins' ``udp_multicast:239.a.b.c:PORT`` (each simulation has a port of its own; without
+``:PORT``, python-can's default 43113; IPv6 as ``[GROUP]:PORT``). Every frame is decoded with the protocol codec; frames
 the spec does not know are kept (``msg`` None, ``error`` says why) so a sniffer shows
 everything on the bus. The rolling 8-bit counter of each message stream is checked
 (:class:`codec.CounterTracker`): ``stats()['lost']`` counts frames missing on the bus.
@@ -47,6 +48,21 @@ def parse_can_channel(channel: str) -> tuple[str, str]:
             f"CAN channel {channel!r}: expected INTERFACE:CHANNEL, e.g. socketcan:can0 or udp_multicast:239.74.163.2"
         )
     return interface, name
+
+
+def _udp_group_port(channel: str, name: str) -> tuple[str, int | None]:
+    """udp_multicast ``GROUP[:PORT]`` / ``[GROUP]:PORT`` -> (group, port or None); DriverError naming the channel."""
+    group, port = name, None
+    if name.startswith("[") and "]" in name:
+        group, _, rest = name[1:].partition("]")
+        port = rest[1:] if rest.startswith(":") else None
+    elif name.count(":") == 1:
+        group, port = name.split(":")
+    if port is None:
+        return group, None
+    if not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise DriverError(f"CAN channel {channel}: port {port!r}: expected a UDP port 1-65535")
+    return group, int(port)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -95,8 +111,12 @@ class CanDriver:
         if self._running:
             return self
         kwargs: dict[str, Any] = {}
+        name = self.name
         if self.interface == "udp_multicast":
             kwargs["fd"] = False
+            name, port = _udp_group_port(self.channel, self.name)
+            if port is not None:
+                kwargs["port"] = port
         elif self.bitrate and self.interface not in ("socketcan", "virtual"):
             kwargs["bitrate"] = self.bitrate
         if self.interface == "socketcan":
@@ -105,7 +125,7 @@ class CanDriver:
                     f"CAN channel {self.channel}: no network interface {self.name!r} (see `ip link`)"
                 )
         try:
-            bus = can.Bus(interface=self.interface, channel=self.name, **kwargs)
+            bus = can.Bus(interface=self.interface, channel=name, **kwargs)
         except (can.CanError, OSError, ValueError, ImportError, TypeError) as err:
             raise DriverError(f"CAN channel {self.channel}: could not open: {err}") from None
         self._isolate(bus)
@@ -125,6 +145,12 @@ class CanDriver:
                 sock.setsockopt(socket.IPPROTO_IP, _IP_MULTICAST_ALL, 0)
             except OSError as err:
                 log.debug("IP_MULTICAST_ALL not supported: %s", err)
+                return
+            while True:  # other groups' datagrams may have queued before the option was set: drop them
+                try:
+                    sock.recv(65536, socket.MSG_DONTWAIT)
+                except OSError:
+                    break
 
     def close(self) -> None:
         self._running = False

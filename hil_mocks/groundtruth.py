@@ -32,6 +32,8 @@ TUM trajectory (``t x y z qx qy qz qw``) for trajectory-evaluation tools.
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import io
 import json
 import math
@@ -160,15 +162,17 @@ class GroundTruthSample:
 
 
 class GroundTruthWriter:
-    """Writes ``tunnelbot-groundtruth/1`` files; a context manager. Rows are flushed every ``flush_every`` samples."""
+    """Writes ``tunnelbot-groundtruth/1`` files; a context manager. Rows are flushed every ``flush_every`` samples.
+
+    The writer holds an exclusive advisory lock (``flock``) on the file while it is open: a second
+    writer on the same path (two simulations given one ``--ground-truth``) is refused before it
+    truncates a byte, instead of interleaving two runs into one file.
+    """
 
     def __init__(self, path: str | os.PathLike[str], *, world_truth: dict | None = None,
                  meta: dict | None = None, flush_every: int = 100) -> None:  # fmt: skip
         self.path = Path(path)
-        try:
-            self._f: io.TextIOBase | None = open(self.path, "w", encoding="utf-8", newline="\n")
-        except OSError as err:
-            raise SimError(f"ground truth: cannot write {self.path}: {err.strerror}") from None
+        self._f: io.TextIOBase | None = _open_locked(self.path)
         f = self._f
         f.write(f"# format: {FORMAT}\n")
         f.write("# clock: t is simulation time (s) on the twins' clock; host_time_ns is time.monotonic_ns() "
@@ -179,6 +183,7 @@ class GroundTruthWriter:
         f.write("# world: " + json.dumps(world_truth if world_truth is not None else {}, separators=(",", ":")) + "\n")
         f.write("# meta: " + json.dumps(meta or {}, separators=(",", ":"), default=_json_default) + "\n")
         f.write(",".join(_NAMES) + "\n")
+        f.flush()  # a reader (or a second writer, refused) sees whose file it is at once
         self._n = 0
         self._flush_every = max(1, flush_every)
 
@@ -205,6 +210,28 @@ class GroundTruthWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _open_locked(path: Path) -> io.TextIOBase:
+    """``path`` opened for writing, emptied only once this process holds its lock."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    except OSError as err:
+        raise SimError(f"ground truth: cannot write {path}: {err.strerror}") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise SimError(
+            f"ground truth: {path} is being written by another simulation; give each its own --ground-truth file"
+        ) from None
+    try:
+        os.ftruncate(fd, 0)
+    except OSError as err:  # a FIFO or a character device cannot be emptied: write to it as it is
+        if err.errno not in (errno.EINVAL, errno.ESPIPE):
+            os.close(fd)
+            raise SimError(f"ground truth: cannot write {path}: {err.strerror}") from None
+    return open(fd, "w", encoding="utf-8", newline="\n")
 
 
 def _fmt(v: float | int) -> str:

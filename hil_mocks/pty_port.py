@@ -9,7 +9,11 @@ sets it up like any tty. Three things make it behave like a serial line rather t
   adapter's polling interval) is added per frame. The board's transmit buffer is bounded:
   frames that do not fit are dropped and counted, as firmware ring buffers do.
 * **A stable path.** :attr:`path` is a symlink (like ``/dev/serial/by-id/...``) to the current
-  ``/dev/pts/N``, so the device can disappear and come back.
+  ``/dev/pts/N``, so the device can disappear and come back. It lives in a run directory named
+  after this process (:mod:`.rundir`): a port killed before it could remove its link leaves a
+  directory the next port sweeps away, and any other simulation's link that still points at
+  the ``/dev/pts/N`` this port was given is removed when the port takes it, so a stale path says
+  "no such file" instead of opening the wrong simulation.
 * **Hang-up and reappearance.** :meth:`hangup` closes the master: the tty vanishes, the
   driver's reads fail as with a pulled cable. :meth:`replug` (or the ``duration`` given to
   :meth:`hangup`) creates a new pty and points the symlink at it.
@@ -31,7 +35,6 @@ import logging
 import os
 import pty
 import select
-import shutil
 import tempfile
 import threading
 import time
@@ -41,6 +44,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import SimError
+from .rundir import PREFIX, RunDir
 
 __all__ = ["PtyPort", "PtyStats"]
 
@@ -90,8 +94,8 @@ class PtyPort:
         #: called as ``on_receive(time.monotonic(), bytes)`` on the port's thread for every chunk
         #: received (after ``rx_hook``); None: chunks queue for :meth:`read`
         self.on_receive = on_receive
-        self._own_dir = link_dir is None
-        self._dir = Path(link_dir) if link_dir is not None else Path(tempfile.mkdtemp(prefix="tunnelbot-sim-"))
+        self._run_dir = RunDir() if link_dir is None else None
+        self._dir = Path(link_dir) if link_dir is not None else self._run_dir.path
         self._link = self._dir / name
         self.stats = PtyStats()
         self._lock = threading.Lock()
@@ -135,8 +139,8 @@ class PtyPort:
             except OSError:
                 pass
         self._wake_r = self._wake_w = -1
-        if self._own_dir:
-            shutil.rmtree(self._dir, ignore_errors=True)
+        if self._run_dir is not None:
+            self._run_dir.close()
 
     def __enter__(self) -> PtyPort:
         return self.open()
@@ -247,6 +251,7 @@ class PtyPort:
         except OSError as err:
             os.close(master)
             raise SimError(f"serial twin: could not create the device link {self._link}: {err}") from None
+        _unlink_stale_links(device, keep=self._link)
         poller = select.poll()
         poller.register(master, select.POLLIN)
         with self._lock:
@@ -256,6 +261,11 @@ class PtyPort:
             self._line_free = 0.0
             self._last_due = 0.0
         log.info("serial twin on %s -> %s", self._link, device)
+
+    @property
+    def directory(self) -> Path:
+        """The directory :attr:`path` lives in."""
+        return self._dir
 
     def _unplug(self) -> None:
         with self._lock:
@@ -363,3 +373,31 @@ class PtyPort:
                 self.stats.tx_bytes += n
             else:
                 self.stats.tx_dropped_frames += 1
+
+
+def _unlink_stale_links(device: str, *, keep: Path) -> None:
+    """Remove other simulations' links to ``device``: it is this port's now, so any other link to it is stale.
+
+    Covers what :func:`.rundir.remove_stale` cannot: run directories of older versions (no pid
+    in the name) and of processes whose death cannot be told.
+    """
+    root = Path(tempfile.gettempdir())
+    try:
+        dirs = [e.path for e in os.scandir(root) if e.name.startswith(PREFIX) and e.is_dir(follow_symlinks=False)]
+    except OSError:
+        return
+    for d in dirs:
+        try:
+            entries = list(os.scandir(d))
+        except OSError:
+            continue
+        for e in entries:
+            path = Path(e.path)
+            if path == keep or not e.is_symlink():
+                continue
+            try:
+                if os.readlink(path) == device:
+                    path.unlink()
+                    log.info("removed a stale link to %s: %s", device, path)
+            except OSError:
+                pass

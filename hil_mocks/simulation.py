@@ -30,13 +30,19 @@ in the pty, so a stall neither trips it spuriously nor holds it off.
 
 Ground truth is written with ``groundtruth.GroundTruthWriter`` (``tunnelbot-groundtruth/1``)
 at ``ground_truth_rate``; :meth:`Simulation.truth` is the latest sample as a dict.
+
+Isolation. Each simulation has a CAN bus of its own (by default a fresh multicast group on a
+fresh UDP port; see ``can_bus``), claimed for this process, and a named channel where
+something is already talking is refused. The pty link and the temp ground truth live in a
+run directory named after the process (``rundir``), removed on stop and swept by the next
+simulation if this one was killed. A ground-truth file is locked while it is written, so a
+second simulation given the same path is refused rather than interleaved into it.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import tempfile
 import threading
 import time
 from collections.abc import Iterable
@@ -55,6 +61,7 @@ from .faults import MOTOR_NAMES, Fault, FaultPlan, FaultSchedule
 from .host_board import HostBoard, HostSettings
 from .motor import MotorBank, flipper_motor, track_motor
 from .pty_port import PtyPort
+from .rundir import RunDir
 from .slave_board import Channel, SlaveBoard, SlaveParams
 
 __all__ = ["MOTOR_NAMES", "SimConfig", "Simulation"]
@@ -134,6 +141,9 @@ class SimConfig:
     ground_truth_rate: float = param(default=100.0, unit="Hz", gt=0.0, le=10000.0)
     start_s: float = param(default=1.0, unit="m", ge=0.0, doc="start position along the tunnel centreline")
     can_channel: str | None = param(default=None, doc="INTERFACE:CHANNEL; a SocketCAN channel is used if it exists")
+    can_listen: float = param(
+        default=0.25, unit="s", ge=0.0, le=10.0, doc="listen on a named CAN channel before starting: refuse if busy"
+    )
 
     def validate(self, fail) -> None:
         if self.flipper_min_angle >= self.flipper_max_angle:
@@ -216,6 +226,11 @@ class Simulation:
         self.speed = 1.0 if realtime else speed  # None: as fast as possible
         self.dt = 1.0 / cfg.physics_rate
         self.tick_steps = cfg.steps_per_tick
+        # One simulation per bus, refused before the (slow) world is built: claimed here against another
+        # simulation on this machine, heard out in open() against anyone talking on a channel asked for.
+        self._requested_channel = can_channel or cfg.can_channel
+        self.can_channel = can_bus.resolve(self._requested_channel)
+        self._can_claim: Any = can_bus.claim(self.can_channel)
         if isinstance(world, TunnelWorld):
             self.world = world
         else:
@@ -234,8 +249,6 @@ class Simulation:
         self.vehicle = TrackedVehicle(vparams, self.world, seed=self.seed, start_s=min(cfg.start_s, self.world.length))
         self.schedule = FaultSchedule(faults, seed=self.seed)
         self._sensor_rng = np.random.default_rng([self.seed, 0x5E45])
-        self._requested_channel = can_channel or cfg.can_channel
-        self.can_channel = ""
         self.kinect_enabled = kinect
         self.kinect_address: str | None = None
         self._kinect_server: Any = None
@@ -260,9 +273,13 @@ class Simulation:
         self._gt_period = 1.0 / cfg.ground_truth_rate
         self._gt_next = 0.0
         self._build_drivetrain()
+        # the pty link and the temp ground truth live in a directory named after this process, which the
+        # next simulation sweeps away if this one dies without removing it (see rundir)
+        self._run_dir = RunDir()
         self.port = PtyPort(
             baudrate=cfg.baudrate,
             latency=cfg.serial_latency,
+            link_dir=self._run_dir.path,
             tx_hook=self._tx_hook,
             rx_hook=self._rx_hook,
         )
@@ -366,7 +383,11 @@ class Simulation:
             return self
         cfg = self.config
         try:
-            self.can_channel = can_bus.resolve(self._requested_channel)
+            if self._can_claim is None:  # opened again after a stop
+                self._can_claim = can_bus.claim(self.can_channel)
+            # a fresh channel's port was free a moment ago: nobody can be talking on it
+            if self.can_channel == self._requested_channel:
+                can_bus.ensure_quiet(self.can_channel, self.config.can_listen)
             self.port.open()
             host_bus = self._open_bus()
             # The three slave twins share one socket (each filters its own id): a multicast
@@ -440,11 +461,15 @@ class Simulation:
             except Exception as err:
                 log.warning("simulation: CAN shutdown: %s", err)
         self._buses.clear()
+        if self._can_claim is not None:
+            self._can_claim.close()
+            self._can_claim = None
         if self._gt_writer is not None:
             self._gt_writer.close()
             self._gt_writer = None
         if self._gt_is_temp and self._gt_path is not None:
             self._gt_path.unlink(missing_ok=True)
+        self._run_dir.close()
 
     def __enter__(self) -> Simulation:
         return self.start()
@@ -462,6 +487,11 @@ class Simulation:
     def serial_device(self) -> str | None:
         """The pty behind :attr:`serial_port` right now (None while the cable is pulled)."""
         return self.port.device
+
+    @property
+    def can_bus_kwargs(self) -> dict[str, object]:
+        """``can.Bus(**sim.can_bus_kwargs)`` joins this simulation's bus from any process (python-can)."""
+        return can_bus.bus_kwargs(self.can_channel)
 
     @property
     def ground_truth_path(self) -> Path | None:
@@ -535,11 +565,7 @@ class Simulation:
         from .groundtruth import GroundTruthWriter
 
         if self._gt_path is None:
-            fd, name = tempfile.mkstemp(prefix="tunnelbot-sim-", suffix=".gt.csv")
-            import os
-
-            os.close(fd)
-            self._gt_path = Path(name)
+            self._gt_path = self._run_dir.path / "ground_truth.gt.csv"
             self._gt_is_temp = True
         meta = {
             "seed": self.seed,

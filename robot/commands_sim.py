@@ -3,24 +3,32 @@
 Prints where to connect, one ``key=value`` line each (then ``ready``), flushed at once so a
 script or test can read them::
 
-    serial=/tmp/tunnelbot-sim-abc123/ttyTB0     # open like /dev/ttyUSB0 (baud rate from the config)
-    serial_device=/dev/pts/7                     # the pty behind it right now
-    can=udp_multicast:239.17.4.201               # python-can INTERFACE:CHANNEL (fd=False)
-    kinect=sim://127.0.0.1:40123                 # only with --kinect
-    ground_truth=/tmp/tunnelbot-sim-....gt.csv
+    serial=/tmp/tunnelbot-sim-4242-1234567-abc123/ttyTB0   # open like /dev/ttyUSB0 (baud rate from the config)
+    serial_device=/dev/pts/7                                # the pty behind it right now
+    baudrate=1000000
+    can=udp_multicast:239.17.4.201:24817                    # INTERFACE:CHANNEL for tunnelbot (group:port)
+    can_bus={"interface": "udp_multicast", "channel": "239.17.4.201", "port": 24817, "fd": false}
+    kinect=sim://127.0.0.1:40123                            # only with --kinect
+    ground_truth=/tmp/tunnelbot-sim-4242-1234567-abc123/ground_truth.gt.csv
     ready
 
-and runs until Ctrl-C / SIGINT / SIGTERM, then stops cleanly (exit 0). A bad config, world or
-fault file fails before anything starts, with one line naming the file and the key.
+``can_bus`` is JSON for python-can: ``can.Bus(**json.loads(value))`` joins the bus from any
+program. Each simulation has a bus of its own (a fresh group and port); ``--can`` names one,
+and a channel where another simulation (or a real board) is already talking is refused.
+
+Runs until Ctrl-C / SIGINT / SIGTERM / SIGHUP, then stops cleanly (exit 0). The ground truth
+goes to a temp file that is removed on exit, unless ``--ground-truth`` names a file to keep.
+Everything temporary is in one directory named after the process, which the next simulation
+sweeps away if this one was killed (SIGKILL) before it could. A bad config, world or fault
+file fails before anything starts, with one line naming the file and the key.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
+import json
 import signal
 import sys
-import tempfile
 import threading
 from typing import TYPE_CHECKING
 
@@ -45,7 +53,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--faster", action="store_true", help="run faster than real time (as fast as the CPU allows)")
     p.add_argument("--speed", type=float, metavar="X", help="with --faster: X times real time instead of flat out")
     p.add_argument("--kinect", action="store_true", help="also serve a simulated Kinect v2 (sim:// address)")
-    p.add_argument("--ground-truth", metavar="FILE", help="write the ground truth here (default: a temp file)")
+    p.add_argument("--ground-truth", metavar="FILE",
+                   help="write the ground truth here and keep it (default: a temp file, removed on exit)")  # fmt: skip
     p.add_argument("--can", metavar="CHANNEL", help="CAN channel to use (default: the config's if it exists, "
                    "else a fresh udp_multicast group)")  # fmt: skip
     p.set_defaults(func=_run)
@@ -122,14 +131,9 @@ def _run(args: argparse.Namespace) -> int:
     def on_signal(signum: int, _frame: object) -> None:
         stop.set()
 
-    gt_path, made = args.ground_truth, False
-    if gt_path is None:  # the user's to keep after the sim stops (the Simulation removes its own)
-        fd, gt_path = tempfile.mkstemp(prefix="tunnelbot-sim-", suffix=".gt.csv")
-        os.close(fd)
-        made = True
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    # SIGHUP too: a closed terminal must not leave the temp files to the next simulation's sweep
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     sim = None
-    started = False
     try:
         sim = Simulation(
             sim_cfg,
@@ -139,16 +143,16 @@ def _run(args: argparse.Namespace) -> int:
             realtime=not args.faster,
             speed=args.speed,
             kinect=args.kinect,
-            ground_truth_path=gt_path,
+            ground_truth_path=args.ground_truth,  # None: the simulation's own temp file, removed when it stops
             can_channel=args.can,
         )
         sim.start()
-        started = True
         out = sys.stdout
         out.write(f"serial={sim.serial_port}\n")
         out.write(f"serial_device={sim.serial_device}\n")
         out.write(f"baudrate={sim_cfg.baudrate}\n")
         out.write(f"can={sim.can_channel}\n")
+        out.write(f"can_bus={json.dumps(sim.can_bus_kwargs)}\n")
         if sim.kinect_address:
             out.write(f"kinect={sim.kinect_address}\n")
         out.write(f"ground_truth={sim.ground_truth_path}\n")
@@ -163,8 +167,6 @@ def _run(args: argparse.Namespace) -> int:
             sim.stop()
         for s, h in previous.items():
             signal.signal(s, h)
-        if made and not started:  # nothing was recorded into it: do not leave an empty temp file behind
-            os.unlink(gt_path)
     if not args.quiet:
         print(f"tunnelbot sim: stopped after {sim.time:.1f} s of simulated time", file=sys.stderr)
     return 0

@@ -156,8 +156,7 @@ def test_noisy_encoder_jitters(make_sim):
 
 
 def _frames_by_slave(channel: str, seconds: float) -> dict[int, int]:
-    interface, name = can_bus.parse_channel(channel)
-    bus = can_bus.isolate(can.Bus(interface=interface, channel=name, fd=False))
+    bus = can.Bus(**can_bus.bus_kwargs(channel))
     counts = {1: 0, 2: 0, 3: 0}
     try:
         end = time.monotonic() + seconds

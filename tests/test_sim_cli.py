@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
 import time
-from pathlib import Path
 
 import can
 import pytest
@@ -24,8 +24,9 @@ def test_sim_prints_its_ports_serves_them_and_stops_on_sigint(tmp_path):
     gt = tmp_path / "run.gt.csv"
     proc, info = start_sim("--seed", "3", "--ground-truth", str(gt))
     try:
-        assert set(info) >= {"serial", "serial_device", "can", "ground_truth", "baudrate"}
+        assert set(info) >= {"serial", "serial_device", "can", "can_bus", "ground_truth", "baudrate"}
         assert info["can"].startswith("udp_multicast:239.")
+        assert json.loads(info["can_bus"]) == can_bus.bus_kwargs(info["can"])
         assert info["ground_truth"] == str(gt)
         # the serial twin answers HELLO with the spec hash, over the printed path
         with serial.Serial(info["serial"], int(info["baudrate"]), timeout=0.1) as ser:
@@ -40,9 +41,8 @@ def test_sim_prints_its_ports_serves_them_and_stops_on_sigint(tmp_path):
                         hello = d.msg
             assert hello is not None
             codec.check_hello(hello)
-        # the slaves report on the printed CAN channel
-        interface, channel = can_bus.parse_channel(info["can"])
-        bus = can_bus.isolate(can.Bus(interface=interface, channel=channel, fd=False))
+        # the slaves report on the printed CAN bus, to a user's plain python-can code
+        bus = can.Bus(**json.loads(info["can_bus"]))
         try:
             ids = set()
             deadline = time.monotonic() + 2
@@ -64,18 +64,6 @@ def test_sim_prints_its_ports_serves_them_and_stops_on_sigint(tmp_path):
     assert "Traceback" not in err
     assert not os.path.exists(info["serial"])  # the tty link is gone with the process
     assert gt.read_text().startswith("# format: tunnelbot-groundtruth/1")
-
-
-def test_sim_stops_cleanly_on_sigterm_and_keeps_the_ground_truth_it_printed():
-    proc, info = start_sim("--faster")
-    gt = Path(info["ground_truth"])  # no --ground-truth: a temp file, the user's to read afterwards
-    try:
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=15)
-        assert proc.returncode == 0, err
-        assert gt.read_text().startswith("# format: tunnelbot-groundtruth/1")
-    finally:
-        gt.unlink(missing_ok=True)
 
 
 @pytest.mark.parametrize(

@@ -201,8 +201,8 @@ def test_param_get_set_and_nack(pc):
 
 
 def _listener(channel: str) -> can.BusABC:
-    interface, name = can_bus.parse_channel(channel)
-    return can_bus.isolate(can.Bus(interface=interface, channel=name, fd=False))
+    """A plain python-can bus on the channel, as a user's own code would open it."""
+    return can.Bus(**can_bus.bus_kwargs(channel))
 
 
 def test_slave_reports_seen_by_an_independent_listener(sim):
