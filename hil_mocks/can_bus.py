@@ -159,15 +159,24 @@ def channel_exists(channel: str) -> bool:
     return interface in ("udp_multicast", "virtual")
 
 
-def resolve(requested: str | None) -> str:
+def resolve(requested: str | None, *, strict: bool = False) -> str:
     """The channel a simulation uses: ``requested`` when it is a SocketCAN channel that exists
-    (or an explicit udp_multicast/virtual channel), else a fresh multicast group and port."""
+    (or an explicit udp_multicast/virtual channel), else a fresh multicast group and port.
+
+    ``strict`` (a channel the user named, not the robot config's default): it is used as it is,
+    and a SocketCAN interface that does not exist is an error instead of a quiet fallback.
+    """
     if requested:
-        interface, _ = parse_channel(requested)
-        if interface in ("udp_multicast", "virtual") or (interface == "socketcan" and channel_exists(requested)):
-            if interface == "udp_multicast":
-                bus_kwargs(requested)  # a malformed group or port fails here, naming the channel
+        interface, name = parse_channel(requested)
+        if interface == "udp_multicast":
+            bus_kwargs(requested)  # a malformed group or port fails here, naming the channel
             return requested
+        if interface == "virtual" or (interface == "socketcan" and channel_exists(requested)):
+            return requested
+        if strict and interface == "socketcan":
+            raise BusOpenError(f"CAN channel {requested}: no network interface {name!r} (ip link show)")
+        if strict:
+            return requested  # another python-can interface: opening it says whether it exists
     return new_multicast_channel()
 
 

@@ -229,7 +229,7 @@ class Simulation:
         # One simulation per bus, refused before the (slow) world is built: claimed here against another
         # simulation on this machine, heard out in open() against anyone talking on a channel asked for.
         self._requested_channel = can_channel or cfg.can_channel
-        self.can_channel = can_bus.resolve(self._requested_channel)
+        self.can_channel = can_bus.resolve(self._requested_channel, strict=bool(can_channel))
         self._can_claim: Any = can_bus.claim(self.can_channel)
         if isinstance(world, TunnelWorld):
             self.world = world

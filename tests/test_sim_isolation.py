@@ -264,12 +264,19 @@ def test_channel_strings_name_the_group_and_port(channel, kwargs):
         ("udp_multicast:239.1.2.3:99999", "port '99999'"),
         ("udp_multicast:239.1.2.3:x", "port 'x'"),
         ("udp_multicast:[ff15::1", "[IPv6-GROUP]:PORT"),
+        ("socketcan:nosuchcan7", "no network interface 'nosuchcan7'"),
     ],
 )
 def test_bad_channel_strings_fail_with_one_line_naming_them(channel, says):
+    """A channel the user named (``--can``) is used as named or refused, never quietly swapped for another."""
     with pytest.raises(can_bus.BusOpenError, match=r"CAN channel .*") as err:
-        can_bus.resolve(channel)
+        can_bus.resolve(channel, strict=True)
     assert channel in str(err.value) and says in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_the_configs_socketcan_channel_falls_back_to_a_fresh_bus_where_it_does_not_exist():
+    assert can_bus.resolve("socketcan:nosuchcan7").startswith("udp_multicast:239.")
 
 
 def test_a_fresh_channel_has_a_group_and_a_port_of_its_own():
