@@ -262,11 +262,6 @@ class PtyPort:
             self._last_due = 0.0
         log.info("serial twin on %s -> %s", self._link, device)
 
-    @property
-    def directory(self) -> Path:
-        """The directory :attr:`path` lives in."""
-        return self._dir
-
     def _unplug(self) -> None:
         with self._lock:
             master, self._master, self._device = self._master, None, None

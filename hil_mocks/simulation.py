@@ -383,8 +383,6 @@ class Simulation:
             return self
         cfg = self.config
         try:
-            if self._can_claim is None:  # opened again after a stop
-                self._can_claim = can_bus.claim(self.can_channel)
             # a fresh channel's port was free a moment ago: nobody can be talking on it
             if self.can_channel == self._requested_channel:
                 can_bus.ensure_quiet(self.can_channel, self.config.can_listen)
