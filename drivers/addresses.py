@@ -11,7 +11,8 @@ It checks form only: whether the port, bus or camera is there is for the driver 
   installed pyserial handles (``loop://``, ``socket://HOST:PORT``, ``rfc2217://HOST:PORT``,
   ``spy://PORT``, ``hwgrep://REGEXP``, ``alt://PORT?class=...``).
 * CAN (``devices.can_channel``): ``INTERFACE:CHANNEL`` with a python-can interface name;
-  ``socketcan:`` wants a Linux interface name, ``udp_multicast:`` a multicast group address.
+  ``socketcan:`` wants a Linux interface name, ``udp_multicast:`` a multicast group address and
+  optionally its port (``GROUP:PORT``, ``[IPv6-GROUP]:PORT``: each twin's bus has a port of its own).
 * camera (``devices.kinect``): ``freenect2://[SERIAL][?pipeline=...]``, ``sim://HOST:PORT``,
   ``sim:///path/to.sock`` or ``replay://PATH``.
 
@@ -22,7 +23,6 @@ the accepted forms separately, so the config check can word it as its one line.
 from __future__ import annotations
 
 import importlib
-import ipaddress
 import pkgutil
 import re
 from dataclasses import dataclass
@@ -31,6 +31,7 @@ from urllib.parse import parse_qs, urlsplit
 import can
 import serial
 
+from ..firmware_protocol.can_channel import split_udp_multicast
 from .errors import DriverError
 
 __all__ = [
@@ -162,16 +163,11 @@ def parse_can_channel(address: str) -> CanChannel:
             )
     elif interface == "udp_multicast":
         try:
-            group = ipaddress.ip_address(channel)
-        except ValueError:
-            group = None
-        if group is None or not group.is_multicast:
+            split_udp_multicast(channel)
+        except ValueError as err:
             raise AddressError(
-                "CAN channel",
-                address,
-                "not a multicast group address",
-                "udp_multicast:GROUP, GROUP in 224.0.0.0/4 (IPv4) or ff00::/8 (IPv6)",
-            )
+                "CAN channel", address, str(err), "udp_multicast:GROUP[:PORT], GROUP in 224.0.0.0/4 or ff00::/8"
+            ) from None
     elif re.search(r"\s", channel):
         raise AddressError("CAN channel", address, "white space in the channel", _CAN_FORM)
     return CanChannel(interface, channel)

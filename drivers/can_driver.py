@@ -29,6 +29,7 @@ import can
 
 from ..firmware_protocol import codec
 from ..firmware_protocol import messages as m
+from ..firmware_protocol.can_channel import split_udp_multicast
 from ..firmware_protocol.errors import ProtocolError
 from . import addresses
 from .errors import DeviceNotFoundError, DeviceTimeoutError, DriverError
@@ -49,17 +50,10 @@ def parse_can_channel(channel: str) -> tuple[str, str]:
 
 def _udp_group_port(channel: str, name: str) -> tuple[str, int | None]:
     """udp_multicast ``GROUP[:PORT]`` / ``[GROUP]:PORT`` -> (group, port or None); DriverError naming the channel."""
-    group, port = name, None
-    if name.startswith("[") and "]" in name:
-        group, _, rest = name[1:].partition("]")
-        port = rest[1:] if rest.startswith(":") else None
-    elif name.count(":") == 1:
-        group, port = name.split(":")
-    if port is None:
-        return group, None
-    if not port.isdigit() or not 1 <= int(port) <= 65535:
-        raise DriverError(f"CAN channel {channel}: port {port!r}: expected a UDP port 1-65535")
-    return group, int(port)
+    try:
+        return split_udp_multicast(name)
+    except ValueError as err:
+        raise DriverError(f"CAN channel {channel}: {err}") from None
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import can
 
+from ..firmware_protocol.can_channel import split_udp_multicast
 from .errors import SimError
 
 __all__ = [
@@ -75,32 +76,11 @@ _PYTHON_CAN_GROUPS = ("239.74.163.2", "ff15:7079:7468:6f6e:6465:6d6f:6d63:6173")
 
 
 def split_udp(name: str, channel: str | None = None) -> tuple[str, int | None]:
-    """``GROUP[:PORT]`` (IPv6: ``[GROUP]:PORT`` or a bare ``GROUP``) -> (group, port or None), checked."""
-    where = f"CAN channel {channel or 'udp_multicast:' + name}"
-    port_text: str | None = None
-    if name.startswith("["):
-        group, sep, rest = name[1:].partition("]")
-        if not sep or (rest and not rest.startswith(":")):
-            raise BusOpenError(f"{where}: expected [IPv6-GROUP]:PORT, e.g. [ff15::1]:43113")
-        port_text = rest[1:] if rest else None
-    elif name.count(":") == 1:
-        group, port_text = name.split(":")
-    else:
-        group = name  # IPv4 without a port, or a bare IPv6 group
+    """``GROUP[:PORT]`` -> (group, port or None), checked (``firmware_protocol.can_channel``)."""
     try:
-        is_multicast = ipaddress.ip_address(group).is_multicast
-    except ValueError:
-        is_multicast = False
-    if not is_multicast:
-        raise BusOpenError(
-            f"{where}: {group!r} is not a multicast group; expected e.g. udp_multicast:239.74.163.2[:PORT] "
-            "(224.0.0.0/4 or ff00::/8)"
-        )
-    if port_text is None:
-        return group, None
-    if not port_text.isdigit() or not 1 <= int(port_text) <= 65535:
-        raise BusOpenError(f"{where}: port {port_text!r}: expected a UDP port 1-65535")
-    return group, int(port_text)
+        return split_udp_multicast(name)
+    except ValueError as err:
+        raise BusOpenError(f"CAN channel {channel or 'udp_multicast:' + name}: {err}") from None
 
 
 def bus_kwargs(channel: str) -> dict[str, object]:

@@ -1,6 +1,6 @@
 """Fault injection: what goes wrong, when, and how often, for one simulation run.
 
-A plan is a list of faults, from YAML (validated by ``firmware_protocol.schema``, so a bad
+A plan is a list of faults, from YAML (validated by ``typed_yaml``, so a bad
 key fails at start with one line naming it) or built in Python::
 
     faults:
@@ -32,7 +32,7 @@ from typing import Literal
 
 import numpy as np
 
-from ..firmware_protocol.schema import from_mapping, load_yaml, param, to_mapping
+from ..typed_yaml import from_mapping, load_yaml, param, to_mapping
 
 __all__ = [
     "BYTE_KINDS",
@@ -158,7 +158,7 @@ class FaultPlan:
 
 
 def load_faults(path: str | os.PathLike[str]) -> FaultPlan:
-    """Read a fault plan; a :class:`~tunnelbot.firmware_protocol.schema.SchemaError` names a bad key."""
+    """Read a fault plan; a :class:`~tunnelbot.typed_yaml.SchemaError` names a bad key."""
     return load_yaml(FaultPlan, path)
 
 

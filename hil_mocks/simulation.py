@@ -54,7 +54,7 @@ import can
 import numpy as np
 
 from ..firmware_protocol import messages as m
-from ..firmware_protocol.schema import from_mapping, param, to_mapping
+from ..typed_yaml import from_mapping, param, to_mapping
 from . import can_bus
 from .errors import SimError
 from .faults import MOTOR_NAMES, Fault, FaultPlan, FaultSchedule

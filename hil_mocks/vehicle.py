@@ -71,7 +71,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..firmware_protocol.schema import from_mapping, param
+from ..typed_yaml import from_mapping, param
 from .errors import SimError
 
 if TYPE_CHECKING:

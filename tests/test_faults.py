@@ -11,10 +11,10 @@ import can
 import pytest
 from tunnelbot.firmware_protocol import codec
 from tunnelbot.firmware_protocol import messages as m
-from tunnelbot.firmware_protocol.schema import SchemaError
 from tunnelbot.hil_mocks import can_bus
 from tunnelbot.hil_mocks.faults import Fault, FaultPlan, FaultSchedule, load_faults
 from tunnelbot.hil_mocks.pytest_plugin import ProtocolClient
+from tunnelbot.typed_yaml import SchemaError
 
 pytestmark = pytest.mark.hil
 S = m.Status

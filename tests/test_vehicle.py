@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from tunnelbot.firmware_protocol.schema import SchemaError, from_mapping
 from tunnelbot.hil_mocks.errors import SimError
 from tunnelbot.hil_mocks.vehicle import TrackedVehicle, VehicleParams
 from tunnelbot.hil_mocks.world import Obstacle, TunnelWorld, default_world_config
+from tunnelbot.typed_yaml import SchemaError, from_mapping
 
 P = VehicleParams()
 R = P.sprocket_radius

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from tunnelbot.firmware_protocol.schema import SchemaError
 from tunnelbot.hil_mocks.world import (
     CLASS_NAMES,
     DebrisPile,
@@ -18,6 +17,7 @@ from tunnelbot.hil_mocks.world import (
     default_world_config,
     load_world,
 )
+from tunnelbot.typed_yaml import SchemaError
 
 ROOT = Path(__file__).resolve().parents[1]
 WORLDS = ROOT / "configs" / "worlds"
