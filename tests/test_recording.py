@@ -440,8 +440,6 @@ def test_reserve_refuses_to_start(tmp_path: Path) -> None:
 
 def test_reserve_stops_during_capture(tmp_path: Path, monkeypatch) -> None:
     """Free space shrinking under the reserve mid-capture stops the writer cleanly."""
-    import tunnelbot.drivers.recording as recording
-
     real = shutil.disk_usage
     state = {"free": 10 << 30}
 
@@ -449,7 +447,7 @@ def test_reserve_stops_during_capture(tmp_path: Path, monkeypatch) -> None:
         u = real(p)
         return type(u)(u.total, u.used, state["free"])
 
-    monkeypatch.setattr(recording.shutil, "disk_usage", fake)
+    monkeypatch.setattr(shutil, "disk_usage", fake)
     w = RecordingWriter(tmp_path / "r", reserve_bytes=1 << 30)
     w.open()
     w.write_frame(make_frame(0, color=False))

@@ -60,7 +60,14 @@ def test_frames_out_reads_back_as_a_dataset(rec: Path, tmp_path: Path) -> None:
     np.testing.assert_allclose(odo[1, 1:4], (pose_of(2) @ T_BASE_KINECT)[:3, 3], atol=1e-8)
 
 
-def test_unclosed_recording_is_recovered_and_reported(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("cut", "kept"),
+    [
+        (5000, 2),  # inside the last frame's chunk: that frame was in flight
+        (100, 3),  # inside its message index only: the chunk is whole (its CRC says so), the index is rebuilt
+    ],
+)
+def test_unclosed_recording_is_recovered_and_reported(tmp_path: Path, cut: int, kept: int) -> None:
     path = tmp_path / "torn"
     w = RecordingWriter(path, reserve_bytes=0)
     w.open()
@@ -69,11 +76,11 @@ def test_unclosed_recording_is_recovered_and_reported(tmp_path: Path) -> None:
     data = (path / "torn.mcap").read_bytes()
     w.close()
     (path / "metadata.yaml").unlink()
-    (path / "torn.mcap").write_bytes(data[: len(data) - 100])  # the last frame torn in flight
+    (path / "torn.mcap").write_bytes(data[: len(data) - cut])
     p = run_cli("replay", str(path))
     assert p.returncode == 0, p.stderr
     assert "NOT closed cleanly (recovered)" in p.stdout
-    assert "kept 2 complete frames" in p.stdout and "frames     2" in p.stdout
+    assert f"kept {kept} complete frames" in p.stdout and f"frames     {kept}" in p.stdout
     assert "recovered an unclosed recording" in p.stderr  # said once, as a warning, when it happens
     p2 = run_cli("replay", str(path))
     assert "(earlier) recovered" in p2.stdout

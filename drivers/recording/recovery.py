@@ -1,0 +1,525 @@
+"""Making a recording readable again in place: an unclosed file, a damaged summary, a missing metadata.yaml.
+
+A file the writer never closed (SIGKILL, power loss, full disk) ends in a torn chunk and
+has no summary. Recovery walks its data section record by record, keeps every chunk that
+is whole, cuts only the torn tail, and appends a summary (schemas, channels, statistics,
+chunk indexes, CRC) built from the ``mcap`` library's record classes — in place, with no
+copy, because a full disk is one of the reasons it is needed. A damaged stretch in the
+middle is not a tail: the walk finds the next intact chunk after it, keeps the stretch in
+place and lists it in the chunk index, so every reader reports it as a damaged chunk and
+reads on past it. A closed file whose summary fails its CRC is rebuilt the same way (only
+the summary, which is derived data, is replaced).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import fcntl
+import io
+import json
+import logging
+import os
+import struct
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import BinaryIO
+
+from mcap.data_stream import ReadDataStream, RecordBuilder
+from mcap.exceptions import EndOfFile
+from mcap.opcode import Opcode
+from mcap.records import (
+    Channel,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Message,
+    MessageIndex,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+
+from .chunks import (
+    MAGIC,
+    ChunkDamagedError,
+    FileSummary,
+    NotClosedError,
+    chunk_data,
+    chunk_records,
+    message_offsets,
+    parse_chunk,
+    read_summary,
+    summary_crc,
+)
+from .metadata import METADATA, FileList, bag_info, disagreements, find_files, is_recording, write_metadata
+from .topics import FRAME_TOPICS, T_FRAME_INFO, RecordingError
+
+log = logging.getLogger(__name__)
+
+_REC = struct.Struct("<BQ")
+_DATA_OPS = {Opcode.HEADER, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE, Opcode.CHUNK, Opcode.MESSAGE_INDEX}
+_DATA_OPS |= {Opcode.ATTACHMENT, Opcode.METADATA, Opcode.DATA_END}
+_RESYNC_BLOCK = 1 << 20
+#: longer records are a damaged length field: ours are one frame (a few MB) or much smaller
+_MAX_CHUNK = 256 << 20
+_MAX_RECORD = 64 << 20
+
+
+@dataclass(frozen=True)
+class Recovery:
+    """What was done to a recording that was not closed cleanly, or whose index was damaged."""
+
+    bytes_before: int
+    bytes_kept: int
+    chunks: int
+    messages: int
+    frames: int
+    partial_frames_dropped: int
+    reason: str
+    when_wall_ns: int = 0
+    files: tuple[str, ...] = ()
+    damaged_chunks: int = 0
+    #: the writer had finished; only its summary or metadata.yaml was damaged or missing
+    writer_closed: bool = False
+
+    @property
+    def bytes_discarded(self) -> int:
+        return self.bytes_before - self.bytes_kept
+
+    def describe(self) -> str:
+        what = "repaired a damaged recording index" if self.writer_closed else "recovered an unclosed recording"
+        damaged = (
+            f", kept {self.damaged_chunks} damaged stretch(es) in place (reported as damaged chunks)"
+            if self.damaged_chunks
+            else ""
+        )
+        return (
+            f"{what} ({self.reason}): kept {self.frames} complete frames and"
+            f" {self.messages} messages in {self.chunks} chunks, dropped {self.partial_frames_dropped} partial"
+            f" frame(s) and cut {self.bytes_discarded} bytes of torn tail{damaged};"
+            " rebuilt the MCAP index and metadata.yaml"
+        )
+
+    @classmethod
+    def from_json(cls, text: str) -> Recovery:
+        d = json.loads(text)
+        known = {f.name for f in dataclasses.fields(cls)}
+        d = {k: (tuple(v) if k == "files" else v) for k, v in d.items() if k in known}
+        return cls(**d)
+
+
+@dataclass
+class State:
+    """A recording as found on disk: its files, which are closed, and what is wrong with metadata.yaml."""
+
+    listing: FileList
+    summaries: dict[Path, FileSummary]
+    unclosed: dict[Path, NotClosedError]
+    metadata_problem: str | None
+
+    @property
+    def needs_repair(self) -> bool:
+        return bool(self.unclosed) or self.metadata_problem is not None
+
+    def first_problem(self) -> str:
+        for p, err in self.unclosed.items():
+            return f"{p.name}: {err.reason}"
+        return self.metadata_problem or ""
+
+
+def inspect(path: Path) -> State:
+    """Read every file's summary and check metadata.yaml against them (nothing is changed)."""
+    listing = find_files(path)
+    summaries: dict[Path, FileSummary] = {}
+    unclosed: dict[Path, NotClosedError] = {}
+    for p in listing.files:
+        try:
+            summaries[p] = read_summary(p)
+        except NotClosedError as err:
+            unclosed[p] = err
+    problem = listing.problem
+    if problem is None and not unclosed and not listing.renamed and not listing.missing:
+        bad = disagreements(listing.info, bag_info([summaries[p] for p in listing.files]))
+        if bad:
+            problem = f"metadata.yaml disagrees with the MCAP files ({', '.join(bad)})"
+    return State(listing, summaries, unclosed, problem)
+
+
+# --------------------------------------------------------------------------- walking a data section
+
+
+@dataclass
+class _Pending:
+    """The chunk last read, waiting for the message index records that follow it."""
+
+    index: ChunkIndex
+    end: int
+    wanted: set[int] | None  # channel ids of its messages (None: a damaged chunk, unknown)
+    data: bytes | None = None  # a good chunk's uncompressed records, to rebuild its index
+    seen: set[int] = field(default_factory=set)
+
+    @property
+    def complete(self) -> bool:
+        return self.wanted is not None and self.wanted <= self.seen
+
+    def index_bytes(self, counts: dict[int, int]) -> int:
+        return sum(15 + 16 * counts.get(c, 0) for c in (self.wanted or set()) - self.seen)
+
+
+@dataclass
+class _Scan:
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    chunks: list[ChunkIndex] = field(default_factory=list)
+    counts: dict[int, int] = field(default_factory=dict)
+    metadata: list[MetadataIndex] = field(default_factory=list)
+    good: list[ChunkIndex] = field(default_factory=list)  # chunks whose records passed their CRC
+    times: list[int] = field(default_factory=list)  # first and last message time seen in good chunks
+    damaged: int = 0
+    cut: int = len(MAGIC)
+    header: bool = False
+    data_end: bool = False
+    regen: _Pending | None = None  # a good last chunk whose message index must be written again
+    frame_parts: set[int] = field(default_factory=set)
+    frames: set[int] = field(default_factory=set)
+
+
+def _plausible_chunk(buf: bytes, i: int, room: int) -> bool:
+    """Cheap test of a chunk record header at ``buf[i]`` whose record fits in ``room`` bytes."""
+    if i + 9 + 40 > len(buf):
+        return False
+    _op, length = _REC.unpack_from(buf, i)
+    if not 40 <= length <= min(room, _MAX_CHUNK):
+        return False
+    t0, t1, _usize, _crc, clen = struct.unpack_from("<QQQII", buf, i + 9)
+    if t0 > t1 or clen > 4 or i + 9 + 32 + clen + 8 > len(buf):
+        return False
+    if bytes(buf[i + 41 : i + 41 + clen]) not in (b"", b"zstd", b"lz4"):
+        return False
+    (dlen,) = struct.unpack_from("<Q", buf, i + 41 + clen)
+    return 32 + clen + 8 + dlen == length
+
+
+def _resync(f: BinaryIO, start: int, size: int) -> int | None:
+    """Offset of the first intact chunk record at or after ``start`` (None: the rest is torn tail)."""
+    pos = start
+    while pos < size:
+        f.seek(pos)
+        buf = f.read(_RESYNC_BLOCK + 64)
+        i = buf.find(b"\x06")
+        while 0 <= i < min(len(buf), _RESYNC_BLOCK):
+            if _plausible_chunk(buf, i, size - (pos + i) - 9):
+                (length,) = struct.unpack_from("<Q", buf, i + 1)
+                f.seek(pos + i + 9)
+                try:
+                    chunk_records(parse_chunk(f.read(length)))
+                    return pos + i
+                except ChunkDamagedError:
+                    pass
+            i = buf.find(b"\x06", i + 1)
+        pos += _RESYNC_BLOCK
+    return None
+
+
+def _read_index(body: bytes) -> MessageIndex | None:
+    try:
+        stream = ReadDataStream(io.BytesIO(body))
+        mi = MessageIndex.read(stream)
+    except (EndOfFile, struct.error):
+        return None
+    return mi if stream.count == len(body) else None
+
+
+def _walk(f: BinaryIO, size: int) -> _Scan:
+    """Every whole record of the data section; stops at DataEnd or at the torn tail."""
+    s = _Scan()
+    pending: _Pending | None = None
+    pos = len(MAGIC)
+    while True:
+        f.seek(pos)
+        head = f.read(9)
+        if len(head) < 9:
+            break
+        op, length = _REC.unpack(head)
+        end = pos + 9 + length
+        mi = None
+        limit = _MAX_CHUNK if op == Opcode.CHUNK else _MAX_RECORD
+        ok = op in _DATA_OPS and end <= size and length <= limit and not (op == Opcode.CHUNK and length < 40)
+        if ok and op == Opcode.MESSAGE_INDEX:
+            mi = _read_index(f.read(length))
+            ok = mi is not None and pending is not None
+        if not ok:
+            nxt = _resync(f, pos + 1, size)
+            if nxt is None:
+                break  # the torn tail
+            if pending is not None and not pending.complete and nxt - pos <= pending.index_bytes(s.counts):
+                pending.index.message_index_offsets.clear()  # it was this chunk's index that was damaged
+                pending.index.message_index_length = 0
+            else:
+                s.chunks.append(ChunkIndex(nxt - pos, pos, "", 0, 0, 0, {}, 0, 0))
+                s.damaged += 1
+            pending = None
+            pos = nxt
+            continue
+        if op == Opcode.MESSAGE_INDEX:
+            pending.index.message_index_offsets[mi.channel_id] = pos
+            pending.index.message_index_length += 9 + length
+            pending.seen.add(mi.channel_id)
+            pos = s.cut = end
+            continue
+        if pending is not None and not pending.complete and pending.wanted is not None:
+            pending.index.message_index_offsets.clear()  # an index cut short mid-file: readers scan the chunk
+            pending.index.message_index_length = 0
+        pending = None
+        if op == Opcode.DATA_END:
+            s.data_end = True
+            s.cut = pos
+            break
+        body = f.read(length)
+        if op == Opcode.CHUNK:
+            pending = _chunk(s, pos, end, body)
+        elif op == Opcode.HEADER:
+            s.header = True
+        elif op in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.METADATA):
+            with contextlib.suppress(EndOfFile, struct.error, UnicodeDecodeError):
+                rec = {Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.METADATA: Metadata}[op]
+                r = rec.read(ReadDataStream(io.BytesIO(body)))
+                if isinstance(r, Schema):
+                    s.schemas[r.id] = r
+                elif isinstance(r, Channel):
+                    s.channels[r.id] = r
+                else:
+                    s.metadata.append(MetadataIndex(offset=pos, length=9 + length, name=r.name))
+        pos = s.cut = end
+    if pending is not None and pending.wanted is not None and not pending.complete:
+        s.cut = pending.end  # a whole last chunk whose index was not (all) written: write it again
+        pending.index.message_index_offsets.clear()
+        pending.index.message_index_length = 0
+        s.regen = pending
+    _damaged_times(s)
+    return s
+
+
+def _damaged_times(s: _Scan) -> None:
+    """A damaged chunk's header times are unchecked: they stand only between its good neighbours'."""
+    good = {id(c) for c in s.good}
+    prev = 0
+    for k, c in enumerate(s.chunks):
+        if id(c) in good:
+            prev = c.message_end_time
+            continue
+        nxt = next((d.message_start_time for d in s.chunks[k + 1 :] if id(d) in good), None)
+        hi = nxt if nxt is not None else max(prev, c.message_end_time)
+        if not prev <= c.message_start_time <= c.message_end_time <= hi:
+            c.message_start_time, c.message_end_time = prev, max(prev, hi)
+
+
+def _chunk(s: _Scan, pos: int, end: int, body: bytes) -> _Pending:
+    """A chunk record read by the walk: a good one adds its schemas, channels and counts."""
+    try:
+        chunk = parse_chunk(body)
+    except ChunkDamagedError:
+        ci = ChunkIndex(end - pos, pos, "", 0, 0, 0, {}, 0, 0)
+        s.chunks.append(ci)
+        s.damaged += 1
+        return _Pending(ci, end, None)
+    ci = ChunkIndex(
+        chunk_length=end - pos,
+        chunk_start_offset=pos,
+        compression=chunk.compression,
+        compressed_size=len(chunk.data),
+        message_end_time=chunk.message_end_time,
+        message_index_length=0,
+        message_index_offsets={},
+        message_start_time=chunk.message_start_time,
+        uncompressed_size=chunk.uncompressed_size,
+    )
+    s.chunks.append(ci)
+    try:
+        records = chunk_records(chunk, s.channels)
+    except ChunkDamagedError:
+        s.damaged += 1
+        return _Pending(ci, end, None)
+    wanted: set[int] = set()
+    times = [r.log_time for r in records if isinstance(r, Message)]
+    if times:  # the header's times are outside the CRC: take the messages' own
+        ci.message_start_time, ci.message_end_time = min(times), max(times)
+        s.times = [min([*s.times, *times]), max([*s.times, *times])]
+    s.good.append(ci)
+    for r in records:
+        if isinstance(r, Schema):
+            s.schemas[r.id] = r
+        elif isinstance(r, Channel):
+            s.channels[r.id] = r
+        elif isinstance(r, Message):
+            wanted.add(r.channel_id)
+            s.counts[r.channel_id] = s.counts.get(r.channel_id, 0) + 1
+            topic = s.channels[r.channel_id].topic
+            if topic in FRAME_TOPICS:
+                s.frame_parts.add(r.log_time)
+            if topic == T_FRAME_INFO:
+                s.frames.add(r.log_time)
+    return _Pending(ci, end, wanted, chunk_data(chunk))
+
+
+# --------------------------------------------------------------------------- writing the summary
+
+
+def _tail(start: int, s: _Scan, header: bool) -> bytes:
+    """What goes at ``start``: [a header], [the last chunk's message index], DataEnd, summary, footer, magic."""
+    out = RecordBuilder()
+    if header:
+        Header("ros2", "tunnelbot-recover").write(out)
+    if s.regen is not None:
+        ci = s.regen.index
+        for cid, entries in sorted(message_offsets(s.regen.data).items()):
+            ci.message_index_offsets[cid] = start + out.count
+            MessageIndex(cid, entries).write(out)
+        ci.message_index_length = start + out.count - s.regen.end
+    DataEnd(0).write(out)
+    summary_start = start + out.count
+    offsets: list[SummaryOffset] = []
+
+    def group(op: Opcode, records: list) -> None:
+        a = out.count
+        for r in records:
+            r.write(out)
+        if records:
+            offsets.append(SummaryOffset(group_opcode=op, group_start=start + a, group_length=out.count - a))
+
+    stats = Statistics(
+        attachment_count=0,
+        channel_count=len(s.channels),
+        channel_message_counts=dict(sorted(s.counts.items())),
+        chunk_count=len(s.chunks),
+        message_count=sum(s.counts.values()),
+        message_end_time=s.times[1] if s.times else 0,
+        message_start_time=s.times[0] if s.times else 0,
+        metadata_count=len(s.metadata),
+        schema_count=len(s.schemas),
+    )
+    group(Opcode.SCHEMA, [s.schemas[k] for k in sorted(s.schemas)])
+    group(Opcode.CHANNEL, [s.channels[k] for k in sorted(s.channels)])
+    group(Opcode.STATISTICS, [stats])
+    group(Opcode.CHUNK_INDEX, s.chunks)
+    group(Opcode.METADATA_INDEX, s.metadata)
+    offset_start = start + out.count
+    for o in offsets:
+        o.write(out)
+    data = out.end()
+    crc = summary_crc(data[summary_start - start :], summary_start, offset_start)
+    Footer(summary_start=summary_start, summary_offset_start=offset_start, summary_crc=crc).write(out)
+    return data + out.end() + MAGIC
+
+
+@dataclass(frozen=True)
+class _Fix:
+    size: int
+    kept: int
+    chunks: int
+    messages: int
+    partial_frames: int
+    damaged: int
+    closed: bool
+
+
+def _rebuild(path: Path) -> _Fix:
+    """Cut the torn tail of one .mcap file and append a summary for what is kept."""
+    with open(path, "r+b") as f:
+        size = os.fstat(f.fileno()).st_size
+        head = f.read(len(MAGIC))
+        if len(head) < len(MAGIC) and MAGIC.startswith(head):  # killed while the file was being created
+            s, header = _Scan(), True
+        elif head != MAGIC:
+            raise RecordingError(f"{path.name}: the file does not start with the MCAP magic (not an MCAP file)")
+        else:
+            s = _walk(f, size)
+            header = not s.header and s.cut == len(MAGIC)
+        if header and len(head) < len(MAGIC):
+            f.seek(0)
+            f.write(MAGIC)
+        tail = _tail(s.cut, s, header)
+        f.seek(s.cut)
+        f.truncate(s.cut)
+        f.write(tail)
+        f.flush()
+        os.fsync(f.fileno())
+    partial = len(s.frame_parts - s.frames)
+    return _Fix(size, s.cut, len(s.chunks), sum(s.counts.values()), partial, s.damaged, s.data_end)
+
+
+def recover(path: str | os.PathLike[str]) -> Recovery | None:
+    """Make a recording readable in place; ``None`` when it was closed cleanly and is intact.
+
+    Per file: cuts the torn tail (the frame in flight) and appends a rebuilt MCAP summary
+    and footer. Then regenerates ``metadata.yaml`` from the files (a damaged one is kept
+    beside it as ``metadata.yaml.damaged``). Refuses while a writer still holds the recording.
+    """
+    p = Path(path)
+    if not is_recording(p):
+        raise RecordingError(f"{p}: not a recording (expected .mcap files inside a rosbag2 directory)")
+    st = inspect(p)
+    if not st.needs_repair:
+        return None
+    if not os.access(p, os.W_OK) or not all(os.access(f, os.W_OK) for f in st.unclosed):
+        raise RecordingError(
+            f"{p}: {st.first_problem()}; it needs its index rebuilt, but it is read-only;"
+            " copy it somewhere writable and open the copy"
+        )
+    fd = os.open(p, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise RecordingError(f"{p}: is still being written by another process; wait until it closes") from None
+        st = inspect(p)  # under the lock: the writer may just have finished
+        if not st.needs_repair:
+            return None
+        rec = _repair(p, st)
+    finally:
+        os.close(fd)
+    log.warning("%s: %s", p, rec.describe())
+    return rec
+
+
+def _repair(p: Path, st: State) -> Recovery:
+    fixes: dict[str, _Fix] = {}
+    for f in st.unclosed:
+        try:
+            fixes[f.name] = _rebuild(f)
+        except RecordingError as err:
+            raise RecordingError(f"{p}: cannot recover: {err}") from None
+    summaries = [read_summary(f) for f in st.listing.files]
+    if st.metadata_problem is not None and (p / METADATA).is_file():
+        (p / METADATA).replace(p / (METADATA + ".damaged"))
+    write_metadata(p, bag_info(summaries, {"tunnelbot.recovered": "true"}))
+    frames = sum(s.topic_counts().get(T_FRAME_INFO, ("", 0))[1] for s in summaries)
+    reasons = [f"{name}: {st.unclosed[p / name].reason}" for name in fixes] if len(fixes) > 1 else []
+    if len(fixes) == 1:
+        reasons = [next(iter(st.unclosed.values())).reason]
+    if st.metadata_problem is not None and not fixes:
+        reasons.append(st.metadata_problem)
+    closed = all(x.closed for x in fixes.values()) and all(e.damaged for e in st.unclosed.values())
+    closed = closed and st.metadata_problem != "metadata.yaml missing"
+    size = sum(x.size for x in fixes.values())
+    kept = sum(x.kept for x in fixes.values())
+    rec = Recovery(
+        bytes_before=size,
+        bytes_kept=kept,
+        chunks=sum(len(s.chunks) for s in summaries),
+        messages=sum(s.statistics.message_count if s.statistics else 0 for s in summaries),
+        frames=frames,
+        partial_frames_dropped=sum(x.partial_frames for x in fixes.values()),
+        reason="; ".join(reasons),
+        when_wall_ns=time.time_ns(),
+        files=tuple(fixes),
+        damaged_chunks=sum(x.damaged for x in fixes.values()),
+        writer_closed=closed,
+    )
+    (p / "recovery.json").write_text(json.dumps(dataclasses.asdict(rec), indent=1), "utf8")
+    return rec
