@@ -313,8 +313,11 @@ def open_writer(
     max_bytes: int | None = None,
     reserve_bytes: int = 256 * MIB,
     info: dict | None = None,
+    split_bytes: int | None = None,
+    split_seconds: float | None = None,
 ) -> RecordingWriter:
-    """A started :class:`RecordingWriter` with the robot config, calibration and mount latched."""
+    """A started :class:`RecordingWriter` with the robot config, calibration and mount latched
+    (``split_bytes``/``split_seconds``: a recording in several files, see RecordingWriter)."""
     text = yaml.safe_dump(config.to_dict(), sort_keys=False)
     extra = {
         "robot": config.name,
@@ -333,6 +336,8 @@ def open_writer(
         ir=ir,
         max_bytes=max_bytes,
         reserve_bytes=reserve_bytes,
+        split_bytes=split_bytes,
+        split_seconds=split_seconds,
         info=extra,
     )
     writer.open()

@@ -84,6 +84,7 @@ class _Source:
     steering_efficiency: float | None = None  # the robot config's, when the input recorded it
     levelling: list = field(default_factory=list)  # recon.levelling.LevelStation of each levelling the robot applied
     odometry_gravity: bool = True  # the odometry's roll and pitch are a tilt sensor's (a user's TUM file: no)
+    damage: Callable[[], dict] | None = None  # a recording's damaged chunks found while reading it
 
 
 def _open_directory(
@@ -203,7 +204,7 @@ def _open_recording(path: Path, stride: int, limit: int | None) -> _Source:
     world_truth = world.get("world") if world else None
     levelling = [LevelStation.from_dict(e) for e in reader.events() if e.get("kind") == "levelling"]
     return _Source(str(path), sensor, frames, min(n, limit or n), odometry, None, ground_truth, world_truth,
-                   _steering_efficiency(reader.config_yaml()), levelling)  # fmt: skip
+                   _steering_efficiency(reader.config_yaml()), levelling, damage=reader.damage_report)  # fmt: skip
 
 
 def _steering_efficiency(config_yaml: str | None) -> float | None:
@@ -322,6 +323,16 @@ def _run(args: argparse.Namespace) -> int:
             it = tqdm(it, total=src.count, desc="fusing", unit="frame", file=sys.stderr, dynamic_ncols=True)
         result.fusion = fuse_frames(it, result.after, src.sensor, used, preprocess, source=src.name)
         result.metrics["depth_filter"]["fusion"] = preprocess is not None  # fused here, not by reconstruct()
+    damage = src.damage() if src.damage is not None else None
+    if damage and (damage["damaged_chunks"] or damage["missing_files"]):
+        result.metrics["recording_damage"] = damage  # the reader warned once per chunk as it found them
+        log.warning(
+            "%s: reconstructed without %d frame(s) lost in %d damaged chunk(s)%s (listed in metrics.json)",
+            src.name,
+            damage["damaged_frames"],
+            len(damage["damaged_chunks"]),
+            f" and {len(damage['missing_files'])} missing file(s)" if damage["missing_files"] else "",
+        )
     write_outputs(out, result, odometry=result.odometry, ground_truth=gt, samples=samples, truth=src.truth)
     if not args.no_report:
         from ..recon.report import build_report

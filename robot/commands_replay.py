@@ -3,7 +3,13 @@
 The summary says how long the recording is, how many frames, which topics with how many
 messages, whether odometry and ground truth are present, and — for a recording that was
 not closed cleanly (killed capture, power loss, full disk) — what was recovered. Opening
-such a recording rebuilds its index in place (see ``drivers/recording.py``).
+such a recording rebuilds its index in place (docs/recording.md). Every chunk is checked
+against its CRC: a damaged one is listed with the frames it held, and every other frame is
+read and exported.
+
+Exit status: 0 when everything recorded was read; 1 when a chunk was damaged or a listed
+file is missing (recorded data was lost) — the summary and the export of everything else
+are still complete, but a script must not take the recording for whole; 2 on bad input.
 
 ``--frames-out DIR`` writes the frames in the ``frame-N`` layout that ``replay://DIR`` and
 ``tunnelbot reconstruct DIR`` read: ``frame-000000.depth.png`` (16-bit, millimetres,
@@ -66,10 +72,22 @@ def _print_summary(s: dict, out) -> None:
     if s["recovered"]:
         prefix = "now" if s["recovered_now"] else "earlier"
         w(f"  recovery   ({prefix}) {s['recovered']['describe']}\n")
-    w(f"  size       {s['bytes'] / 1e6:.1f} MB, {s['messages']} messages\n")
+    files = s["files"]
+    w(f"  size       {s['bytes'] / 1e6:.1f} MB in {len(files)} file(s), {s['messages']} messages\n")
     w(f"  duration   {_fmt_duration(s['duration_s'])}\n")
     rate = f", {s['frame_rate_hz']:.1f} Hz" if s["frame_rate_hz"] else ""
     w(f"  frames     {s['frames']} over {_fmt_duration(s['frame_span_s'])}{rate}\n")
+    damage = s["damaged_chunks"]
+    if damage or s["missing_files"]:
+        n = s["damaged_frames"]
+        lost = f"{n} of {s['frames_recorded']} frames lost" if n else "no frames lost"
+        w(f"  DAMAGED    {len(damage)} chunk(s) failed their checks, {lost}; every other frame is intact\n")
+        for d in damage:
+            w(f"    {d['describe']}\n")
+        for name in s["missing_files"]:
+            w(f"    {name} is listed in metadata.yaml but missing: its messages are lost\n")
+    for note in s["notes"]:
+        w(f"  note       {note}\n")
     w(f"  odometry   {'yes' if s['odometry'] else 'no'} ({s['frame_poses']} frame poses)\n")
     w(f"  truth      {'yes' if s['truth'] else 'no'}\n")
     w(f"  config     {'yes' if s['config'] else 'no'}; calibration {'yes' if s['calibration'] else 'no'}\n")
@@ -148,4 +166,4 @@ def _replay(args: argparse.Namespace) -> int:
             n = _export(reader, out_dir, args.every, args.color_format, not args.no_color, not args.no_ir)
             if not args.quiet and not args.json:
                 print(f"wrote {n} frames to {out_dir}")
-    return 0
+    return 1 if s["damaged_chunks"] or s["missing_files"] else 0  # recorded data was lost: say so to scripts too

@@ -76,6 +76,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--reserve-mb", metavar="MB", type=number(0, 1e9, unit="MB"), default=256.0,
                    help="stop cleanly before free disk space drops below MB (default 256)")  # fmt: skip
+    p.add_argument("--split-mb", metavar="MB", type=number(0, 1e9, lo_open=True, unit="MB"),
+                   help="split into files REC_0.mcap, REC_1.mcap... of up to MB (ros2 bag --max-bag-size)")  # fmt: skip
+    p.add_argument("--split-s", metavar="S", type=number(0, 1e7, lo_open=True, unit="s"),
+                   help="split into files of up to S seconds (ros2 bag --max-bag-duration)")  # fmt: skip
     p.add_argument(
         "--frame-timeout",
         metavar="S",
@@ -179,6 +183,8 @@ def _scan(args: argparse.Namespace) -> int:
             max_bytes=max_bytes,
             reserve_bytes=reserve,
             world_truth=world_truth,
+            split_bytes=None if args.split_mb is None else max(1, int(args.split_mb * MIB)),
+            split_seconds=args.split_s,
         )
         with writer:
             result = Capture(robot, camera, writer, route, options, on_progress=show).run()

@@ -30,6 +30,8 @@ FOOTER_BYTES = 9 + 20 + len(MAGIC)  # footer record + closing magic
 _REC = struct.Struct("<BQ")
 #: a summary bigger than this is a damaged footer pointing at the wrong place (ours are KiB per 1000 chunks)
 MAX_SUMMARY = 1 << 30
+#: a chunk bigger than this is a damaged size field (ours hold one frame: a few MB)
+MAX_CHUNK = 256 << 20
 
 
 class NotClosedError(Exception):
@@ -168,8 +170,9 @@ def chunk_records(chunk: Chunk, channels: dict[int, Channel] | None = None, *, h
     return records
 
 
-def read_chunk(f: BinaryIO, ci: ChunkIndex, channels: dict[int, Channel]) -> list:
-    """The records of the chunk ``ci`` indexes, checked against the index entry and the CRC.
+def read_chunk(f: BinaryIO, ci: ChunkIndex, channels: dict[int, Channel]) -> tuple[list, bool]:
+    """The records of the chunk ``ci`` indexes, checked against the index entry and the CRC, and
+    whether the chunk's header was intact.
 
     The index (inside the summary's CRC) says where the chunk is and how long; the CRC
     covers only the chunk's records, not its header. So a header that disagrees with the
@@ -187,31 +190,35 @@ def read_chunk(f: BinaryIO, ci: ChunkIndex, channels: dict[int, Channel]) -> lis
         chunk = None
     if chunk is not None:
         c = chunk
-        if (c.compression, len(c.data), c.uncompressed_size, c.message_start_time, c.message_end_time) != want:
-            chunk = None
-    if chunk is None:
-        chunk = _chunk_by_index(data, ci)
-        return chunk_records(chunk, channels, header_damaged=True)
-    return chunk_records(chunk, channels)
+        if (c.compression, len(c.data), c.uncompressed_size, c.message_start_time, c.message_end_time) == want:
+            return chunk_records(chunk, channels), True
+    chunk = rebuilt_chunk(data[9:], ci.compression, ci.compressed_size, ci.uncompressed_size)
+    return chunk_records(chunk, channels, header_damaged=True), False
 
 
-def _chunk_by_index(data: bytes, ci: ChunkIndex) -> Chunk:
-    """The chunk at ``data`` with every header field but the CRC taken from its index entry."""
-    (crc,) = struct.unpack_from("<I", data, 9 + 24)
-    if crc == 0:  # nothing to check the records against: a damaged header means a damaged chunk
-        raise ChunkDamagedError("chunk header disagrees with the index")
-    start = 9 + 28 + 4 + len(ci.compression.encode()) + 8
-    payload = data[start : start + ci.compressed_size]
-    if len(payload) != ci.compressed_size:
-        raise ChunkDamagedError("chunk header disagrees with the index")
-    return Chunk(
-        compression=ci.compression,
-        data=payload,
-        message_end_time=ci.message_end_time,
-        message_start_time=ci.message_start_time,
-        uncompressed_crc=crc,
-        uncompressed_size=ci.uncompressed_size,
-    )
+def rebuilt_chunk(
+    body: bytes, compression: str | None = None, size: int | None = None, uncompressed_size: int | None = None
+) -> Chunk:
+    """The chunk in ``body`` (a chunk record after its opcode and length) read with the sizes given
+    (its index entry's), or else the record's own length, instead of its header's: for a header
+    with a damaged field. Only the records' CRC can vouch for what this returns."""
+    try:
+        t0, t1, usize, crc, clen = struct.unpack_from("<QQQII", body)
+        if compression is None:
+            compression = body[32 : 32 + clen].decode() if clen <= 4 else "?"
+    except (struct.error, UnicodeDecodeError):
+        raise ChunkDamagedError("chunk header damaged") from None
+    if crc == 0:  # nothing to check the records against
+        raise ChunkDamagedError("chunk header damaged (and the writer stored no CRC)")
+    if compression not in ("", "zstd", "lz4"):
+        raise ChunkDamagedError("chunk header damaged (unknown compression)")
+    start = 32 + len(compression.encode()) + 8
+    data = body[start:] if size is None else body[start : start + size]
+    if uncompressed_size is None:
+        uncompressed_size = len(data) if compression == "" else usize
+    if (size is not None and len(data) != size) or uncompressed_size > MAX_CHUNK:
+        raise ChunkDamagedError("chunk header damaged (sizes)")
+    return Chunk(compression, data, t1, t0, crc, uncompressed_size)
 
 
 def read_message_index(f: BinaryIO, offset: int, limit: int) -> MessageIndex | None:

@@ -74,9 +74,14 @@ def read_info(path: Path) -> tuple[dict[str, Any] | None, str | None]:
         names = info["relative_file_paths"]
         if not isinstance(names, list) or not all(isinstance(n, str) and n for n in names):
             raise TypeError("relative_file_paths is not a list of names")
-    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError) as err:
-        why = type(err).__name__ if not isinstance(err, (KeyError, TypeError)) else f"no {err}"
-        return None, f"metadata.yaml is unreadable ({why})"
+    except OSError as err:
+        return None, f"metadata.yaml is unreadable ({err.strerror or err})"
+    except UnicodeDecodeError:
+        return None, "metadata.yaml is damaged (not UTF-8 text)"
+    except yaml.YAMLError:
+        return None, "metadata.yaml is damaged (not valid YAML)"
+    except (KeyError, TypeError) as err:
+        return None, f"metadata.yaml is damaged (no valid {err})"
     return info, None
 
 
@@ -198,9 +203,20 @@ def disagreements(info: dict[str, Any], expected: dict[str, Any]) -> list[str]:
     return bad
 
 
+class _PlainDumper(yaml.SafeDumper):
+    """No ``&id001`` anchors for repeated values: every rosbag2 reader reads the file without them."""
+
+    def ignore_aliases(self, data: Any) -> bool:
+        return True
+
+
+def yaml_text(data: Any) -> str:
+    return yaml.dump(data, Dumper=_PlainDumper, sort_keys=False, default_flow_style=False)
+
+
 def write_metadata(path: Path, info: dict[str, Any]) -> None:
     """Write ``path/metadata.yaml`` atomically (a reader sees the old file or the new, never half of one)."""
-    text = yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False, default_flow_style=False)
+    text = yaml_text({"rosbag2_bagfile_information": info})
     tmp = path / (METADATA + ".tmp")
     with open(tmp, "w", encoding="utf8") as f:
         f.write(text)

@@ -132,9 +132,9 @@ class RecordingReader:
             with contextlib.suppress(Exception):
                 self.recovered_before = Recovery.from_json(rj.read_text("utf8"))
         #: what was noticed about the files (renamed, missing, not listed), one sentence each
-        self.notes: list[str] = list(st.listing.notes)
-        for note in self.notes:
-            log.warning("%s: %s", self.path, note)
+        self.notes: list[str] = []
+        for note in st.listing.notes:
+            self._note(note)
         self.missing_files: list[str] = list(st.listing.missing)
         self._files: list[FileSummary] = [st.summaries[p] for p in st.listing.files]
         self._damage: dict[tuple[str, int], Damage] = {}
@@ -197,14 +197,23 @@ class RecordingReader:
                     if ci.message_index_offsets and not cids & ci.message_index_offsets.keys():
                         continue
                     try:
-                        records = read_chunk(f, ci, s.channels)
+                        records, header_ok = read_chunk(f, ci, s.channels)
                     except ChunkDamagedError as err:
                         self._note_damage(s, f, k, str(err))
                         continue
+                    if not header_ok:
+                        self._note(
+                            f"{s.path.name} chunk {k}: its header is damaged; its records pass their CRC and were read"
+                        )
                     for r in records:
                         cid = getattr(r, "channel_id", None)
                         if cid in cids:
                             yield s.channels[cid].topic, r.log_time, r.data, s.msgtype(cid), s, k
+
+    def _note(self, text: str) -> None:
+        if text not in self.notes:
+            self.notes.append(text)
+            log.warning("%s: %s", self.path, text)
 
     def _note_damage(self, s: FileSummary, f, k: int, reason: str, times: list[int] | None = None) -> None:
         ci = s.chunks[k]
@@ -447,6 +456,16 @@ class RecordingReader:
 
     # -- summary
 
+    def damage_report(self) -> dict[str, Any]:
+        """What the damage found so far cost, for a report: frames lost and one line per damaged chunk."""
+        t0 = self._start_ns()
+        return {
+            "damaged_frames": sum(len(d.frames) for d in self.damaged),
+            "damaged_chunks": [d.describe(t0) for d in self.damaged],
+            "unknown_contents": sum(not d.frames_known for d in self.damaged),
+            "missing_files": list(self.missing_files),
+        }
+
     def summary(self) -> dict[str, Any]:
         """Duration, frames, topics and counts, odometry/truth present, what was recovered, what is damaged.
 
@@ -475,7 +494,7 @@ class RecordingReader:
             "duration_s": (end - start) * 1e-9 if n else 0.0,
             "frames": len(frame_ts),
             "frames_recorded": len(self),
-            "damaged_frames": max(0, len(self) - len(frame_ts)),
+            "damaged_frames": max(len(self) - len(frame_ts), sum(len(d.frames) for d in self.damaged)),
             "damaged_chunks": damaged,
             "missing_files": list(self.missing_files),
             "notes": list(self.notes),

@@ -31,6 +31,7 @@ from mcap.exceptions import EndOfFile
 from mcap.opcode import Opcode
 from mcap.records import (
     Channel,
+    Chunk,
     ChunkIndex,
     DataEnd,
     Footer,
@@ -46,6 +47,7 @@ from mcap.records import (
 
 from .chunks import (
     MAGIC,
+    MAX_CHUNK,
     ChunkDamagedError,
     FileSummary,
     NotClosedError,
@@ -54,6 +56,7 @@ from .chunks import (
     message_offsets,
     parse_chunk,
     read_summary,
+    rebuilt_chunk,
     summary_crc,
 )
 from .metadata import METADATA, FileList, bag_info, disagreements, find_files, is_recording, write_metadata
@@ -65,8 +68,7 @@ _REC = struct.Struct("<BQ")
 _DATA_OPS = {Opcode.HEADER, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE, Opcode.CHUNK, Opcode.MESSAGE_INDEX}
 _DATA_OPS |= {Opcode.ATTACHMENT, Opcode.METADATA, Opcode.DATA_END}
 _RESYNC_BLOCK = 1 << 20
-#: longer records are a damaged length field: ours are one frame (a few MB) or much smaller
-_MAX_CHUNK = 256 << 20
+#: a longer record (other than a chunk) is a damaged length field
 _MAX_RECORD = 64 << 20
 
 
@@ -92,16 +94,27 @@ class Recovery:
         return self.bytes_before - self.bytes_kept
 
     def describe(self) -> str:
-        what = "repaired a damaged recording index" if self.writer_closed else "recovered an unclosed recording"
+        kept = f"kept {self.frames} complete frames and {self.messages} messages in {self.chunks} chunks"
+        if not self.files:
+            if self.writer_closed:  # only metadata.yaml was wrong
+                return (
+                    f"repaired metadata.yaml ({self.reason}): rewrote it from the MCAP files, which are intact"
+                    f" (the old one is kept as metadata.yaml.damaged); {kept}"
+                )
+            return f"recovered an unclosed recording ({self.reason}): {kept}; wrote the missing metadata.yaml"
         damaged = (
             f", kept {self.damaged_chunks} damaged stretch(es) in place (reported as damaged chunks)"
             if self.damaged_chunks
             else ""
         )
+        if self.writer_closed:
+            what = f"repaired a damaged recording index ({self.reason}): {kept}"
+            cut = f"replaced the damaged {self.bytes_discarded}-byte summary"
+        else:
+            what = f"recovered an unclosed recording ({self.reason}): {kept}"
+            cut = f"cut {self.bytes_discarded} bytes of torn tail"
         return (
-            f"{what} ({self.reason}): kept {self.frames} complete frames and"
-            f" {self.messages} messages in {self.chunks} chunks, dropped {self.partial_frames_dropped} partial"
-            f" frame(s) and cut {self.bytes_discarded} bytes of torn tail{damaged};"
+            f"{what}, dropped {self.partial_frames_dropped} partial frame(s) and {cut}{damaged};"
             " rebuilt the MCAP index and metadata.yaml"
         )
 
@@ -187,6 +200,7 @@ class _Scan:
     regen: _Pending | None = None  # a good last chunk whose message index must be written again
     frame_parts: set[int] = field(default_factory=set)
     frames: set[int] = field(default_factory=set)
+    lost_frames: int = 0  # frames the message indexes of damaged chunks list
 
 
 def _plausible_chunk(buf: bytes, i: int, room: int) -> bool:
@@ -194,7 +208,7 @@ def _plausible_chunk(buf: bytes, i: int, room: int) -> bool:
     if i + 9 + 40 > len(buf):
         return False
     _op, length = _REC.unpack_from(buf, i)
-    if not 40 <= length <= min(room, _MAX_CHUNK):
+    if not 40 <= length <= min(room, MAX_CHUNK):
         return False
     t0, t1, _usize, _crc, clen = struct.unpack_from("<QQQII", buf, i + 9)
     if t0 > t1 or clen > 4 or i + 9 + 32 + clen + 8 > len(buf):
@@ -235,6 +249,43 @@ def _read_index(body: bytes) -> MessageIndex | None:
     return mi if stream.count == len(body) else None
 
 
+def _attach(s: _Scan, pending: _Pending, pos: int, mi: MessageIndex) -> None:
+    """A message index record at ``pos`` belongs to the chunk before it."""
+    pending.index.message_index_offsets[mi.channel_id] = pos
+    pending.index.message_index_length += 9 + 6 + 16 * len(mi.records)
+    pending.seen.add(mi.channel_id)
+    if pending.wanted is None:  # a damaged chunk: its index still says what it held
+        s.counts[mi.channel_id] = s.counts.get(mi.channel_id, 0) + len(mi.records)
+        ch = s.channels.get(mi.channel_id)
+        if ch is not None and ch.topic == T_FRAME_INFO:
+            s.lost_frames += len(mi.records)
+
+
+def _trailing_index(f: BinaryIO, start: int, end: int, channels: dict[int, Channel]) -> list:
+    """The message index records that end a damaged stretch exactly at ``end``: what its chunk held.
+
+    Found by trying each 0x07 byte in the stretch's last 64 KiB as the start of a chain of
+    index records on known channels that ends exactly where the next intact chunk begins.
+    """
+    lo = max(start, end - (64 << 10))
+    f.seek(lo)
+    buf = f.read(end - lo)
+    i = buf.find(b"\x07")
+    while i >= 0:
+        chain, q = [], i
+        while q + 15 <= len(buf) and buf[q] == Opcode.MESSAGE_INDEX:
+            (length,) = struct.unpack_from("<Q", buf, q + 1)
+            mi = _read_index(buf[q + 9 : q + 9 + length]) if q + 9 + length <= len(buf) else None
+            if mi is None or mi.channel_id not in channels:
+                break
+            chain.append((lo + q, mi))
+            q += 9 + length
+        if chain and q == len(buf):
+            return chain
+        i = buf.find(b"\x07", i + 1)
+    return []
+
+
 def _walk(f: BinaryIO, size: int) -> _Scan:
     """Every whole record of the data section; stops at DataEnd or at the torn tail."""
     s = _Scan()
@@ -248,11 +299,14 @@ def _walk(f: BinaryIO, size: int) -> _Scan:
         op, length = _REC.unpack(head)
         end = pos + 9 + length
         mi = None
-        limit = _MAX_CHUNK if op == Opcode.CHUNK else _MAX_RECORD
+        limit = MAX_CHUNK if op == Opcode.CHUNK else _MAX_RECORD
         ok = op in _DATA_OPS and end <= size and length <= limit and not (op == Opcode.CHUNK and length < 40)
         if ok and op == Opcode.MESSAGE_INDEX:
             mi = _read_index(f.read(length))
             ok = mi is not None and pending is not None
+        elif ok and op == Opcode.CHUNK:
+            chunk, readable = _chunk_at(f.read(length))
+            ok = chunk is not None  # else its length cannot be trusted: find the next chunk
         if not ok:
             nxt = _resync(f, pos + 1, size)
             if nxt is None:
@@ -261,15 +315,16 @@ def _walk(f: BinaryIO, size: int) -> _Scan:
                 pending.index.message_index_offsets.clear()  # it was this chunk's index that was damaged
                 pending.index.message_index_length = 0
             else:
-                s.chunks.append(ChunkIndex(nxt - pos, pos, "", 0, 0, 0, {}, 0, 0))
+                stretch = _Pending(ChunkIndex(nxt - pos, pos, "", 0, 0, 0, {}, 0, 0), nxt, None)
+                s.chunks.append(stretch.index)
                 s.damaged += 1
+                for at, found in _trailing_index(f, pos, nxt, s.channels):
+                    _attach(s, stretch, at, found)
             pending = None
             pos = nxt
             continue
         if op == Opcode.MESSAGE_INDEX:
-            pending.index.message_index_offsets[mi.channel_id] = pos
-            pending.index.message_index_length += 9 + length
-            pending.seen.add(mi.channel_id)
+            _attach(s, pending, pos, mi)
             pos = s.cut = end
             continue
         if pending is not None and not pending.complete and pending.wanted is not None:
@@ -280,10 +335,12 @@ def _walk(f: BinaryIO, size: int) -> _Scan:
             s.data_end = True
             s.cut = pos
             break
-        body = f.read(length)
         if op == Opcode.CHUNK:
-            pending = _chunk(s, pos, end, body)
-        elif op == Opcode.HEADER:
+            pending = _chunk(s, pos, end, chunk, readable)
+            pos = s.cut = end
+            continue
+        body = f.read(length)
+        if op == Opcode.HEADER:
             s.header = True
         elif op in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.METADATA):
             with contextlib.suppress(EndOfFile, struct.error, UnicodeDecodeError):
@@ -315,19 +372,36 @@ def _damaged_times(s: _Scan) -> None:
             continue
         nxt = next((d.message_start_time for d in s.chunks[k + 1 :] if id(d) in good), None)
         hi = nxt if nxt is not None else max(prev, c.message_end_time)
-        if not prev <= c.message_start_time <= c.message_end_time <= hi:
-            c.message_start_time, c.message_end_time = prev, max(prev, hi)
+        if not prev <= c.message_start_time <= c.message_end_time <= hi:  # strictly between the neighbours
+            c.message_start_time = prev + 1
+            c.message_end_time = max(c.message_start_time, hi - 1)
 
 
-def _chunk(s: _Scan, pos: int, end: int, body: bytes) -> _Pending:
-    """A chunk record read by the walk: a good one adds its schemas, channels and counts."""
+def _chunk_at(body: bytes) -> tuple[Chunk | None, bool]:
+    """(chunk, readable) for a chunk record's body: as its header says, or, for a damaged header
+    field, by the record's length when the records pass their CRC. None when even the record's
+    length cannot be trusted (the walk then looks for the next intact chunk)."""
     try:
-        chunk = parse_chunk(body)
+        return parse_chunk(body), True
     except ChunkDamagedError:
-        ci = ChunkIndex(end - pos, pos, "", 0, 0, 0, {}, 0, 0)
-        s.chunks.append(ci)
-        s.damaged += 1
-        return _Pending(ci, end, None)
+        pass
+    try:
+        chunk = rebuilt_chunk(body)
+        chunk_records(chunk)  # only the CRC can vouch for a rebuilt header
+        return chunk, True
+    except ChunkDamagedError:
+        pass
+    try:  # header and data both damaged, but the sizes add up to the record: a damaged chunk of known length
+        t0, t1, usize, crc, clen = struct.unpack_from("<QQQII", body)
+        if 32 + clen + 8 + struct.unpack_from("<Q", body, 32 + clen)[0] == len(body):
+            return Chunk("", b"", t1, t0, crc, usize), False
+    except struct.error:
+        pass
+    return None, False
+
+
+def _chunk(s: _Scan, pos: int, end: int, chunk: Chunk, readable: bool) -> _Pending:
+    """A chunk record read by the walk: a good one adds its schemas, channels and counts."""
     ci = ChunkIndex(
         chunk_length=end - pos,
         chunk_start_offset=pos,
@@ -341,6 +415,8 @@ def _chunk(s: _Scan, pos: int, end: int, body: bytes) -> _Pending:
     )
     s.chunks.append(ci)
     try:
+        if not readable:
+            raise ChunkDamagedError("chunk header and data damaged")
         records = chunk_records(chunk, s.channels)
     except ChunkDamagedError:
         s.damaged += 1
@@ -425,6 +501,7 @@ class _Fix:
     messages: int
     partial_frames: int
     damaged: int
+    lost_frames: int
     closed: bool
 
 
@@ -450,7 +527,7 @@ def _rebuild(path: Path) -> _Fix:
         f.flush()
         os.fsync(f.fileno())
     partial = len(s.frame_parts - s.frames)
-    return _Fix(size, s.cut, len(s.chunks), sum(s.counts.values()), partial, s.damaged, s.data_end)
+    return _Fix(size, s.cut, len(s.chunks), sum(s.counts.values()), partial, s.damaged, s.lost_frames, s.data_end)
 
 
 def recover(path: str | os.PathLike[str]) -> Recovery | None:
@@ -499,6 +576,7 @@ def _repair(p: Path, st: State) -> Recovery:
         (p / METADATA).replace(p / (METADATA + ".damaged"))
     write_metadata(p, bag_info(summaries, {"tunnelbot.recovered": "true"}))
     frames = sum(s.topic_counts().get(T_FRAME_INFO, ("", 0))[1] for s in summaries)
+    frames -= sum(x.lost_frames for x in fixes.values())
     reasons = [f"{name}: {st.unclosed[p / name].reason}" for name in fixes] if len(fixes) > 1 else []
     if len(fixes) == 1:
         reasons = [next(iter(st.unclosed.values())).reason]

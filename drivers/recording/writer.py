@@ -34,14 +34,13 @@ from typing import Any, BinaryIO, Literal
 
 import cv2
 import numpy as np
-import yaml
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType
 from mcap.writer import Writer as McapWriter
 
 from ..camera import KinectFrame
 from . import topics as tp
 from .chunks import read_summary
-from .metadata import bag_info, file_name, write_metadata
+from .metadata import bag_info, file_name, write_metadata, yaml_text
 from .topics import MIB, RecordingError, RecordingFullError
 
 log = logging.getLogger(__name__)
@@ -104,7 +103,7 @@ def _library() -> str:
 
 def _qos_text(topic: str) -> str:
     """A channel's ``offered_qos_profiles`` metadata: the YAML text rosbag2 stores there."""
-    return yaml.safe_dump(tp.LATCHED_QOS, sort_keys=False).strip() if topic in tp.LATCHED else "[]"
+    return yaml_text(tp.LATCHED_QOS).strip() if topic in tp.LATCHED else "[]"
 
 
 class _File:
@@ -124,6 +123,9 @@ class _File:
         self.channels: dict[str, int] = {}
         self.first_ns: int | None = None
         self.frames = 0
+        self.chunks = 0
+        self.pending = False
+        self.repeated = 0  # bytes of the schema and channel records the summary repeats
 
     def channel(self, topic: str) -> int:
         cid = self.channels.get(topic)
@@ -133,12 +135,19 @@ class _File:
             if sid is None:
                 msgdef, _ = ts.generate_msgdef(ty, ros_version=2)
                 sid = self.schemas[ty] = self.mcap.register_schema(ty, "ros2msg", msgdef.encode())
+                self.repeated += 9 + 2 + 12 + len(ty) + len("ros2msg") + len(msgdef.encode())
             meta = {"offered_qos_profiles": _qos_text(topic), "topic_type_hash": ts.hash_rihs01(ty)}
             cid = self.channels[topic] = self.mcap.register_channel(topic, "cdr", sid, meta)
+            self.repeated += 9 + 4 + 12 + len(topic) + 3 + sum(8 + len(k) + len(v) for k, v in meta.items())
         return cid
+
+    def summary_size(self) -> int:
+        """About what the summary at the end of this file will take: what a split must leave room for."""
+        return self.repeated + 100 * (self.chunks + 1) + 10 * len(self.channels) + 512
 
     def add(self, topic: str, t_ns: int, data: bytes | memoryview) -> None:
         self.mcap.add_message(self.channel(topic), t_ns, data, t_ns)
+        self.pending = True
         if self.first_ns is None:
             self.first_ns = t_ns
 
@@ -229,6 +238,8 @@ class RecordingWriter:
         self._last_fsync = 0.0
         self._last_flush = 0.0
         self._last_frame_bytes = 0
+        self._frame_growth = 0  # what the last frame and the streams before it added to its file (bytes)
+        self._growth_from = 0
         self._last_host_ns = -1
         self._opened = False
         self._closed = False
@@ -349,6 +360,7 @@ class RecordingWriter:
         index = len(self.files) if self.split else None
         f = _File(self.path / file_name(self.path, index), self.compression)
         self._file = f
+        self._growth_from = 0
         self.files.append(f.path)
         self.stats.files = len(self.files)
         if self._dir_fd is not None:
@@ -367,7 +379,8 @@ class RecordingWriter:
         f = self._file
         if not self.split or f.frames == 0:
             return  # a file holds at least one frame, whatever the limit
-        full = self.split_bytes is not None and f.stream.tell() + upcoming > self.split_bytes
+        self._commit()  # the streams since the last frame go first, so the file's size is known
+        full = self.split_bytes is not None and f.stream.tell() + upcoming + f.summary_size() > self.split_bytes
         long = (
             self.split_seconds is not None and f.first_ns is not None and t_ns - f.first_ns >= self.split_seconds * 1e9
         )
@@ -392,6 +405,8 @@ class RecordingWriter:
         """Close the pending MCAP chunk and hand it to the OS (fsync at a bounded interval)."""
         f = self._file
         f.mcap.flush()  # ends the chunk, writes it and its message indexes, flushes the stream
+        f.chunks += f.pending
+        f.pending = False
         now = time.monotonic()
         self._last_flush = now
         if force_fsync or now - self._last_fsync >= self.fsync_interval:
@@ -476,7 +491,7 @@ class RecordingWriter:
                 )
         estimate = self._last_frame_bytes or (depth.size * 4 + (0 if frame.color is None else frame.color.size))
         self._check_space(int(estimate * 1.2) + 4096)
-        self._guard(self._maybe_split, t, int(estimate * 1.2))
+        self._guard(self._maybe_split, t, int((self._frame_growth or estimate) * 1.2))
         return self._guard(self._write_frame, frame, t, depth, T, cov)
 
     def _write_frame(self, frame: KinectFrame, t: int, depth: np.ndarray, T, cov) -> int:
@@ -550,6 +565,10 @@ class RecordingWriter:
         n += self._write(tp.T_FRAME_INFO, t, msg)  # the commit mark: last
         self._commit()
         self.stats.frames += 1
+        tell = self._file.stream.tell()
+        if self._file.frames:  # a file's first chunk also holds its schemas and the latched topics: not typical
+            self._frame_growth = tell - self._growth_from
+        self._growth_from = tell
         self._file.frames += 1
         self._last_frame_bytes = n
         self._last_host_ns = t
