@@ -12,6 +12,7 @@ not decompress, fails its CRC, or holds a message on a channel the file never de
 from __future__ import annotations
 
 import io
+import json
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -146,7 +147,8 @@ def parse_chunk(body: bytes) -> Chunk:
         chunk = Chunk.read(stream)
     except (EndOfFile, struct.error, UnicodeDecodeError):
         raise ChunkDamagedError("chunk header does not parse") from None
-    if stream.count != len(body):
+    clen = len(chunk.compression.encode())
+    if stream.count != len(body) or struct.unpack_from("<Q", body, 32 + clen)[0] != len(chunk.data):
         raise ChunkDamagedError("chunk header's sizes do not match its record length")
     if chunk.compression not in ("", "zstd", "lz4"):
         raise ChunkDamagedError("unknown chunk compression")
@@ -186,7 +188,7 @@ def read_chunk(f: BinaryIO, ci: ChunkIndex, channels: dict[int, Channel]) -> tup
     try:
         op, length = _REC.unpack_from(data)
         chunk = parse_chunk(data[9:]) if op == Opcode.CHUNK and length == len(data) - 9 else None
-    except ChunkDamagedError:
+    except (ChunkDamagedError, struct.error):
         chunk = None
     if chunk is not None:
         c = chunk
@@ -252,6 +254,53 @@ def indexed_times(f: BinaryIO, ci: ChunkIndex, channel_ids: set[int]) -> list[in
             return None
         times.extend(ts)
     return sorted(set(times))
+
+
+#: name of the Metadata record that repeats each channel's definition outside the chunks
+CHANNEL_RECORD = "tunnelbot.channel"
+
+
+def channel_record(channel: Channel, schema: Schema) -> dict[str, str]:
+    """A channel and its schema as a Metadata record's strings, with a CRC of their own.
+
+    The mcap writer declares a channel inside the first chunk that uses it. In a file whose
+    summary is lost (a killed writer) that chunk is then the only place the channel is
+    defined: one flipped bit in it would make every later message on the channel
+    unreadable. The writer repeats the definition in this record, outside any chunk.
+    """
+    body = {
+        "channel_id": str(channel.id),
+        "topic": channel.topic,
+        "message_encoding": channel.message_encoding,
+        "channel_metadata": json.dumps(channel.metadata, sort_keys=True),
+        "schema_id": str(schema.id),
+        "schema_name": schema.name,
+        "schema_encoding": schema.encoding,
+        "schema_data": schema.data.decode(),
+    }
+    return {**body, "crc": str(zlib.crc32(json.dumps(body, sort_keys=True).encode()))}
+
+
+def from_channel_record(m: dict[str, str]) -> tuple[Channel, Schema] | None:
+    """The channel and schema of a :func:`channel_record`; None when the record is damaged."""
+    body = {k: v for k, v in m.items() if k != "crc"}
+    try:
+        if str(zlib.crc32(json.dumps(body, sort_keys=True).encode())) != m.get("crc"):
+            return None
+        sid = int(body["schema_id"])
+        schema = Schema(
+            id=sid, name=body["schema_name"], encoding=body["schema_encoding"], data=body["schema_data"].encode()
+        )
+        channel = Channel(
+            id=int(body["channel_id"]),
+            topic=body["topic"],
+            message_encoding=body["message_encoding"],
+            metadata=json.loads(body["channel_metadata"]),
+            schema_id=sid,
+        )
+    except (KeyError, ValueError):
+        return None
+    return channel, schema
 
 
 def chunk_data(chunk: Chunk) -> bytes:

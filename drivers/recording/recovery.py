@@ -13,7 +13,6 @@ the summary, which is derived data, is replaced).
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import fcntl
 import io
@@ -24,7 +23,7 @@ import struct
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.exceptions import EndOfFile
@@ -46,6 +45,9 @@ from mcap.records import (
 )
 
 from .chunks import (
+    CHANNEL_RECORD,
+    FOOTER_BYTES,
+    FOOTER_HEAD,
     MAGIC,
     MAX_CHUNK,
     ChunkDamagedError,
@@ -53,6 +55,7 @@ from .chunks import (
     NotClosedError,
     chunk_data,
     chunk_records,
+    from_channel_record,
     message_offsets,
     parse_chunk,
     read_summary,
@@ -65,7 +68,7 @@ from .topics import FRAME_TOPICS, T_FRAME_INFO, RecordingError
 log = logging.getLogger(__name__)
 
 _REC = struct.Struct("<BQ")
-_DATA_OPS = {Opcode.HEADER, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE, Opcode.CHUNK, Opcode.MESSAGE_INDEX}
+_DATA_OPS = {Opcode.HEADER, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.CHUNK, Opcode.MESSAGE_INDEX}
 _DATA_OPS |= {Opcode.ATTACHMENT, Opcode.METADATA, Opcode.DATA_END}
 _RESYNC_BLOCK = 1 << 20
 #: a longer record (other than a chunk) is a damaged length field
@@ -103,7 +106,7 @@ class Recovery:
                 )
             return f"recovered an unclosed recording ({self.reason}): {kept}; wrote the missing metadata.yaml"
         damaged = (
-            f", kept {self.damaged_chunks} damaged stretch(es) in place (reported as damaged chunks)"
+            f", kept {self.damaged_chunks} damaged chunk(s) in place (each reported when read)"
             if self.damaged_chunks
             else ""
         )
@@ -192,12 +195,14 @@ class _Scan:
     counts: dict[int, int] = field(default_factory=dict)
     metadata: list[MetadataIndex] = field(default_factory=list)
     good: list[ChunkIndex] = field(default_factory=list)  # chunks whose records passed their CRC
+    timed: set[int] = field(default_factory=set)  # ids of damaged chunks whose times their message index gave
     times: list[int] = field(default_factory=list)  # first and last message time seen in good chunks
     damaged: int = 0
     cut: int = len(MAGIC)
     header: bool = False
     data_end: bool = False
     regen: _Pending | None = None  # a good last chunk whose message index must be written again
+    header_at: int | None = None  # a damaged header record: where the record after it starts
     frame_parts: set[int] = field(default_factory=set)
     frames: set[int] = field(default_factory=set)
     lost_frames: int = 0  # frames the message indexes of damaged chunks list
@@ -220,33 +225,47 @@ def _plausible_chunk(buf: bytes, i: int, room: int) -> bool:
 
 
 def _resync(f: BinaryIO, start: int, size: int) -> int | None:
-    """Offset of the first intact chunk record at or after ``start`` (None: the rest is torn tail)."""
+    """Offset of the first intact chunk record (or channel record) at or after ``start``; None: the
+    rest is torn tail."""
     pos = start
     while pos < size:
         f.seek(pos)
         buf = f.read(_RESYNC_BLOCK + 64)
-        i = buf.find(b"\x06")
-        while 0 <= i < min(len(buf), _RESYNC_BLOCK):
-            if _plausible_chunk(buf, i, size - (pos + i) - 9):
-                (length,) = struct.unpack_from("<Q", buf, i + 1)
+        for i in _candidates(buf):
+            op, length = _REC.unpack_from(buf, i)
+            if op == Opcode.CHUNK and _plausible_chunk(buf, i, size - (pos + i) - 9):
                 f.seek(pos + i + 9)
                 try:
                     chunk_records(parse_chunk(f.read(length)))
                     return pos + i
                 except ChunkDamagedError:
                     pass
-            i = buf.find(b"\x06", i + 1)
+            elif op == Opcode.METADATA and 0 < length <= min(_MAX_RECORD, size - (pos + i) - 9):
+                f.seek(pos + i + 9)
+                r = _parsed(op, f.read(length))
+                if isinstance(r, Metadata) and r.name == CHANNEL_RECORD and from_channel_record(r.metadata):
+                    return pos + i
         pos += _RESYNC_BLOCK
     return None
 
 
+def _candidates(buf: bytes) -> list[int]:
+    """Places in ``buf`` (its first block) where a chunk or a metadata record could start."""
+    out = []
+    for byte in (b"\x06", b"\x0c"):
+        i = buf.find(byte)
+        while 0 <= i < min(len(buf) - 9, _RESYNC_BLOCK):
+            out.append(i)
+            i = buf.find(byte, i + 1)
+    return sorted(out)
+
+
 def _read_index(body: bytes) -> MessageIndex | None:
     try:
-        stream = ReadDataStream(io.BytesIO(body))
-        mi = MessageIndex.read(stream)
+        mi = MessageIndex.read(ReadDataStream(io.BytesIO(body)))
     except (EndOfFile, struct.error):
         return None
-    return mi if stream.count == len(body) else None
+    return mi if _same(mi, Opcode.MESSAGE_INDEX, body) else None
 
 
 def _attach(s: _Scan, pending: _Pending, pos: int, mi: MessageIndex) -> None:
@@ -254,7 +273,15 @@ def _attach(s: _Scan, pending: _Pending, pos: int, mi: MessageIndex) -> None:
     pending.index.message_index_offsets[mi.channel_id] = pos
     pending.index.message_index_length += 9 + 6 + 16 * len(mi.records)
     pending.seen.add(mi.channel_id)
-    if pending.wanted is None:  # a damaged chunk: its index still says what it held
+    if pending.wanted is None:  # a damaged chunk: its index still says what it held, and when
+        times = [t for t, _ in mi.records]
+        if times:
+            ci = pending.index
+            if id(ci) not in s.timed:
+                ci.message_start_time, ci.message_end_time = min(times), max(times)
+                s.timed.add(id(ci))
+            ci.message_start_time = min(ci.message_start_time, *times)
+            ci.message_end_time = max(ci.message_end_time, *times)
         s.counts[mi.channel_id] = s.counts.get(mi.channel_id, 0) + len(mi.records)
         ch = s.channels.get(mi.channel_id)
         if ch is not None and ch.topic == T_FRAME_INFO:
@@ -286,10 +313,53 @@ def _trailing_index(f: BinaryIO, start: int, end: int, channels: dict[int, Chann
     return []
 
 
+def _data_end(f: BinaryIO, size: int) -> int | None:
+    """Where a closed file's DataEnd record is, by its footer (None: no readable footer).
+
+    Damage just before it is then a damaged stretch, never a torn tail to cut.
+    """
+    if size < len(MAGIC) + FOOTER_BYTES:
+        return None
+    f.seek(size - FOOTER_BYTES)
+    tail = f.read(FOOTER_BYTES)
+    if tail[-8:] != MAGIC or tail[:9] != FOOTER_HEAD:
+        return None
+    (summary_start,) = struct.unpack_from("<Q", tail, 9)
+    at = summary_start - 13
+    if not len(MAGIC) < at < size:
+        return None
+    f.seek(at)
+    return at if f.read(9) == _REC.pack(Opcode.DATA_END, 4) else None
+
+
+def _parsed(op: int, body: bytes):
+    """A small record's body parsed by the library, or None unless writing it back gives the same bytes
+    (a length field too long or too short for the record does not survive that)."""
+    kind = {Opcode.HEADER: Header, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.METADATA: Metadata}[op]
+    try:
+        r = kind.read(ReadDataStream(io.BytesIO(body)))
+    except (EndOfFile, struct.error, UnicodeDecodeError):
+        return None
+    return r if _same(r, op, body) else None
+
+
+def _same(r, op: int, body: bytes) -> bool:
+    out = RecordBuilder()
+    r.write(out)
+    return out.end() == _REC.pack(op, len(body)) + body
+
+
 def _walk(f: BinaryIO, size: int) -> _Scan:
-    """Every whole record of the data section; stops at DataEnd or at the torn tail."""
+    """Every whole record of the data section; stops at DataEnd or at the torn tail.
+
+    Every record is checked before the walk steps over it (a damaged length field must not
+    make it skip what follows): chunks by their CRC, the others by parsing exactly to their
+    length. A record that fails is the start of a damaged stretch, which ends at the next
+    intact chunk or channel record; when there is none, it is the torn tail.
+    """
     s = _Scan()
     pending: _Pending | None = None
+    data_end = _data_end(f, size)
     pos = len(MAGIC)
     while True:
         f.seek(pos)
@@ -298,33 +368,33 @@ def _walk(f: BinaryIO, size: int) -> _Scan:
             break
         op, length = _REC.unpack(head)
         end = pos + 9 + length
-        mi = None
         limit = MAX_CHUNK if op == Opcode.CHUNK else _MAX_RECORD
-        ok = op in _DATA_OPS and end <= size and length <= limit and not (op == Opcode.CHUNK and length < 40)
-        if ok and op == Opcode.MESSAGE_INDEX:
-            mi = _read_index(f.read(length))
-            ok = mi is not None and pending is not None
-        elif ok and op == Opcode.CHUNK:
-            chunk, readable = _chunk_at(f.read(length))
-            ok = chunk is not None  # else its length cannot be trusted: find the next chunk
-        if not ok:
-            nxt = _resync(f, pos + 1, size)
+        rec: Any = None
+        if op in _DATA_OPS and end <= size and length <= limit:
+            body = f.read(length)
+            if op == Opcode.CHUNK:
+                rec = _chunk_at(body)  # (chunk, readable); chunk None when even its length is in doubt
+                rec = rec if rec[0] is not None else None
+            elif op == Opcode.MESSAGE_INDEX:
+                rec = _read_index(body) if pending is not None else None
+            elif op == Opcode.DATA_END:
+                rec = op if length == 4 else None
+            elif op == Opcode.ATTACHMENT:
+                rec = op
+            else:
+                rec = _parsed(op, body)
+        if rec is None:
+            nxt = _resync(f, pos + 1, data_end or size)
+            if nxt is None and data_end is not None and data_end > pos:
+                nxt = data_end
             if nxt is None:
                 break  # the torn tail
-            if pending is not None and not pending.complete and nxt - pos <= pending.index_bytes(s.counts):
-                pending.index.message_index_offsets.clear()  # it was this chunk's index that was damaged
-                pending.index.message_index_length = 0
-            else:
-                stretch = _Pending(ChunkIndex(nxt - pos, pos, "", 0, 0, 0, {}, 0, 0), nxt, None)
-                s.chunks.append(stretch.index)
-                s.damaged += 1
-                for at, found in _trailing_index(f, pos, nxt, s.channels):
-                    _attach(s, stretch, at, found)
+            _stretch(s, f, pending, pos, nxt)
             pending = None
             pos = nxt
             continue
         if op == Opcode.MESSAGE_INDEX:
-            _attach(s, pending, pos, mi)
+            _attach(s, pending, pos, rec)
             pos = s.cut = end
             continue
         if pending is not None and not pending.complete and pending.wanted is not None:
@@ -336,22 +406,19 @@ def _walk(f: BinaryIO, size: int) -> _Scan:
             s.cut = pos
             break
         if op == Opcode.CHUNK:
-            pending = _chunk(s, pos, end, chunk, readable)
-            pos = s.cut = end
-            continue
-        body = f.read(length)
-        if op == Opcode.HEADER:
+            pending = _chunk(s, pos, end, *rec)
+        elif isinstance(rec, Header):
             s.header = True
-        elif op in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.METADATA):
-            with contextlib.suppress(EndOfFile, struct.error, UnicodeDecodeError):
-                rec = {Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.METADATA: Metadata}[op]
-                r = rec.read(ReadDataStream(io.BytesIO(body)))
-                if isinstance(r, Schema):
-                    s.schemas[r.id] = r
-                elif isinstance(r, Channel):
-                    s.channels[r.id] = r
-                else:
-                    s.metadata.append(MetadataIndex(offset=pos, length=9 + length, name=r.name))
+        elif isinstance(rec, Schema):
+            s.schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            s.channels[rec.id] = rec
+        elif isinstance(rec, Metadata):
+            s.metadata.append(MetadataIndex(offset=pos, length=9 + length, name=rec.name))
+            found = from_channel_record(rec.metadata) if rec.name == CHANNEL_RECORD else None
+            if found is not None:  # the copy of a definition whose chunk may be damaged
+                s.channels.setdefault(found[0].id, found[0])
+                s.schemas.setdefault(found[1].id, found[1])
         pos = s.cut = end
     if pending is not None and pending.wanted is not None and not pending.complete:
         s.cut = pending.end  # a whole last chunk whose index was not (all) written: write it again
@@ -362,19 +429,38 @@ def _walk(f: BinaryIO, size: int) -> _Scan:
     return s
 
 
+def _stretch(s: _Scan, f: BinaryIO, pending: _Pending | None, pos: int, nxt: int) -> None:
+    """Account for the damaged bytes [pos, nxt) the walk steps over."""
+    if pos == len(MAGIC):  # the file's header record: rewritten in place, it holds no data
+        s.header_at = nxt
+        return
+    if pending is not None and not pending.complete and nxt - pos <= pending.index_bytes(s.counts):
+        pending.index.message_index_offsets.clear()  # it was this chunk's message index that was damaged
+        pending.index.message_index_length = 0
+        return
+    stretch = _Pending(ChunkIndex(nxt - pos, pos, "", 0, 0, 0, {}, 0, 0), nxt, None)
+    s.chunks.append(stretch.index)
+    s.damaged += 1
+    for at, found in _trailing_index(f, pos, nxt, s.channels):
+        _attach(s, stretch, at, found)
+
+
 def _damaged_times(s: _Scan) -> None:
     """A damaged chunk's header times are unchecked: they stand only between its good neighbours'."""
     good = {id(c) for c in s.good}
-    prev = 0
+    prev = None
     for k, c in enumerate(s.chunks):
         if id(c) in good:
             prev = c.message_end_time
             continue
+        if id(c) in s.timed:
+            continue
         nxt = next((d.message_start_time for d in s.chunks[k + 1 :] if id(d) in good), None)
-        hi = nxt if nxt is not None else max(prev, c.message_end_time)
-        if not prev <= c.message_start_time <= c.message_end_time <= hi:  # strictly between the neighbours
-            c.message_start_time = prev + 1
-            c.message_end_time = max(c.message_start_time, hi - 1)
+        near = [t for t in (prev, nxt) if t is not None] or [c.message_start_time]
+        lo, hi = min(near), max(near)  # (stamps need not grow from chunk to chunk: take the span either way)
+        if not lo <= c.message_start_time <= c.message_end_time <= hi:  # strictly between the neighbours
+            c.message_start_time = lo + 1 if hi > lo + 1 else lo
+            c.message_end_time = hi - 1 if hi > lo + 1 else hi
 
 
 def _chunk_at(body: bytes) -> tuple[Chunk | None, bool]:
@@ -468,14 +554,16 @@ def _tail(start: int, s: _Scan, header: bool) -> bytes:
         if records:
             offsets.append(SummaryOffset(group_opcode=op, group_start=start + a, group_length=out.count - a))
 
+    timed = [c for c in s.chunks if id(c) in s.timed]
+    times = s.times + [c.message_start_time for c in timed] + [c.message_end_time for c in timed]
     stats = Statistics(
         attachment_count=0,
         channel_count=len(s.channels),
         channel_message_counts=dict(sorted(s.counts.items())),
         chunk_count=len(s.chunks),
         message_count=sum(s.counts.values()),
-        message_end_time=s.times[1] if s.times else 0,
-        message_start_time=s.times[0] if s.times else 0,
+        message_end_time=max(times) if times else 0,
+        message_start_time=min(times) if times else 0,
         metadata_count=len(s.metadata),
         schema_count=len(s.schemas),
     )
@@ -520,6 +608,11 @@ def _rebuild(path: Path) -> _Fix:
         if header and len(head) < len(MAGIC):
             f.seek(0)
             f.write(MAGIC)
+        if s.header_at is not None and s.header_at - len(MAGIC) >= 21:  # a damaged header, the same size again
+            out = RecordBuilder()
+            Header("ros2", "tunnelbot-recover".ljust(s.header_at - len(MAGIC) - 21)).write(out)
+            f.seek(len(MAGIC))
+            f.write(out.end()[: s.header_at - len(MAGIC)])
         tail = _tail(s.cut, s, header)
         f.seek(s.cut)
         f.truncate(s.cut)

@@ -34,12 +34,13 @@ from typing import Any, BinaryIO, Literal
 
 import cv2
 import numpy as np
+from mcap.records import Channel, Schema
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType
 from mcap.writer import Writer as McapWriter
 
 from ..camera import KinectFrame
 from . import topics as tp
-from .chunks import read_summary
+from .chunks import CHANNEL_RECORD, channel_record, read_summary
 from .metadata import bag_info, file_name, write_metadata, yaml_text
 from .topics import MIB, RecordingError, RecordingFullError
 
@@ -120,6 +121,7 @@ class _File:
         )
         self.mcap.start(profile="ros2", library=_library())
         self.schemas: dict[str, int] = {}
+        self.msgdefs: dict[int, tuple[str, str]] = {}
         self.channels: dict[str, int] = {}
         self.first_ns: int | None = None
         self.frames = 0
@@ -136,9 +138,14 @@ class _File:
                 msgdef, _ = ts.generate_msgdef(ty, ros_version=2)
                 sid = self.schemas[ty] = self.mcap.register_schema(ty, "ros2msg", msgdef.encode())
                 self.repeated += 9 + 2 + 12 + len(ty) + len("ros2msg") + len(msgdef.encode())
+                self.msgdefs[sid] = (ty, msgdef)
             meta = {"offered_qos_profiles": _qos_text(topic), "topic_type_hash": ts.hash_rihs01(ty)}
             cid = self.channels[topic] = self.mcap.register_channel(topic, "cdr", sid, meta)
             self.repeated += 9 + 4 + 12 + len(topic) + 3 + sum(8 + len(k) + len(v) for k, v in meta.items())
+            name, msgdef = self.msgdefs[sid]
+            channel = Channel(id=cid, topic=topic, message_encoding="cdr", metadata=meta, schema_id=sid)
+            schema = Schema(id=sid, data=msgdef.encode(), encoding="ros2msg", name=name)
+            self.mcap.add_metadata(CHANNEL_RECORD, channel_record(channel, schema))  # outside the chunks
         return cid
 
     def summary_size(self) -> int:
