@@ -4,7 +4,7 @@ Writes N frames (depth 512x424 float32 mm, IR 512x424 float32, color 1920x1080 B
 100 Hz odometry/telemetry through :class:`RecordingWriter` in several configurations and
 prints a table: median and p90 time per ``write_frame`` (what the capture loop pays),
 frames/s and MB/s sustained, file MB per frame, depth PNG compression ratio, fsync cost,
-and read-back frames/s. Depth and color are real Kinect frames from
+and read-back frames/s (every chunk's CRC checked). Depth and color are real Kinect frames from
 ``../shared/data/7scenes-kitchen-a`` when present (color upscaled to 1080p), otherwise a
 synthetic tunnel-like depth with 1.5 mm noise and a textured color image.
 
@@ -88,7 +88,7 @@ def run(cfg: dict, n: int, base: Path, depths, colors) -> dict:
         times.append(time.perf_counter() - s)
     w.close()
     wall = time.perf_counter() - t0
-    size = (path / f"{path.name}.mcap").stat().st_size
+    size = w.stats.bytes  # over every file of a split recording
     s = time.perf_counter()
     with RecordingReader(path) as r:
         nread = sum(1 for _ in r.frames())
@@ -126,6 +126,7 @@ def main() -> None:
         {"name": "zstd chunks", "compression": "zstd"},
         {"name": "depth raw float32", "depth": "raw"},
         {"name": "depth only (no color/IR)", "color": "none", "ir": False},
+        {"name": "split every 64 MB", "split_bytes": 64 << 20},
     ]
     rows = [run(c, args.frames, base, depths, colors) for c in configs]
     print(f"recording bench: {args.frames} frames per row, {what}, writing to {base}")

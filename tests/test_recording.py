@@ -208,11 +208,16 @@ def _rosbags_counts(path: Path) -> dict[str, int]:
 
 
 def _mcap_counts(path: Path) -> dict[str, int]:
+    return _mcap_counts_of(path / f"{path.name}.mcap")
+
+
+def _mcap_counts_of(file: Path) -> dict[str, int]:
+    """Topic counts as the mcap library's own reader sees one file (and its summary agrees, CRCs checked)."""
     from mcap.reader import make_reader
 
     counts: dict[str, int] = {}
-    with open(path / f"{path.name}.mcap", "rb") as f:
-        reader = make_reader(f)
+    with open(file, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
         for schema, channel, _msg in reader.iter_messages():

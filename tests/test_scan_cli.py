@@ -87,6 +87,8 @@ def test_missing_kinect(tmp_path, route, kinect, fragment):
         ("{tmp}", (), "already exists"),
         ("{tmp}/rec", ("--reserve-mb", "1e12"), "MiB free"),
         ("{tmp}/rec", ("--max-mb", "-3"), "--max-mb"),
+        ("{tmp}/rec", ("--split-mb", "0"), "--split-mb: expected a positive finite number"),
+        ("{tmp}/rec", ("--split-s", "nan"), "--split-s: expected a positive finite number"),
     ],
 )
 def test_bad_output(tmp_path, route, frames_dir, out, extra, fragment):
@@ -117,11 +119,12 @@ def _scan_cmd(twins, route, rec, *extra):
 
 
 @pytest.mark.slow
-def test_sigkill_mid_capture_then_reconstruct_up_to_the_last_complete_frame(twins, tmp_path):
+@pytest.mark.parametrize("split", [(), ("--split-mb", "2")], ids=["one-file", "split"])
+def test_sigkill_mid_capture_then_reconstruct_up_to_the_last_complete_frame(twins, tmp_path, split):
     route = tmp_path / "route.yaml"
     route.write_text(ROUTE.format(mode="continuous", speed=0.15, length=3.0))
     rec = tmp_path / "killed"
-    proc = subprocess.Popen(_scan_cmd(twins, route, rec), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    proc = subprocess.Popen(_scan_cmd(twins, route, rec, *split), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, cwd=ROOT)  # fmt: skip
     shown = 0
     deadline = time.monotonic() + 60
@@ -159,6 +162,8 @@ def test_sigkill_mid_capture_then_reconstruct_up_to_the_last_complete_frame(twin
     with RecordingReader(rec) as r:
         assert r.recovered is None and r.recovered_before is not None  # recovered once, in place
         assert len(list(r.frames(color=False, ir=False))) == s["frames"]
+        if split:  # every file but the one being written when the kill came was closed
+            assert len(r.files) >= 2 and r.recovered_before.files == (r.files[-1].name,)
 
 
 @pytest.mark.slow

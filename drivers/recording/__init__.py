@@ -19,8 +19,9 @@ Invariants the modules keep, and why:
 - metadata.yaml is written last and checked against the files it lists; the files, not
   it, are the authority.
 
-Modules: :mod:`.topics` (topics, message builders), :mod:`.writer`, :mod:`.reader`,
-:mod:`.chunks` (one MCAP file chunk by chunk, checked), :mod:`.recovery`,
+Modules: :mod:`.topics` (topics, message builders), :mod:`.writer` (and :mod:`.filewriter`,
+one file being written), :mod:`.reader`, :mod:`.chunks` (one MCAP file chunk by chunk,
+checked), :mod:`.recovery` (and :mod:`.scan`, the walk of a file with no summary),
 :mod:`.metadata` (metadata.yaml).
 """
 

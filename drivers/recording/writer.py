@@ -30,24 +30,19 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any, BinaryIO, Literal
+from typing import Any, Literal
 
 import cv2
 import numpy as np
-from mcap.records import Channel, Schema
-from mcap.writer import LIBRARY_IDENTIFIER, CompressionType
-from mcap.writer import Writer as McapWriter
 
 from ..camera import KinectFrame
 from . import topics as tp
-from .chunks import CHANNEL_RECORD, channel_record, read_summary
-from .metadata import bag_info, file_name, write_metadata, yaml_text
+from .chunks import read_summary
+from .filewriter import McapFile
+from .metadata import bag_info, file_name, write_metadata
 from .topics import MIB, RecordingError, RecordingFullError
 
 log = logging.getLogger(__name__)
-
-#: the mcap writer closes a chunk by itself past this size; ours end at each frame long before
-CHUNK_LIMIT = 64 * MIB
 
 
 def check_recording_path(path: str | os.PathLike[str], *, reserve_bytes: int = 256 * MIB) -> Path:
@@ -91,82 +86,6 @@ class WriterStats:
     depth_rounding_max_mm: float = 0.0
     fsyncs: int = 0
     fsync_seconds: float = 0.0
-
-
-def _library() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return f"tunnelbot {version('tunnelbot')}; {LIBRARY_IDENTIFIER}"
-    except PackageNotFoundError:
-        return f"tunnelbot; {LIBRARY_IDENTIFIER}"
-
-
-def _qos_text(topic: str) -> str:
-    """A channel's ``offered_qos_profiles`` metadata: the YAML text rosbag2 stores there."""
-    return yaml_text(tp.LATCHED_QOS).strip() if topic in tp.LATCHED else "[]"
-
-
-class _File:
-    """One open .mcap file of a recording: the stream, the mcap writer, its schema and channel ids."""
-
-    def __init__(self, path: Path, compression: str) -> None:
-        self.path = path
-        self.stream: BinaryIO = open(path, "xb")  # closed by finish() or abort()
-        self.mcap = McapWriter(
-            self.stream,
-            chunk_size=CHUNK_LIMIT,
-            compression=CompressionType.ZSTD if compression == "zstd" else CompressionType.NONE,
-            enable_crcs=True,
-        )
-        self.mcap.start(profile="ros2", library=_library())
-        self.schemas: dict[str, int] = {}
-        self.msgdefs: dict[int, tuple[str, str]] = {}
-        self.channels: dict[str, int] = {}
-        self.first_ns: int | None = None
-        self.frames = 0
-        self.chunks = 0
-        self.pending = False
-        self.repeated = 0  # bytes of the schema and channel records the summary repeats
-
-    def channel(self, topic: str) -> int:
-        cid = self.channels.get(topic)
-        if cid is None:
-            ts, ty = tp.typestore(), tp.TOPICS[topic]
-            sid = self.schemas.get(ty)
-            if sid is None:
-                msgdef, _ = ts.generate_msgdef(ty, ros_version=2)
-                sid = self.schemas[ty] = self.mcap.register_schema(ty, "ros2msg", msgdef.encode())
-                self.repeated += 9 + 2 + 12 + len(ty) + len("ros2msg") + len(msgdef.encode())
-                self.msgdefs[sid] = (ty, msgdef)
-            meta = {"offered_qos_profiles": _qos_text(topic), "topic_type_hash": ts.hash_rihs01(ty)}
-            cid = self.channels[topic] = self.mcap.register_channel(topic, "cdr", sid, meta)
-            self.repeated += 9 + 4 + 12 + len(topic) + 3 + sum(8 + len(k) + len(v) for k, v in meta.items())
-            name, msgdef = self.msgdefs[sid]
-            channel = Channel(id=cid, topic=topic, message_encoding="cdr", metadata=meta, schema_id=sid)
-            schema = Schema(id=sid, data=msgdef.encode(), encoding="ros2msg", name=name)
-            self.mcap.add_metadata(CHANNEL_RECORD, channel_record(channel, schema))  # outside the chunks
-        return cid
-
-    def summary_size(self) -> int:
-        """About what the summary at the end of this file will take: what a split must leave room for."""
-        return self.repeated + 100 * (self.chunks + 1) + 10 * len(self.channels) + 512
-
-    def add(self, topic: str, t_ns: int, data: bytes | memoryview) -> None:
-        self.mcap.add_message(self.channel(topic), t_ns, data, t_ns)
-        self.pending = True
-        if self.first_ns is None:
-            self.first_ns = t_ns
-
-    def finish(self) -> None:
-        self.mcap.finish()
-        self.stream.flush()
-        os.fsync(self.stream.fileno())
-        self.stream.close()
-
-    def abort(self) -> None:
-        with contextlib.suppress(OSError):
-            self.stream.close()
 
 
 class RecordingWriter:
@@ -237,7 +156,7 @@ class RecordingWriter:
         self.stats = WriterStats()
         #: the recording's files so far, in order
         self.files: list[Path] = []
-        self._file: _File | None = None
+        self._file: McapFile | None = None
         self._dir_fd: int | None = None
         self._done_bytes = 0  # bytes in the files already finished
         self._latched: dict[str, tuple[int, bytes]] = {}
@@ -365,7 +284,7 @@ class RecordingWriter:
     def _next_file(self, t_ns: int | None) -> None:
         """Open the next .mcap file; a split file starts with the latched topics again (stamped ``t_ns``)."""
         index = len(self.files) if self.split else None
-        f = _File(self.path / file_name(self.path, index), self.compression)
+        f = McapFile(self.path / file_name(self.path, index), self.compression)
         self._file = f
         self._growth_from = 0
         self.files.append(f.path)
@@ -388,10 +307,20 @@ class RecordingWriter:
             return  # a file holds at least one frame, whatever the limit
         self._commit()  # the streams since the last frame go first, so the file's size is known
         full = self.split_bytes is not None and f.stream.tell() + upcoming + f.summary_size() > self.split_bytes
-        long = (
-            self.split_seconds is not None and f.first_ns is not None and t_ns - f.first_ns >= self.split_seconds * 1e9
+        if full or self._too_long(t_ns):
+            self._finish_file()
+            self._next_file(t_ns)
+
+    def _too_long(self, t_ns: int) -> bool:
+        f = self._file
+        return (
+            self.split_seconds is not None and f.first_ns is not None and t_ns - f.first_ns > self.split_seconds * 1e9
         )
-        if full or long:
+
+    def _split_for(self, t_ns: int) -> None:
+        """A stream sample past the file's duration starts the next file (between frames: frames stay whole)."""
+        if self.split_seconds is not None and self._file.frames and self._too_long(t_ns):
+            self._commit()
             self._finish_file()
             self._next_file(t_ns)
 
@@ -587,6 +516,7 @@ class RecordingWriter:
         ts = self._ts
 
         def go():
+            self._split_for(t_ns)
             self._write(tp.T_ODOM, t_ns, tp.odometry_msg(ts, t_ns, tp.ODOM_FRAME, tp.BASE_FRAME, T, covariance, twist))
             tf = tp.transform_msg(ts, t_ns, tp.ODOM_FRAME, tp.BASE_FRAME, T)
             self._write(tp.T_TF, t_ns, ts.types["tf2_msgs/msg/TFMessage"](transforms=[tf]))
@@ -599,6 +529,7 @@ class RecordingWriter:
         T = tp.check_T(T_world_base, "ground-truth pose")
 
         def go():
+            self._split_for(t_ns)
             msg = tp.odometry_msg(self._ts, t_ns, tp.WORLD_FRAME, tp.BASE_FRAME, T, None, twist)
             self._write(tp.T_TRUTH, t_ns, msg)
             self._maybe_flush()
@@ -614,6 +545,7 @@ class RecordingWriter:
         """One raw telemetry sample as JSON (``std_msgs/String``)."""
 
         def go():
+            self._split_for(t_ns)
             text = json.dumps(dict(data), sort_keys=True, default=tp.json_default)
             self._write_string(tp.T_TELEMETRY, t_ns, text)
             self._maybe_flush()
@@ -625,6 +557,7 @@ class RecordingWriter:
         text = json.dumps({"kind": kind, "message": message, **fields}, sort_keys=True, default=tp.json_default)
 
         def go():
+            self._split_for(t_ns)
             self._write_string(tp.T_EVENTS, t_ns, text)
             self._commit()
 
@@ -645,6 +578,7 @@ class RecordingWriter:
         msg = types["diagnostic_msgs/msg/DiagnosticArray"](header=tp.header(self._ts, t_ns, ""), status=[status])
 
         def go():
+            self._split_for(t_ns)
             self._write(tp.T_DIAGNOSTICS, t_ns, msg)
             self._maybe_flush()
 
