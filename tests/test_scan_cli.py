@@ -85,10 +85,10 @@ def test_missing_kinect(tmp_path, route, kinect, fragment):
         ("/sys/tunnelbot-rec", (), "not writable"),
         ("{tmp}/no/such/dir/rec", (), "does not exist"),
         ("{tmp}", (), "already exists"),
-        ("{tmp}/rec", ("--reserve-mb", "1e12"), "MiB free"),
+        ("{tmp}/rec", ("--reserve-mb", "1e8"), "MiB free"),  # 100 TB: in range, more than any disk here
         ("{tmp}/rec", ("--max-mb", "-3"), "--max-mb"),
-        ("{tmp}/rec", ("--split-mb", "0"), "--split-mb: expected a positive finite number"),
-        ("{tmp}/rec", ("--split-s", "nan"), "--split-s: expected a positive finite number"),
+        ("{tmp}/rec", ("--split-mb", "0"), "--split-mb: expected a finite number > 0"),
+        ("{tmp}/rec", ("--split-s", "nan"), "--split-s: expected a finite number > 0"),
     ],
 )
 def test_bad_output(tmp_path, route, frames_dir, out, extra, fragment):
