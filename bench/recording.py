@@ -2,7 +2,8 @@
 
 Writes N frames (depth 512x424 float32 mm, IR 512x424 float32, color 1920x1080 BGR) plus
 100 Hz odometry/telemetry through :class:`RecordingWriter` in several configurations and
-prints a table: median and p90 time per ``write_frame`` (what the capture loop pays),
+prints a table: median and p90 time per ``write_frame`` (what the capture loop pays) and its
+median CPU time (what it costs whatever else the machine is doing),
 frames/s and MB/s sustained, file MB per frame, depth PNG compression ratio, fsync cost,
 and read-back frames/s (every chunk's CRC checked). Depth and color are real Kinect frames from
 ``../shared/data/7scenes-kitchen-a`` when present (color upscaled to 1080p), otherwise a
@@ -64,7 +65,7 @@ def run(cfg: dict, n: int, base: Path, depths, colors) -> dict:
     kw = {k: v for k, v in cfg.items() if k != "name"}
     rng = np.random.default_rng(1)
     ir = (rng.random((424, 512), dtype=np.float32) * 3000).astype(np.float32)
-    times = []
+    times, cpu = [], []
     t_host = time.monotonic_ns()
     w = RecordingWriter(path, reserve_bytes=0, config_yaml="name: bench\n", **kw)
     w.open()
@@ -83,9 +84,10 @@ def run(cfg: dict, n: int, base: Path, depths, colors) -> dict:
             sequence=i,
             host_time_ns=t_host,
         )
-        s = time.perf_counter()
+        s, c = time.perf_counter(), time.process_time()
         w.write_frame(f, np.eye(4), np.eye(6))
         times.append(time.perf_counter() - s)
+        cpu.append(time.process_time() - c)  # what a loaded machine's other work does not add
     w.close()
     wall = time.perf_counter() - t0
     size = w.stats.bytes  # over every file of a split recording
@@ -99,6 +101,7 @@ def run(cfg: dict, n: int, base: Path, depths, colors) -> dict:
     return {
         "name": cfg["name"],
         "median_ms": statistics.median(times) * 1e3,
+        "cpu_ms": statistics.median(cpu) * 1e3,
         "p90_ms": times[int(0.9 * (len(times) - 1))] * 1e3,
         "fps": n / wall,
         "mbps": size / wall / 1e6,
@@ -132,15 +135,16 @@ def main() -> None:
     print(f"recording bench: {args.frames} frames per row, {what}, writing to {base}")
     print("budget at 30 Hz: 33.3 ms per frame (write_frame runs in the capture loop)\n")
     hdr = (
-        f"{'configuration':<42} {'med ms':>7} {'p90 ms':>7} {'frames/s':>8} {'MB/s':>7} {'MB/frm':>7}"
+        f"{'configuration':<42} {'med ms':>7} {'p90 ms':>7} {'cpu ms':>7} {'frames/s':>8} {'MB/s':>7} {'MB/frm':>7}"
         f" {'depth x':>7} {'fsync ms':>8} {'read f/s':>8}"
     )
     print(hdr)
     print("-" * len(hdr))
     for r in rows:
         print(
-            f"{r['name']:<42} {r['median_ms']:7.1f} {r['p90_ms']:7.1f} {r['fps']:8.1f} {r['mbps']:7.1f}"
-            f" {r['mb_per_frame']:7.2f} {r['depth_ratio']:7.2f} {r['fsync_ms']:8.2f} {r['read_fps']:8.1f}"
+            f"{r['name']:<42} {r['median_ms']:7.1f} {r['p90_ms']:7.1f} {r['cpu_ms']:7.1f} {r['fps']:8.1f}"
+            f" {r['mbps']:7.1f} {r['mb_per_frame']:7.2f} {r['depth_ratio']:7.2f} {r['fsync_ms']:8.2f}"
+            f" {r['read_fps']:8.1f}"
         )
     d = rows[0]
     print(

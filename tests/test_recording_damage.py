@@ -132,7 +132,7 @@ def test_a_flip_in_one_chunk_costs_at_most_its_frame(rec: Path, tmp_path: Path, 
         (d0,) = damaged
         assert d0.frames == (TIMES[3],) and d0.numbers == (3,)
         line = d0.describe()
-        assert f"{rec.name}.mcap chunk" in line and "lost 1 frame(s) 3" in line and "/odom" in line
+        assert f"{rec.name}.mcap chunk" in line and "lost frame 3 (t=" in line and "/odom" in line
     else:
         assert damaged == []
 
@@ -250,7 +250,7 @@ def test_replay_reports_each_damaged_chunk_and_exits_1(rec: Path, tmp_path: Path
     p = run_cli("replay", str(d), "--frames-out", str(out))
     assert p.returncode == 1, p.stderr
     assert f"DAMAGED    2 chunk(s) failed their checks, 2 of {N} frames lost" in p.stdout
-    assert "lost 1 frame(s) 2 (t=" in p.stdout and "lost 1 frame(s) 5 (t=" in p.stdout
+    assert "lost frame 2 (t=" in p.stdout and "lost frame 5 (t=" in p.stdout
     assert p.stderr.count("damaged chunk:") == 2  # one warning line each, as found
     assert f"wrote {N - 2} frames" in p.stdout and len(list(out.glob("frame-*.depth.png"))) == N - 2
     s = json.loads(run_cli("replay", str(d), "--json").stdout)
@@ -291,11 +291,11 @@ def test_reconstruct_goes_on_without_the_damaged_frames_and_says_so(tmp_path: Pa
     out = tmp_path / "out"
     p = run_cli("reconstruct", str(d), "--out", str(out), "--prior", "odometry", "--no-fusion", "--no-report")
     assert p.returncode == 0, p.stderr
-    assert "damaged chunk: room.mcap chunk" in p.stderr and "lost 1 frame(s) 4" in p.stderr
+    assert "damaged chunk: room.mcap chunk" in p.stderr and "lost frame 4 (t=" in p.stderr
     assert "reconstructed without 1 frame(s) lost in 1 damaged chunk(s)" in p.stderr
     m = json.loads((out / "metrics.json").read_text())
     assert m["frames"] == 9 and m["recording_damage"]["damaged_frames"] == 1
-    assert "lost 1 frame(s) 4" in m["recording_damage"]["damaged_chunks"][0]
+    assert "lost frame 4 (t=" in m["recording_damage"]["damaged_chunks"][0]
 
 
 def test_old_style_recordings_without_crcs_still_read(tmp_path: Path) -> None:

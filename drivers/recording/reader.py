@@ -79,10 +79,14 @@ class Damage:
     def describe(self, t0_ns: int = 0) -> str:
         where = f"{self.file} chunk {self.chunk} (bytes {self.offset}-{self.offset + self.length})"
         if self.frames:
-            nums = f" {_spans(self.numbers)}" if self.numbers else ""
+            n = len(self.frames)
             a, b = (self.frames[0] - t0_ns) * 1e-9, (self.frames[-1] - t0_ns) * 1e-9
-            at = f"{a:.3f} s" if len(self.frames) == 1 else f"{a:.3f}-{b:.3f} s"
-            held = f"lost {len(self.frames)} frame(s){nums} (t={at})"
+            at = f"{a:.3f} s" if n == 1 else f"{a:.3f}-{b:.3f} s"
+            if self.numbers:
+                held = f"lost frame {_spans(self.numbers)}" if n == 1 else f"lost {n} frames: {_spans(self.numbers)}"
+            else:
+                held = f"lost {n} frame{'s' if n > 1 else ''}"
+            held += f" (t={at})"
         elif self.frames_known:
             held = "held no frames"
         else:
@@ -504,8 +508,8 @@ class RecordingReader:
             "odometry": self.count(tp.T_ODOM) > 0 or self.count(tp.T_FRAME_ODOM) > 0,
             "frame_poses": self.count(tp.T_FRAME_ODOM),
             "truth": self.count(tp.T_TRUTH) > 0 or self.count(tp.T_WORLD) > 0 or self.count(tp.T_FRAME_TRUTH_BASE) > 0,
-            "config": self.count(tp.T_CONFIG) > 0,
-            "calibration": self.count(tp.T_CALIBRATION) > 0 or self.count(tp.T_DEPTH_INFO) > 0,
+            "config": self.config_yaml() is not None,  # read, not counted: its chunk may be the damaged one
+            "calibration": self.camera_info().get("depth") is not None,
             "events": self.count(tp.T_EVENTS),
             "info": self.info(),
         }
