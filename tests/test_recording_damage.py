@@ -189,7 +189,11 @@ def test_flipped_bits_anywhere(rec: Path, tmp_path_factory, data) -> None:
     accounted(times, frames, damaged)
     hit = {k for k, c in enumerate(read_summary(rec / f"{rec.name}.mcap").chunks)
            for p, _ in flips if c.chunk_start_offset <= p < c.chunk_start_offset + c.chunk_length}  # fmt: skip
-    assert len(damaged) <= len(flips) + 1
+    # each flip costs at most the chunk it hits, unless it hit both copies of a channel's definition (the
+    # chunk that declared it and the channel record outside the chunks) in a file whose summary is gone too:
+    # then every later chunk with that channel is reported as damaged (docs/recording.md, "Damage")
+    own = [d for d in damaged if d.reason != "message on an undeclared channel"]
+    assert len(own) <= len(flips) + 1
     if not torn and len(hit) == 0:
         assert len(frames) == N  # flips outside every chunk's data cost no frame
     assert s["frames"] == len(frames)

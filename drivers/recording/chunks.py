@@ -194,8 +194,13 @@ def read_chunk(f: BinaryIO, ci: ChunkIndex, channels: dict[int, Channel]) -> tup
         c = chunk
         if (c.compression, len(c.data), c.uncompressed_size, c.message_start_time, c.message_end_time) == want:
             return chunk_records(chunk, channels), True
-    chunk = rebuilt_chunk(data[9:], ci.compression, ci.compressed_size, ci.uncompressed_size)
-    return chunk_records(chunk, channels, header_damaged=True), False
+    try:
+        chunk = rebuilt_chunk(data[9:], ci.compression, ci.compressed_size, ci.uncompressed_size)
+        return chunk_records(chunk, channels, header_damaged=True), False
+    except ChunkDamagedError:
+        if data[0] != Opcode.CHUNK and ci.compressed_size == 0:  # what recovery indexed as a damaged stretch
+            raise ChunkDamagedError("a damaged stretch with no readable chunk record") from None
+        raise
 
 
 def rebuilt_chunk(

@@ -412,7 +412,10 @@ class RecordingReader:
             yield stamp, group, where
 
     def _whole(self, stamp: int, group: dict) -> bool:
-        return tp.T_FRAME_INFO in group and not any(d.covers(stamp) for d in self._damage.values())
+        """The frame's commit mark was read, and no damaged chunk held part of it (our frames are one chunk
+        each; a frame of another writer can span chunks). Only a damaged chunk's own index names its
+        frames: a time range alone would drop intact frames on a clock that did not grow."""
+        return tp.T_FRAME_INFO in group and not any(stamp in d.frames for d in self._damage.values())
 
     def _assemble(self, stamp: int, g: dict[str, tuple[bytes, str]]):
         info = self._decode(g[tp.T_FRAME_INFO])
@@ -479,7 +482,7 @@ class RecordingReader:
         for topic, t, *_ in self._read(None):
             if topic == tp.T_FRAME_INFO:
                 frame_ts.append(t)
-        frame_ts = sorted(t for t in frame_ts if not any(d.covers(t) for d in self._damage.values()))
+        frame_ts = sorted(t for t in frame_ts if not any(t in d.frames for d in self._damage.values()))
         rec = self.recovered or self.recovered_before
         starts = [r for s in self._files if (r := s.time_range())]
         n = sum(s.statistics.message_count for s in self._files if s.statistics)
