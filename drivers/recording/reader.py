@@ -143,6 +143,7 @@ class RecordingReader:
         self._files: list[FileSummary] = [st.summaries[p] for p in st.listing.files]
         self._damage: dict[tuple[str, int], Damage] = {}
         self._frame_times: list[int] | None = None
+        self._intact_frames: int | None = None  # frames read intact by the last whole pass of frames()
         self._latched_cache: dict[str, str | None] = {}
         self._ts = tp.typestore()
 
@@ -401,15 +402,19 @@ class RecordingReader:
         group: dict[str, tuple[bytes, str]] = {}
         stamp = None
         where: tuple = ()
+        intact = 0
         for topic, t, data, ty, s, k in self._read(wanted):
             if stamp is not None and t != stamp:
                 if self._whole(stamp, group):
+                    intact += 1
                     yield stamp, group, where
                 group = {}
             stamp, where = t, (s, k)
             group[topic] = (data, ty)
         if stamp is not None and self._whole(stamp, group):
+            intact += 1
             yield stamp, group, where
+        self._intact_frames = intact  # a whole pass: the frames recorded but not read are the damaged ones
 
     def _whole(self, stamp: int, group: dict) -> bool:
         """The frame's commit mark was read, and no damaged chunk held part of it (our frames are one chunk
@@ -466,8 +471,9 @@ class RecordingReader:
     def damage_report(self) -> dict[str, Any]:
         """What the damage found so far cost, for a report: frames lost and one line per damaged chunk."""
         t0 = self._start_ns()
+        named = sum(len(d.frames) for d in self.damaged)
         return {
-            "damaged_frames": sum(len(d.frames) for d in self.damaged),
+            "damaged_frames": named if self._intact_frames is None else max(named, len(self) - self._intact_frames),
             "damaged_chunks": [d.describe(t0) for d in self.damaged],
             "unknown_contents": sum(not d.frames_known for d in self.damaged),
             "missing_files": list(self.missing_files),
