@@ -75,31 +75,40 @@ def level(
     turn: Callable[[float], str | None],
     settle: Callable[[], None],
     wait: Callable[[float], None] = time.sleep,
-    clock: Callable[[], int] = time.monotonic_ns,
+    clock: Callable[[], int] | None = None,
     scan: Callable[[int], None] | None = None,
     turns: tuple[float, ...] | None = None,
 ) -> LevellingOutcome:
     """Spin on the spot (:data:`LEVELLING_TURNS`), read the tilt at each heading, solve, and apply.
 
     ``turn(angle)`` pivots by ``angle`` rad and returns why it could not (None when done);
-    ``settle()`` waits until the robot stands; ``wait(s)`` and ``clock()`` (ns, the odometry's
-    clock) are the real time's unless a simulation steps its own. The bias found is added to what the odometry
-    already takes out (:meth:`Odometry.set_tilt_bias`), unless the stands disagree by more than
-    ``options.max_residual`` or it exceeds ``options.max_bias``: then nothing changes and
-    ``why`` says so.
+    ``settle()`` waits until the robot stands; ``wait(s)`` is the real time's unless a simulation
+    steps its own. The stand's readings are the poses the odometry stamped while ``wait`` ran, by
+    its own clock (``clock()``, ns; default: its latest pose's stamp): a board whose clock runs
+    slower than the PC's (a loaded twin, a drifting crystal) would leave a wall-clock window empty.
+    The bias found is added to what the odometry already takes out (:meth:`Odometry.set_tilt_bias`),
+    unless the stands disagree by more than ``options.max_residual`` or it exceeds
+    ``options.max_bias``: then nothing changes and ``why`` says so.
     """
     stands: list[Stand] = []
     t_mid: list[int] = []
     plan = LEVELLING_TURNS if turns is None else turns
+
+    def now() -> int:
+        if clock is not None:
+            return clock()
+        p = odometry.latest()
+        return 0 if p is None else p.t_ns
+
     for k, angle in enumerate(plan):
         if angle:
             why = turn(angle)
             if why is not None:
                 return LevellingOutcome(None, False, f"levelling spin stopped: {why}", turn_failed=True)
         settle()
-        t0 = clock()
+        t0 = now()
         wait(options.stand)
-        t1 = clock()
+        t1 = now()
         poses = odometry.between(t0, t1)
         s = stand_from(poses)
         if scan is not None:  # a frame at each heading: reconstruct refines the bias with the registered attitudes
