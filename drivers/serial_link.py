@@ -8,8 +8,21 @@ and waits for the board's HELLO, whose protocol version and spec hash are checke
 :func:`codec.check_hello` (a board built from another spec is refused with both hashes in
 the message). A reader thread then decodes every frame, answers nothing, and dispatches:
 ACK/NACK complete :meth:`SerialLink.command` calls, HEARTBEAT echoes give the round-trip
-time, everything else goes to the listeners (``add_listener``). A heartbeat thread sends
-HEARTBEAT every ``heartbeat_period`` so the board's watchdog stays quiet.
+time, everything else goes to the listeners (``add_listener``).
+
+Heartbeats. The board stops the motors ``watchdog_timeout`` (100 ms) after the last HEARTBEAT.
+They are sent every ``heartbeat_period`` by a native thread (``_heartbeat.c``, built with the
+package from the boards' generated C encoder) that the GIL and the garbage collector cannot
+stall: a full collection, or a numpy / open3d call that keeps the GIL, holds every Python
+thread, and a Python heartbeat thread held past the watchdog stops the robot. The native
+thread beats only while Python *feeds* it (the link's own Python thread does, every period;
+with ``auto_feed=False`` the owner calls :meth:`SerialLink.feed`): a program hung for
+``feed_timeout`` stops beating, so the board still stops a hung PC, ``feed_timeout`` plus its
+watchdog later. Every frame, heartbeat or not, goes out through the native writer, which takes
+the sequence number under the lock of the write: one sequence stream, in order on the wire.
+A port pyserial does not write straight to a descriptor (``loop://``, ``rfc2217://``,
+``spy://``), a build without the extension, or an extension built from another spec falls
+back to a Python heartbeat thread with one warning that says why (``stats().heartbeat_thread``).
 
 Faults. A read or write error (cable pulled: the tty vanishes) marks the link down, tells
 the state listeners, and the reader thread reopens the same address with exponential
@@ -26,6 +39,7 @@ from __future__ import annotations
 
 import errno
 import logging
+import math
 import statistics
 import threading
 import time
@@ -41,12 +55,29 @@ from ..firmware_protocol import messages as m
 from ..firmware_protocol.errors import SpecMismatchError
 from .errors import DeviceNotFoundError, DeviceTimeoutError, DriverError, LinkLostError
 
+try:
+    from . import _heartbeat as _native
+except ImportError as _err:  # built without a C compiler: the Python heartbeat thread stands in
+    _native = None
+    _NATIVE_MISSING = f"the native heartbeat extension is not built ({_err}); reinstall with a C compiler"
+else:
+    _NATIVE_MISSING = ""
+
 __all__ = ["CommandRejectedError", "LinkEvent", "LinkStats", "SerialLink", "open_serial_port"]
 
 log = logging.getLogger(__name__)
 
 #: a heartbeat sent more than this many periods after the previous one counts as late (LinkStats)
 HEARTBEAT_LATE_PERIODS = 3.0
+
+#: Default for how long the heartbeats go on without a feed from Python. Long enough to ride out
+#: what stalls a healthy interpreter (a full collection of a large unfrozen heap, one long
+#: open3d / numpy call that keeps the GIL: both well under a second), short enough that a hung
+#: program stops the robot within about a second (plus the board's watchdog): at the 0.8 m/s
+#: speed limit that is under a metre, and the board's own range stop still acts meanwhile.
+FEED_TIMEOUT = 1.0
+
+_warned: set[str] = set()  # fallback reasons already logged (one warning per reason and process)
 
 Listener = Callable[[Any, int, int], None]  # (msg, seq, host_rx_ns)
 
@@ -92,6 +123,8 @@ class LinkStats:
     heartbeats_rx: int
     heartbeat_gap_max: float | None  # longest time between two heartbeats sent (s): the PC's own stalls
     heartbeats_late: int  # sent more than HEARTBEAT_LATE_PERIODS after the previous one
+    heartbeat_thread: str = "python"  # "native" (GIL-free) or "python" (the fallback)
+    heartbeats_starved: int = 0  # times the heartbeats stopped because Python did not feed them for feed_timeout
     rtt_last: float | None  # heartbeat echo age: round trip + up to one PC heartbeat period of waiting
     rtt_median: float | None
     ack_median: float | None  # command write -> ACK receive
@@ -106,7 +139,8 @@ class LinkStats:
             f"crc {self.crc_errors} dropped {self.dropped} gaps {self.seq_gaps} lost {self.lost_frames} "
             f"reconnects {self.reconnects} resets {self.board_resets} retries {self.retries} "
             f"timeouts {self.timeouts} rtt {ms(self.rtt_median)} ack {ms(self.ack_median)}/p99 {ms(self.ack_p99)} "
-            f"heartbeat gap max {ms(self.heartbeat_gap_max)} late {self.heartbeats_late}"
+            f"heartbeat gap max {ms(self.heartbeat_gap_max)} late {self.heartbeats_late} "
+            f"starved {self.heartbeats_starved} ({self.heartbeat_thread})"
         )
 
 
@@ -149,8 +183,47 @@ def open_serial_port(address: str, baudrate: int, *, timeout: float = 0.02) -> s
         raise DriverError(f"{address}: cannot open the serial port: {text}") from None
 
 
+def _plain_descriptor(port: serial.SerialBase) -> tuple[int | None, str]:
+    """The descriptor ``port.write()`` puts its bytes on unchanged (a tty or a socket), or None and why not.
+
+    Only then may the native thread write beside pyserial: ``spy://`` logs in its ``write``,
+    ``rfc2217://`` escapes bytes, ``loop://`` has no descriptor at all.
+    """
+    try:
+        from serial import serialposix
+        from serial.urlhandler import protocol_socket
+    except ImportError as err:  # not a POSIX system
+        return None, f"pyserial has no POSIX backend here ({err})"
+    cls = type(port)
+    if cls.write not in (serialposix.Serial.write, protocol_socket.Serial.write):
+        return None, f"a {cls.__module__}.{cls.__qualname__} port does not write straight to a file descriptor"
+    try:
+        return port.fileno(), ""
+    except Exception as err:
+        return None, f"the port has no file descriptor ({err})"
+
+
+def _native_problem(ms: m.MessageSet) -> str:
+    """Why the native writer cannot speak ``ms`` ('' when it can): it frames with the generated C
+    as built, so a spec changed since the build (or a link given another spec) must not use it."""
+    if _native is None:
+        return _NATIVE_MISSING
+    if (_native.SPEC_HASH, _native.PROTOCOL_VERSION) != (ms.spec_hash, ms.protocol_version):
+        return (
+            f"the native heartbeat was built from spec {_native.SPEC_HASH:08x} v{_native.PROTOCOL_VERSION}, "
+            f"the link speaks {ms.spec_hash:08x} v{ms.protocol_version} (rebuild: pip install -e .)"
+        )
+    hb = ms.by_name["HEARTBEAT"](sender_time=0x0102030405060708, echo_time=0xF0E0D0C0B0A09080)
+    hello = SerialLink._hello_of(ms)
+    for msg in (hb, hello):
+        want = codec.encode_frame(msg, 0xA55A, spec_hash=ms.spec_hash)
+        if _native.encode_frame(msg.MSG_ID, 0xA55A, codec.encode_payload(msg)) != want:
+            return f"the native encoder frames {msg.NAME} differently from the Python codec (rebuild: pip install -e .)"
+    return ""
+
+
 class SerialLink:
-    """One serial connection to the host board; a context manager that owns two threads."""
+    """One serial connection to the host board; a context manager that owns its threads."""
 
     def __init__(
         self,
@@ -165,10 +238,28 @@ class SerialLink:
         reconnect_max_backoff: float = 1.0,
         messages: m.MessageSet | None = None,
         opener: Callable[[str, int], serial.SerialBase] | None = None,
+        feed_timeout: float = FEED_TIMEOUT,
+        auto_feed: bool = True,
+        native_heartbeat: bool | None = None,
     ) -> None:
+        """``feed_timeout``: heartbeats stop when Python has not fed them for this long (s).
+        ``auto_feed``: the link's own Python thread feeds them every period (else call :meth:`feed`).
+        ``native_heartbeat``: None uses the native thread where the port allows (else the Python
+        thread, with a warning); True requires it (DriverError); False uses the Python thread."""
+        for name, v in (("heartbeat_period", heartbeat_period), ("feed_timeout", feed_timeout)):
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or not 0 < v <= 3600:
+                raise DriverError(f"{address}: {name} {v!r}: expected a finite number of seconds in (0, 3600]")
+        if feed_timeout < 2 * heartbeat_period:
+            raise DriverError(
+                f"{address}: feed_timeout {feed_timeout:g} s: expected at least two heartbeat periods "
+                f"({2 * heartbeat_period:g} s), or the heartbeats stop between two feeds"
+            )
         self.address = address
         self.baudrate = baudrate
         self.heartbeat_period = heartbeat_period
+        self.feed_timeout = float(feed_timeout)
+        self.auto_feed = auto_feed
+        self.native_heartbeat = native_heartbeat
         self.handshake_timeout = handshake_timeout
         self.ack_timeout = ack_timeout
         self.retries = retries
@@ -191,8 +282,18 @@ class SerialLink:
         self._reader: threading.Thread | None = None
         self._beater: threading.Thread | None = None
         self._stop = threading.Event()
-        self.heartbeats_enabled = True  # a test or the supervisor can silence them to prove the watchdog
+        self._heartbeats_enabled = True
+        self._fed_ns = 0  # the Python thread's feed (the native one keeps its own)
         self._hb_gap_max: float | None = None
+        self._native: Any = None  # the native Beater while the link is open, when it is used
+        self._native_port: serial.SerialBase | None = None  # the port it writes on (None: detached)
+        self._native_fd = -1
+        self._native_base = dict(sent=0, bytes=0, late=0, starved=0, gap_max=0.0)  # closed Beaters' counts
+        self._starved_seen = 0
+        self.heartbeat_fallback = ""  # why the Python heartbeat thread is in use ('' when native)
+        self._hb_kind = "python"  # the heartbeat thread of the last open: "native" or "python"
+        self._unclaimed: dict[int, tuple[Any, int]] = {}  # ACK/NACK by acked seq, not (yet) waited for
+        self._repliers: list[_Pending] = []  # commands waiting for a reply message (matched by predicate)
         self.hello: Any = None
         self._hello_host_ns = 0
         self._last_rx_seq: int | None = None  # sequence number of the last frame received
@@ -208,6 +309,7 @@ class SerialLink:
             timeouts=0,
             hb_rx=0,
             hb_late=0,
+            hb_starved=0,
             seq_gaps_away=0,
             lost_away=0,
         )
@@ -226,6 +328,11 @@ class SerialLink:
         except BaseException:
             port.close()
             raise
+        try:
+            self._start_native(port)
+        except BaseException:
+            port.close()
+            raise
         self._port = port
         self._running = True
         self._stop.clear()
@@ -238,6 +345,55 @@ class SerialLink:
         self._beater.start()
         return self
 
+    def _start_native(self, port: serial.SerialBase) -> None:
+        """Beat from the native thread on ``port`` when it can; else say once why not."""
+        self._native = None
+        self._hb_kind = "python"
+        self._fed_ns = time.monotonic_ns()  # opening is the first feed
+        why = "native_heartbeat=False" if self.native_heartbeat is False else _native_problem(self._ms)
+        fd = None
+        if not why:
+            fd, why = _plain_descriptor(port)
+        if why:
+            self.heartbeat_fallback = why
+            if self.native_heartbeat:
+                raise DriverError(f"{self.address}: native heartbeats required, but {why}")
+            if self.native_heartbeat is None and why not in _warned:
+                _warned.add(why)
+                log.warning(
+                    "%s: heartbeats from a Python thread, which the GIL and the garbage collector can hold up "
+                    "past the board's watchdog: %s",
+                    self.address,
+                    why,
+                )
+            return
+        nb = _native.Beater(
+            self.heartbeat_period, self.feed_timeout, HEARTBEAT_LATE_PERIODS * self.heartbeat_period, self._seq
+        )
+        nb.enabled = self._heartbeats_enabled
+        nb.set_echo(self._last_board_hb_time)
+        nb.attach(fd)
+        nb.feed()
+        nb.start()
+        self.heartbeat_fallback = ""
+        self._hb_kind = "native"
+        self._native, self._native_port, self._native_fd = nb, port, fd
+        self._starved_seen = 0
+
+    def _stop_native(self) -> None:
+        nb = self._native
+        if nb is None:
+            return
+        nb.stop()
+        nb.detach()
+        st = nb.stats()
+        base = self._native_base
+        for k in ("sent", "bytes", "late", "starved"):
+            base[k] += st[k]
+        base["gap_max"] = max(base["gap_max"], st["gap_max"])
+        self._seq = nb.seq  # the stream goes on at the next open
+        self._native, self._native_port, self._native_fd = None, None, -1
+
     def close(self) -> None:
         """Stop the threads and close the port (idempotent)."""
         self._running = False
@@ -246,7 +402,9 @@ class SerialLink:
             if t is not None and t is not threading.current_thread():
                 t.join(timeout=2.0)
         self._reader = self._beater = None
-        port, self._port = self._port, None
+        with self._state_lock:
+            self._stop_native()  # before the port closes: no write may touch a descriptor reused elsewhere
+            port, self._port = self._port, None
         if port is not None:
             try:
                 port.close()
@@ -267,6 +425,30 @@ class SerialLink:
     @property
     def connected(self) -> bool:
         return self._connected.is_set()
+
+    @property
+    def heartbeats_enabled(self) -> bool:
+        """False silences the heartbeats at once (a test or the supervisor proving the watchdog);
+        a pause on purpose is not counted as a stall."""
+        return self._heartbeats_enabled
+
+    @heartbeats_enabled.setter
+    def heartbeats_enabled(self, on: bool) -> None:
+        self._heartbeats_enabled = bool(on)
+        nb = self._native
+        if nb is not None:
+            nb.enabled = bool(on)
+
+    def feed(self) -> None:
+        """This program is alive: keep the heartbeats going for another ``feed_timeout``.
+
+        The link's own Python thread calls it every period unless ``auto_feed=False``; then the
+        owner (a control loop) must, or the board's watchdog stops the robot.
+        """
+        nb = self._native
+        if nb is not None:
+            nb.feed()
+        self._fed_ns = time.monotonic_ns()
 
     def wait_connected(self, timeout: float) -> bool:
         """Block until the link is up (after a reconnect); False on timeout."""
@@ -295,15 +477,19 @@ class SerialLink:
                 log.exception("link state listener failed")
 
     # -- handshake -----------------------------------------------------------------------
-    def _our_hello(self) -> Any:
-        return self._ms.by_name["HELLO"](
-            protocol_version=self._ms.protocol_version,
-            spec_hash=self._ms.spec_hash,
-            board_kind=self._ms.enums["board_kind"](0),
+    @staticmethod
+    def _hello_of(ms: m.MessageSet) -> Any:
+        return ms.by_name["HELLO"](
+            protocol_version=ms.protocol_version,
+            spec_hash=ms.spec_hash,
+            board_kind=ms.enums["board_kind"](0),
             board_id=0,
             firmware_version="tunnelbot-pc",
             uptime=0.0,
         )
+
+    def _our_hello(self) -> Any:
+        return self._hello_of(self._ms)
 
     def _describe_hello(self) -> str:
         h = self.hello
@@ -374,20 +560,31 @@ class SerialLink:
         return codec.FrameDecoder(self._ms.spec_hash, messages=self._ms)
 
     # -- sending -------------------------------------------------------------------------
-    def _next_seq(self) -> int:
-        with self._write_lock:
-            s = self._seq
-            self._seq = (s + 1) & 0xFFFF
-            return s
+    def _write(self, port: serial.SerialBase, msg: Any) -> int:
+        """Frame ``msg`` and write it; returns its sequence number, taken as it is written.
 
-    def _write(self, port: serial.SerialBase, msg: Any, seq: int | None = None) -> int:
-        if seq is None:
-            seq = self._next_seq()
-        frame = codec.encode_frame(msg, seq, spec_hash=self._ms.spec_hash)
-        with self._write_lock:
-            port.write(frame)
+        WHY at the write: a number taken earlier lets another thread's frame (a heartbeat)
+        overtake it on the wire, and the board counts a sequence gap that never happened.
+        """
+        nb = self._native
+        if nb is not None and port is self._native_port:
+            w = codec.wire(msg)
+            if w.link != "serial":
+                raise codec.EncodeError(f"{w.name} is a CAN message; use can_encode(msg, slave_id)")
+            timeout = port.write_timeout if port.write_timeout is not None else 1.0
+            seq, n = nb.write_frame(w.key, codec.encode_payload(msg), self._native_fd, timeout)
+        else:
+            with self._write_lock:
+                # a port the native thread does not write on (the fallback, or a handshake before
+                # it attaches): the link's numbers, held by the native Beater while there is one
+                seq = nb.next_seq() if nb is not None else self._seq
+                frame = codec.encode_frame(msg, seq, spec_hash=self._ms.spec_hash)
+                if nb is None:
+                    self._seq = (seq + 1) & 0xFFFF
+                port.write(frame)
+            n = len(frame)
         self._c["frames_tx"] += 1
-        self._c["bytes_tx"] += len(frame)
+        self._c["bytes_tx"] += n
         return seq
 
     def send(self, msg: Any) -> int:
@@ -420,23 +617,29 @@ class SerialLink:
         retries = self.retries if retries is None else retries
         pending = _Pending(reply)
         seqs: list[int] = []
+        if reply is not None:
+            with self._state_lock:  # before the first write: the reply can beat the write's return
+                self._repliers.append(pending)
         try:
             for attempt in range(retries + 1):
                 if not self._connected.is_set() and not self._connected.wait(timeout * (retries + 1 - attempt)):
                     raise LinkLostError(f"{self.address}: link down, {msg.NAME} not sent ({self.last_error})")
-                with self._state_lock:
-                    seq = self._next_seq()
-                    self._pending[seq] = pending
-                    seqs.append(seq)
                 port = self._port
                 try:
                     if port is None:
                         raise LinkLostError(f"{self.address}: link down")
-                    self._write(port, msg, seq)
+                    before = time.monotonic_ns()
+                    seq = self._write(port, msg)
                     pending.sent_at = time.monotonic_ns()
                 except (serial.SerialException, OSError) as err:
                     self._lost(f"write failed: {err}")
                     continue
+                with self._state_lock:
+                    self._pending[seq] = pending
+                    seqs.append(seq)
+                    early = self._unclaimed.pop(seq, None)
+                if early is not None and early[1] >= before:  # answered before we got here to wait
+                    self._settle(pending, early[0], early[1])
                 if pending.event.wait(timeout):
                     break
                 if attempt < retries:
@@ -450,6 +653,8 @@ class SerialLink:
             with self._state_lock:
                 for s in seqs:
                     self._pending.pop(s, None)
+                if reply is not None:
+                    self._repliers.remove(pending)
         if pending.error is not None:
             raise pending.error
         return pending.result
@@ -490,6 +695,9 @@ class SerialLink:
             self._connected.clear()
             port, self._port = self._port, None
             self.last_error = why
+            if self._native is not None:
+                self._native.detach()  # before the close: the descriptor's number may be reused
+                self._native_port, self._native_fd = None, -1
         if port is not None:
             try:
                 port.close()
@@ -515,6 +723,16 @@ class SerialLink:
             self.last_error = str(err)
             return False
         with self._state_lock:
+            nb = self._native
+            if nb is not None:
+                fd, why = _plain_descriptor(port)
+                if fd is None:  # a custom opener gave another kind of port: beat from Python from now on
+                    self._stop_native()
+                    self.heartbeat_fallback, self._hb_kind = why, "python"
+                    log.warning("%s: reconnected, heartbeats from a Python thread from now on: %s", self.address, why)
+                else:
+                    nb.attach(fd)
+                    self._native_port, self._native_fd = port, fd
             self._port = port
             self._c["reconnects"] += 1
             self._connected.set()
@@ -533,30 +751,22 @@ class SerialLink:
                 log.exception("frame listener failed")
         name = msg.NAME
         if name == "ACK" or name == "NACK":
+            self._c["acks" if name == "ACK" else "nacks"] += 1
             with self._state_lock:
                 p = self._pending.get(msg.acked_seq)
-            if name == "ACK":
-                self._c["acks"] += 1
-            else:
-                self._c["nacks"] += 1
+                if p is None:  # a command whose write has not returned yet, or nobody waits (send())
+                    self._unclaimed[msg.acked_seq] = (msg, rx_ns)
+                    if len(self._unclaimed) > 256:
+                        del self._unclaimed[next(iter(self._unclaimed))]
             if p is not None:
-                if p.sent_at is not None:
-                    self._ack_lat.append(max(0, rx_ns - p.sent_at) * 1e-9)
-                if name == "ACK":
-                    p.ack(msg)
-                else:
-                    code = msg.code
-                    p.fail(
-                        CommandRejectedError(
-                            f"{self.address}: board refused {self._name_of(msg.acked_id)}: "
-                            f"{getattr(code, 'name', code).lower()}",
-                            code,
-                        )
-                    )
+                self._settle(p, msg, rx_ns)
             return
         if name == "HEARTBEAT":
             self._c["hb_rx"] += 1
             self._last_board_hb_time = msg.sender_time
+            nb = self._native
+            if nb is not None:
+                nb.set_echo(msg.sender_time)
             if msg.echo_time:
                 rtt = time.monotonic_ns() // 1000 - msg.echo_time
                 if 0 <= rtt < 10_000_000:
@@ -565,7 +775,7 @@ class SerialLink:
         if name == "HELLO":
             self._on_hello(msg, rx_ns)
         with self._state_lock:
-            waiting = [p for p in self._pending.values() if p.reply is not None]
+            waiting = list(self._repliers)
         for p in waiting:
             try:
                 if p.reply(msg):
@@ -577,6 +787,21 @@ class SerialLink:
                 fn(msg, seq, rx_ns)
             except Exception:
                 log.exception("serial link listener failed")
+
+    def _settle(self, p: _Pending, msg: Any, rx_ns: int) -> None:
+        """An ACK or NACK for the command ``p`` waits on."""
+        if p.sent_at is not None:
+            self._ack_lat.append(max(0, rx_ns - p.sent_at) * 1e-9)
+        if msg.NAME == "ACK":
+            p.ack(msg)
+            return
+        code = msg.code
+        p.fail(
+            CommandRejectedError(
+                f"{self.address}: board refused {self._name_of(msg.acked_id)}: {getattr(code, 'name', code).lower()}",
+                code,
+            )
+        )
 
     def _on_hello(self, hello: Any, rx_ns: int) -> None:
         try:
@@ -599,8 +824,12 @@ class SerialLink:
 
     # -- heartbeats ----------------------------------------------------------------------
     def _heartbeat_loop(self) -> None:
-        """Beat every period; time the gaps, because a PC too busy to run this thread for the board's
-        watchdog time stops the robot, and the board alone cannot tell that from a bad line."""
+        """Every period: feed the native thread, or (the fallback) beat from here.
+
+        The Python beat times its own gaps, because a PC too busy to run this thread for the
+        board's watchdog time stops the robot, and the board alone cannot tell that from a bad
+        line; the native thread keeps the same counts where it writes.
+        """
         nxt = time.monotonic()
         last_sent: float | None = None
         while not self._stop.is_set():
@@ -611,8 +840,23 @@ class SerialLink:
                 delay = 0
             if self._stop.wait(max(0.0, delay)):
                 return
-            if not self.heartbeats_enabled or not self._connected.is_set():
+            nb = self._native
+            if nb is not None:
+                if self.auto_feed:
+                    nb.feed()
+                self._report_starving(nb)
+                continue
+            if self.auto_feed:
+                self._fed_ns = time.monotonic_ns()
+            fed = (time.monotonic_ns() - self._fed_ns) * 1e-9 <= self.feed_timeout
+            if not self._heartbeats_enabled or not self._connected.is_set():
                 last_sent = None  # a pause or an outage is not a stall
+                continue
+            if not fed:
+                if last_sent is not None:
+                    self._c["hb_starved"] += 1
+                    log.warning("%s: heartbeats stopped: not fed for %g s", self.address, self.feed_timeout)
+                    last_sent = None
                 continue
             if self._send_heartbeat():
                 now = time.monotonic()
@@ -623,6 +867,18 @@ class SerialLink:
                         self._c["hb_late"] += 1
                         log.debug("%s: heartbeat sent %.0f ms after the previous one", self.address, gap * 1e3)
                 last_sent = now
+
+    def _report_starving(self, nb: Any) -> None:
+        """Say (once each time) that the native heartbeats stopped because nobody fed them."""
+        n = nb.stats()["starved"]
+        if n > self._starved_seen:
+            self._starved_seen = n
+            log.warning(
+                "%s: heartbeats stopped for want of a feed from Python for over %g s (the board's watchdog stops "
+                "the motors); they resumed when fed again",
+                self.address,
+                self.feed_timeout,
+            )
 
     def _send_heartbeat(self) -> bool:
         hb = self._ms.by_name["HEARTBEAT"]
@@ -646,13 +902,21 @@ class SerialLink:
         rtts = list(self._rtts)
         lat = list(self._ack_lat)
         c = self._c
+        nat = dict(self._native_base)
+        nb = self._native
+        if nb is not None:
+            st = nb.stats()
+            for k in ("sent", "bytes", "late", "starved"):
+                nat[k] += st[k]
+            nat["gap_max"] = max(nat["gap_max"], st["gap_max"])
+        gaps = [g for g in (self._hb_gap_max, nat["gap_max"] or None) if g is not None]
         return LinkStats(
             address=self.address,
             connected=self.connected,
             frames_rx=d.frames,
-            frames_tx=c["frames_tx"],
+            frames_tx=c["frames_tx"] + nat["sent"],
             bytes_rx=d.bytes,
-            bytes_tx=c["bytes_tx"],
+            bytes_tx=c["bytes_tx"] + nat["bytes"],
             crc_errors=d.crc_errors,
             dropped=d.dropped,
             seq_gaps=d.seq_gaps + c["seq_gaps_away"],
@@ -664,8 +928,10 @@ class SerialLink:
             retries=c["retries"],
             timeouts=c["timeouts"],
             heartbeats_rx=c["hb_rx"],
-            heartbeat_gap_max=self._hb_gap_max,
-            heartbeats_late=c["hb_late"],
+            heartbeat_gap_max=max(gaps) if gaps else None,
+            heartbeats_late=c["hb_late"] + nat["late"],
+            heartbeat_thread=self._hb_kind,
+            heartbeats_starved=c["hb_starved"] + nat["starved"],
             rtt_last=rtts[-1] if rtts else None,
             rtt_median=statistics.median(rtts) if rtts else None,
             ack_median=statistics.median(lat) if lat else None,

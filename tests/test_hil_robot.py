@@ -273,11 +273,13 @@ def test_a_full_garbage_collection_does_not_stall_the_heartbeats_past_the_watchd
     Robot.start freezes it, so a full collection while driving walks only what came later and
     the board keeps hearing the heartbeats; closing the robot unfreezes it. Unfrozen, the same
     collection holds the GIL long enough that the board stops the motors: where it takes over
-    1.5 watchdog periods (it does on this 2-core machine), that shows the test can see a stall."""
+    1.5 watchdog periods (it does on this 2-core machine), that shows the test can see a stall.
+    The link beats from its Python thread here (the fallback), which the GIL holds up; the native
+    thread rides out such stalls (tests/test_heartbeat_native.py)."""
     proc, info = start_sim("--seed", "7", "--ground-truth", str(tmp_path / "sim.gt.csv"))  # not left in /tmp
     ballast = [[] for _ in range(3_000_000)]  # tracked by the collector, as module dicts and functions are
     try:
-        with Robot.open(CFG, info["serial"]) as robot:
+        with Robot.open(CFG, info["serial"], native_heartbeat=False) as robot:
             assert gc.get_freeze_count() >= len(ballast)
             robot.drive(0.2, 0.0)
             assert wait_for(lambda: (p := robot.pose()) is not None and p.v > 0.1, 5.0)

@@ -249,8 +249,9 @@ def test_heartbeats_can_be_paused():
 
 
 def test_a_stalled_heartbeat_is_measured_and_a_pause_is_not():
-    """The board stops the robot when heartbeats stop; the link says how long the PC itself went quiet."""
-    with Peer() as peer, SerialLink(peer.path, heartbeat_period=0.01) as link:
+    """The board stops the robot when heartbeats stop; the link says how long the PC itself went quiet.
+    (The Python heartbeat thread, the fallback; tests/test_heartbeat_native.py has the native one's.)"""
+    with Peer() as peer, SerialLink(peer.path, heartbeat_period=0.01, native_heartbeat=False) as link:
         assert wait_for(lambda: peer.last_pc_hb != 0)
         link.heartbeats_enabled = False  # paused on purpose (the watchdog tests do this): not a stall
         time.sleep(0.3)

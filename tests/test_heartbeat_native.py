@@ -1,0 +1,370 @@
+"""The serial link's native heartbeat thread (drivers/_heartbeat.c) and its Python fallback.
+
+What must hold: the extension is built from the generated C of the spec in the tree; a held
+GIL does not stop the heartbeats (and does stop the Python thread's, so the test can see a
+stall); heartbeats stop when Python stops feeding them, so the board still stops a hung
+program; close() ends the thread; Python's frames and the heartbeats are one sequence stream,
+in order on the wire; ports without a plain descriptor fall back with one warning.
+
+The GIL is held deterministically: a ``ctypes.PyDLL`` call keeps it for the whole C call
+(``usleep``). Where the board must judge the gap, the twins run in a process of their own
+(``tunnelbot sim``), as a real board does: a twin in this process would stall with us. The
+twin's own watchdog, on its simulation clock, is the gap meter: set to 50 ms, a stop means a
+heartbeat gap over 50 ms at the board's end of the line.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import logging
+import math
+import os
+import signal
+import socket
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from cobs import cobs
+from conftest import start_sim
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from test_serial_link import Peer, targets, wait_for
+from tunnelbot.drivers import serial_link
+from tunnelbot.drivers.errors import DriverError
+from tunnelbot.drivers.host_board import HostBoard
+from tunnelbot.drivers.serial_link import SerialLink
+from tunnelbot.firmware_protocol import codec
+from tunnelbot.firmware_protocol import messages as m
+from tunnelbot.robot.config import load_config
+
+native = serial_link._native
+GENERATED = Path(codec.__file__).parent / "generated"
+CFG = load_config()
+GEO = CFG.geometry
+
+
+def hold_gil(seconds: float) -> None:
+    """Keep the GIL for ``seconds``: a PyDLL function is called without releasing it."""
+    ctypes.PyDLL(None).usleep(int(seconds * 1e6))
+
+
+def native_threads() -> int:
+    """Threads of this process named by the extension (pthread_setname_np)."""
+    n = 0
+    for task in Path("/proc/self/task").iterdir():
+        try:
+            n += (task / "comm").read_text().strip() == "tb-heartbeat"
+        except OSError:  # the thread ended while we looked
+            pass
+    return n
+
+
+# -- the build ---------------------------------------------------------------------------------
+def test_the_extension_is_built_from_the_generated_spec_in_the_tree():
+    assert native is not None, serial_link._NATIVE_MISSING  # pip install -e . builds it (scripts/install.sh)
+    header = (GENERATED / "tunnelbot_protocol.h").read_text()
+    assert f"#define TB_SPEC_HASH 0x{native.SPEC_HASH:08x}UL" in header
+    assert native.SPEC_HASH == m.SPEC_HASH and native.PROTOCOL_VERSION == m.PROTOCOL_VERSION
+    assert serial_link._native_problem(m.DEFAULT) == ""
+
+
+def test_the_native_framer_reproduces_every_generated_test_vector():
+    vectors = json.loads((GENERATED / "test_vectors.json").read_text())["serial"]
+    assert vectors
+    for v in vectors:
+        frame = bytes.fromhex(v["frame"])
+        payload = cobs.decode(frame[1:-1])[5:-4]
+        assert native.encode_frame(v["msg_id"], v["seq"], payload) == frame, v["message"]
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    seq=st.integers(0, 0xFFFF),
+    sender=st.integers(0, 2**64 - 1),
+    echo=st.integers(0, 2**64 - 1),
+)
+def test_native_heartbeat_frames_equal_the_python_codec(seq, sender, echo):
+    hb = m.Heartbeat(sender_time=sender, echo_time=echo)
+    assert native.encode_frame(hb.MSG_ID, seq, codec.encode_payload(hb)) == codec.encode_frame(hb, seq)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -1.0, 0.0, 1e9])
+def test_nonsense_timings_are_refused_in_one_line(bad):
+    with pytest.raises(DriverError, match="feed_timeout") as e:
+        SerialLink("/dev/null", feed_timeout=bad)
+    assert "\n" not in str(e.value)
+    with pytest.raises(ValueError, match="period"):
+        native.Beater(bad, 1.0, 0.06)
+    with pytest.raises(DriverError, match="two heartbeat periods"):
+        SerialLink("/dev/null", heartbeat_period=0.02, feed_timeout=0.03)
+
+
+# -- against the twins in their own process: the board judges the gap -------------------------
+@pytest.fixture
+def twin(tmp_path):
+    proc, info = start_sim("--seed", "3", "--ground-truth", str(tmp_path / "sim.gt.csv"))
+    try:
+        yield info
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
+
+
+def open_board(address: str, **link) -> HostBoard:
+    return HostBoard(
+        address,
+        metres_per_tick=GEO.metres_per_tick,
+        radians_per_flipper_tick=GEO.radians_per_flipper_tick,
+        inverted=tuple(mo.inverted for mo in CFG.motors),
+        heartbeat_period=CFG.limits.heartbeat_period,
+        **link,
+    ).open()
+
+
+def watchdog_stops(board: HostBoard, since: int = 0) -> int:
+    return sum(1 for f in board.faults[since:] if f.code == m.FaultCode.WATCHDOG_STOP)
+
+
+@pytest.mark.hil
+@pytest.mark.parametrize("use_native", [True, False], ids=["native", "python-thread"])
+def test_a_gil_held_for_300_ms_does_not_stop_the_native_heartbeats(twin, use_native):
+    """The native thread keeps every gap at the board under 50 ms while this process holds the GIL
+    for 300 ms; the Python thread cannot, and the same board stops (the test sees a stall)."""
+    board = open_board(twin["serial"], native_heartbeat=use_native)
+    try:
+        assert board.link.stats().heartbeat_thread == ("native" if use_native else "python")
+        board.set_tracks(0.2, 0.2, wait=True)  # the watchdog guards motion: arm it
+        assert wait_for(lambda: board.latest is not None and board.latest.motors_enabled)
+        assert board.set_param("watchdog_timeout", 0.05) == pytest.approx(0.05)
+        board.set_tracks(0.2, 0.2, wait=True)
+        time.sleep(0.1)
+        mark, gaps_before = len(board.faults), board.link.stats().heartbeats_late
+        hold_gil(0.3)
+        time.sleep(0.3)  # the reader catches up with what the board said meanwhile
+        stopped = watchdog_stops(board, mark) > 0 or board.latest.watchdog_stop
+        board.set_param("watchdog_timeout", CFG.limits.watchdog_timeout)
+        s = board.link.stats()
+        if use_native:
+            assert not stopped, f"the board's 50 ms watchdog fired: {board.faults[mark:]}"
+            assert s.heartbeat_gap_max < 0.05 and s.heartbeats_late == gaps_before == 0
+            assert s.heartbeats_starved == 0
+        else:
+            assert stopped  # a 300 ms gap at the board
+            assert s.heartbeat_gap_max >= 0.25
+        board.stop_motors(wait=True)
+    finally:
+        board.close()
+
+
+@pytest.mark.hil
+def test_a_program_that_stops_feeding_is_stopped_by_the_boards_watchdog(twin):
+    """A process frozen (the GIL held) for longer than feed_timeout is a hung PC: the native
+    thread stops beating and the board's watchdog (100 ms) stops the motors; fed again, the
+    heartbeats resume, and the stop is counted and the gap measured."""
+    board = open_board(twin["serial"], feed_timeout=0.3)
+    try:
+        board.set_tracks(0.2, 0.2, wait=True)
+        assert wait_for(lambda: board.latest is not None and board.latest.motors_enabled)
+        mark = len(board.faults)
+        hold_gil(0.8)
+        assert wait_for(lambda: watchdog_stops(board, mark) == 1)
+        s = board.link.stats()
+        assert s.heartbeats_starved == 1
+        assert wait_for(lambda: (board.link.stats().heartbeat_gap_max or 0) >= 0.3)  # beats resumed: the gap is known
+        board.set_tracks(0.0, 0.0, wait=True)  # heartbeats alive again: the board takes targets
+        assert not board.latest.watchdog_stop or wait_for(lambda: not board.latest.watchdog_stop)
+    finally:
+        board.close()
+
+
+# -- against the pty peer in this process ------------------------------------------------------
+def heartbeats(peer: Peer) -> int:
+    return sum(1 for x in list(peer.received) if x.NAME == "HEARTBEAT")
+
+
+def test_without_auto_feed_the_owner_must_feed():
+    with Peer() as peer, SerialLink(peer.path, heartbeat_period=0.01, feed_timeout=0.2, auto_feed=False) as link:
+        assert link.stats().heartbeat_thread == "native"
+        time.sleep(0.4)  # fed once, by open(), 0.2 s of beats and then silence
+        n = heartbeats(peer)
+        assert 5 <= n
+        time.sleep(0.2)
+        assert heartbeats(peer) == n
+        assert link.stats().heartbeats_starved == 1
+        for _ in range(20):
+            link.feed()
+            time.sleep(0.01)
+        assert heartbeats(peer) > n + 5
+        link.command(targets())
+
+
+def test_close_ends_the_native_thread_and_a_second_open_continues_the_stream():
+    before = native_threads()
+    with Peer() as peer:
+        link = SerialLink(peer.path, heartbeat_period=0.005)
+        for _ in range(2):
+            link.open()
+            assert native_threads() == before + 1
+            assert wait_for(lambda: heartbeats(peer) > 5)
+            link.command(targets())
+            link.close()
+            assert native_threads() == before
+            time.sleep(0.05)  # what was on the line reaches the peer
+            n = heartbeats(peer)
+            time.sleep(0.1)
+            assert heartbeats(peer) == n  # nothing beats for a closed link
+        assert peer.dec.stats.seq_gaps == 0  # the second open went on with the first one's numbers
+
+
+def test_a_beater_dropped_without_stop_ends_its_thread():
+    before = native_threads()
+    b = native.Beater(0.01, 1.0, 0.03)
+    b.start()
+    assert native_threads() == before + 1
+    del b
+    assert native_threads() == before
+
+
+@pytest.mark.parametrize("use_native", [True, False], ids=["native", "python-thread"])
+def test_commands_and_heartbeats_are_one_stream_in_order(use_native):
+    """Four threads of commands beside heartbeats every 2 ms: the board sees every number once, in order
+    (a number taken before the write lets another thread's frame overtake it)."""
+    with (
+        Peer(telemetry_hz=0) as peer,
+        SerialLink(peer.path, heartbeat_period=0.002, feed_timeout=0.5, native_heartbeat=use_native) as link,
+    ):
+        errors: list[BaseException] = []
+
+        def drive() -> None:
+            try:
+                for _ in range(100):
+                    link.command(targets())
+            except BaseException as err:
+                errors.append(err)
+
+        threads = [threading.Thread(target=drive) for _ in range(4)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert not errors
+        link.heartbeats_enabled = False
+        time.sleep(0.05)  # what was on the line reaches the peer
+        s = link.stats()
+        assert heartbeats(peer) > 20
+        assert peer.dec.stats.frames >= 400 + heartbeats(peer)
+        assert peer.dec.stats.seq_gaps == 0 and peer.dec.stats.lost_frames == 0
+        assert s.acks >= 400 and s.timeouts == 0 and s.retries == 0
+        assert s.frames_tx == peer.dec.stats.frames  # the link counts the native thread's frames too
+
+
+def test_native_heartbeats_echo_the_boards_time():
+    with Peer() as peer, SerialLink(peer.path, heartbeat_period=0.01) as link:
+        assert wait_for(lambda: link.stats().rtt_median is not None)
+        assert 0 <= link.stats().rtt_median < 0.5
+        # the peer's sender_time, handed over to the native thread by the reader thread
+        assert wait_for(lambda: [x.echo_time for x in list(peer.received) if x.NAME == "HEARTBEAT"][-1] != 0)
+
+
+def test_heartbeats_can_be_paused_at_once():
+    with Peer() as peer, SerialLink(peer.path, heartbeat_period=0.005) as link:
+        assert wait_for(lambda: heartbeats(peer) > 3)
+        link.heartbeats_enabled = False
+        time.sleep(0.03)
+        n = heartbeats(peer)
+        time.sleep(0.1)
+        assert heartbeats(peer) == n
+        link.heartbeats_enabled = True
+        time.sleep(0.1)
+        assert heartbeats(peer) > n + 5
+        s = link.stats()
+        assert s.heartbeat_gap_max < 0.1 and s.heartbeats_late == 0  # a pause is not a stall
+
+
+# -- ports without a descriptor, and sockets ----------------------------------------------------
+def test_loop_falls_back_to_the_python_thread_with_one_warning(caplog, monkeypatch):
+    monkeypatch.setattr(serial_link, "_warned", set())
+    caplog.set_level(logging.WARNING, logger=serial_link.__name__)
+    for _ in range(2):  # loop:// echoes our HELLO: a board that agrees with us
+        with SerialLink("loop://", heartbeat_period=0.01) as link:
+            time.sleep(0.05)
+            s = link.stats()
+            assert s.heartbeat_thread == "python" and "file descriptor" in link.heartbeat_fallback
+            assert s.frames_tx > 3
+    warnings = [r for r in caplog.records if "Python thread" in r.getMessage()]
+    assert len(warnings) == 1 and "loop" in warnings[0].getMessage()
+    with pytest.raises(DriverError, match="native heartbeats required"):
+        SerialLink("loop://", native_heartbeat=True).open()
+
+
+def test_spy_urls_keep_their_own_write():
+    with Peer() as peer, SerialLink(f"spy://{peer.path}?file=/dev/null", heartbeat_period=0.01) as link:
+        assert link.stats().heartbeat_thread == "python"  # spy:// logs in write(): never bypassed
+        link.command(targets())
+
+
+class TcpBoard:
+    """A board behind socket://: answers HELLO and commands, counts what arrives."""
+
+    def __init__(self) -> None:
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.port = self.server.getsockname()[1]
+        self.dec = codec.FrameDecoder()
+        self.heartbeats = 0
+        self.thread = threading.Thread(target=self.run, daemon=True)
+        self.thread.start()
+
+    def run(self) -> None:
+        conn, _ = self.server.accept()
+        seq = 0
+        with conn:
+            while data := conn.recv(4096):
+                for d in self.dec.feed(data):
+                    reply = None
+                    if d.msg.NAME == "HELLO":
+                        reply = m.Hello(board_kind=m.BoardKind.SIMULATOR, board_id=0, firmware_version="tcp", uptime=1)
+                    elif d.msg.NAME == "HEARTBEAT":
+                        self.heartbeats += 1
+                    elif d.msg.NAME == "MOTOR_TARGETS":
+                        reply = m.Ack(acked_id=d.msg.MSG_ID, acked_seq=d.seq)
+                    if reply is not None:
+                        conn.sendall(codec.encode_frame(reply, seq))
+                        seq += 1
+
+
+def test_socket_urls_beat_natively():
+    board = TcpBoard()
+    try:
+        with SerialLink(f"socket://127.0.0.1:{board.port}", heartbeat_period=0.005) as link:
+            assert link.stats().heartbeat_thread == "native"
+            for _ in range(50):
+                link.command(targets())
+            assert wait_for(lambda: board.heartbeats > 10)
+            hold_gil(0.1)
+            n = board.heartbeats
+            assert wait_for(lambda: board.heartbeats > n)
+        assert board.dec.stats.seq_gaps == 0 and board.dec.stats.crc_errors == 0
+    finally:
+        board.server.close()
+
+
+def test_a_forked_child_cannot_write_through_the_parents_thread():
+    with Peer() as peer, SerialLink(peer.path, heartbeat_period=0.01) as link:
+        pid = os.fork()
+        if pid == 0:  # the child: no heartbeat thread here; it must not touch the parent's lock
+            try:
+                link._native.write_frame(0x11, b"\x00", link._native_fd, 0.1)
+            except RuntimeError:
+                os._exit(0)
+            os._exit(1)
+        _, status = os.waitpid(pid, 0)
+        assert os.waitstatus_to_exitcode(status) == 0
+        link.command(targets())  # the parent's link is untouched
