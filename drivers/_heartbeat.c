@@ -13,6 +13,8 @@
  *   - else encodes HEARTBEAT with the generated C encoder (firmware_protocol/generated, the
  *     code the boards run, so the spec hash and the layout come from the one spec) and writes
  *     it with one write() on the port's descriptor.
+ * It runs SCHED_FIFO when asked and allowed (`priority`): the GIL is not the only thing that
+ * holds a thread up; with every core busy the scheduler can too.
  *
  * One sequence stream, in order on the wire: Python's frames go out through Beater.write_frame,
  * which frames the payload with the same generated encoder and takes its sequence number
@@ -30,6 +32,7 @@
 #include <math.h>
 #include <poll.h>
 #include <pthread.h>
+#include <sched.h>
 #include <signal.h>
 #include <stdatomic.h>
 #include <stdint.h>
@@ -54,6 +57,9 @@ typedef struct {
     int stop; /* under wake_m */
 
     int started;
+    int priority; /* SCHED_FIFO priority asked for (0: normal scheduling) */
+    int realtime; /* the thread got it */
+    int rt_errno; /* why not, when it did not */
     pthread_t thread;
     pid_t pid; /* the process that started the thread: a forked child has no thread */
 
@@ -66,6 +72,7 @@ typedef struct {
     /* statistics: written by the beat (thread) or by attach, read by Python */
     _Atomic uint64_t sent, bytes, starved, blocked, errors, late;
     _Atomic int64_t gap_max_ns, last_sent_ns; /* last_sent_ns 0: no beat to time a gap from */
+    _Atomic int64_t wake_late_max_ns, lock_wait_max_ns; /* where a long gap came from: the scheduler, or the lock */
     _Atomic int last_errno;
     int beating; /* fed at the previous beat (thread only): counts each starvation once */
 } hb_state;
@@ -82,6 +89,12 @@ static ssize_t put(int fd, int is_socket, const uint8_t *buf, size_t n) {
         w = is_socket ? send(fd, buf, n, MSG_NOSIGNAL | MSG_DONTWAIT) : write(fd, buf, n);
     } while (w < 0 && errno == EINTR);
     return w;
+}
+
+static void keep_max(_Atomic int64_t *m, int64_t v) {
+    if (v > atomic_load(m)) {
+        atomic_store(m, v); /* one writer (the thread): no lost update */
+    }
 }
 
 /* One heartbeat, if it is due to be sent at all. Called on the thread only. */
@@ -103,6 +116,7 @@ static void beat(hb_state *s) {
     s->beating = 1;
     uint8_t buf[TB_MAX_FRAME];
     pthread_mutex_lock(&s->io);
+    keep_max(&s->lock_wait_max_ns, mono_ns() - now);
     if (s->fd < 0) {
         pthread_mutex_unlock(&s->io);
         atomic_store(&s->last_sent_ns, 0); /* link down: an outage is not a stall */
@@ -147,9 +161,7 @@ static void beat(hb_state *s) {
     int64_t last = atomic_load(&s->last_sent_ns);
     if (last) {
         int64_t gap = done - last;
-        if (gap > atomic_load(&s->gap_max_ns)) {
-            atomic_store(&s->gap_max_ns, gap);
-        }
+        keep_max(&s->gap_max_ns, gap);
         if (gap > s->late_ns) {
             atomic_fetch_add(&s->late, 1);
         }
@@ -178,6 +190,7 @@ static void *run(void *arg) {
             break;
         }
         pthread_mutex_unlock(&s->wake_m);
+        keep_max(&s->wake_late_max_ns, mono_ns() - next);
         beat(s);
         pthread_mutex_lock(&s->wake_m);
     }
@@ -210,14 +223,21 @@ static int parse_seconds(PyObject *o, const char *name, int64_t *out) {
 }
 
 static int Beater_init(Beater *self, PyObject *args, PyObject *kw) {
-    static char *names[] = {"period", "feed_timeout", "late_after", "seq", NULL};
+    static char *names[] = {"period", "feed_timeout", "late_after", "seq", "priority", NULL};
     PyObject *period, *feed_timeout, *late_after;
     unsigned int seq = 0;
+    int priority = 0;
     if (self->s != NULL) {
         PyErr_SetString(PyExc_RuntimeError, "Beater already initialised");
         return -1;
     }
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOO|I", names, &period, &feed_timeout, &late_after, &seq)) {
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOO|Ii", names, &period, &feed_timeout, &late_after, &seq,
+                                     &priority)) {
+        return -1;
+    }
+    if (priority < 0 || priority > sched_get_priority_max(SCHED_FIFO)) {
+        PyErr_Format(PyExc_ValueError, "priority: expected 0 (normal scheduling) or a SCHED_FIFO priority 1..%d, found %d",
+                     sched_get_priority_max(SCHED_FIFO), priority);
         return -1;
     }
     int64_t p, f, l;
@@ -236,11 +256,18 @@ static int Beater_init(Beater *self, PyObject *args, PyObject *kw) {
     pthread_cond_init(&s->wake_c, &ca);
     pthread_condattr_destroy(&ca);
     pthread_mutex_init(&s->wake_m, NULL);
-    pthread_mutex_init(&s->io, NULL);
+    /* WHY priority inheritance: a normal-priority Python thread holding the lock for its write,
+     * preempted on a busy machine, would hold a real-time heartbeat up behind it (inversion) */
+    pthread_mutexattr_t ma;
+    pthread_mutexattr_init(&ma);
+    pthread_mutexattr_setprotocol(&ma, PTHREAD_PRIO_INHERIT);
+    pthread_mutex_init(&s->io, &ma);
+    pthread_mutexattr_destroy(&ma);
     s->fd = -1;
     s->period_ns = p;
     s->feed_timeout_ns = f;
     s->late_ns = l;
+    s->priority = priority;
     atomic_store(&s->seq, seq & 0xFFFFu);
     atomic_store(&s->enabled, 1);
     self->s = s;
@@ -294,6 +321,18 @@ static PyObject *Beater_start(Beater *self, PyObject *Py_UNUSED(ignored)) {
         return PyErr_SetFromErrno(PyExc_OSError);
     }
     pthread_setname_np(s->thread, "tb-heartbeat");
+    s->realtime = 0;
+    s->rt_errno = 0;
+    if (s->priority > 0) {
+        /* WHY real time: with every core busy, a normal thread waking from its sleep can wait tens
+         * of ms for a core; SCHED_FIFO runs it at once. It sleeps between beats and does microseconds
+         * of work each, so it takes nothing from the rest. Refused without CAP_SYS_NICE or an
+         * RLIMIT_RTPRIO: the thread then beats at normal priority (still free of the GIL). */
+        struct sched_param sp = {.sched_priority = s->priority};
+        int rc2 = pthread_setschedparam(s->thread, SCHED_FIFO, &sp);
+        s->realtime = rc2 == 0;
+        s->rt_errno = rc2;
+    }
     s->started = 1;
     s->pid = getpid();
     Py_RETURN_NONE;
@@ -473,12 +512,15 @@ static PyObject *Beater_stats(Beater *self, PyObject *Py_UNUSED(ignored)) {
     hb_state *s = self->s;
     int64_t fed = atomic_load(&s->fed_ns);
     return Py_BuildValue(
-        "{s:K,s:K,s:K,s:K,s:K,s:K,s:d,s:i,s:O,s:d,s:I}", "sent", (unsigned long long)atomic_load(&s->sent), "bytes",
+        "{s:K,s:K,s:K,s:K,s:K,s:K,s:d,s:i,s:O,s:d,s:I,s:O,s:s,s:d,s:d}", "sent", (unsigned long long)atomic_load(&s->sent), "bytes",
         (unsigned long long)atomic_load(&s->bytes), "starved", (unsigned long long)atomic_load(&s->starved), "blocked",
         (unsigned long long)atomic_load(&s->blocked), "errors", (unsigned long long)atomic_load(&s->errors), "late",
         (unsigned long long)atomic_load(&s->late), "gap_max", (double)atomic_load(&s->gap_max_ns) / 1e9, "last_errno",
         atomic_load(&s->last_errno), "running", (s->started && !foreign(s)) ? Py_True : Py_False, "fed_age",
-        fed ? (double)(mono_ns() - fed) / 1e9 : -1.0, "seq", (unsigned int)(atomic_load(&s->seq) & 0xFFFFu));
+        fed ? (double)(mono_ns() - fed) / 1e9 : -1.0, "seq", (unsigned int)(atomic_load(&s->seq) & 0xFFFFu),
+        "realtime", s->realtime ? Py_True : Py_False, "realtime_error", s->rt_errno ? strerror(s->rt_errno) : "",
+        "wake_late_max", (double)atomic_load(&s->wake_late_max_ns) / 1e9, "lock_wait_max",
+        (double)atomic_load(&s->lock_wait_max_ns) / 1e9);
 }
 
 static PyObject *Beater_get_enabled(Beater *self, void *Py_UNUSED(closure)) {
@@ -551,7 +593,8 @@ static PyGetSetDef Beater_getset[] = {
 static PyTypeObject BeaterType = {
     PyVarObject_HEAD_INIT(NULL, 0)
     .tp_name = "tunnelbot.drivers._heartbeat.Beater",
-    .tp_doc = PyDoc_STR("Beater(period, feed_timeout, late_after, seq=0): HEARTBEAT frames from a native thread."),
+    .tp_doc = PyDoc_STR("Beater(period, feed_timeout, late_after, seq=0, priority=0): HEARTBEAT frames from a "
+                        "native thread (priority: SCHED_FIFO, 0 for normal scheduling)."),
     .tp_basicsize = sizeof(Beater),
     .tp_flags = Py_TPFLAGS_DEFAULT,
     .tp_new = PyType_GenericNew,

@@ -77,6 +77,11 @@ HEARTBEAT_LATE_PERIODS = 3.0
 #: speed limit that is under a metre, and the board's own range stop still acts meanwhile.
 FEED_TIMEOUT = 1.0
 
+#: SCHED_FIFO priority of the native heartbeat thread, where the OS grants it: above every normal
+#: thread, so a machine with every core busy still runs it on time; low among real-time ones
+#: (interrupt threads run at 50), as it needs microseconds per beat, not precedence over the kernel.
+HEARTBEAT_PRIORITY = 10
+
 _warned: set[str] = set()  # fallback reasons already logged (one warning per reason and process)
 
 Listener = Callable[[Any, int, int], None]  # (msg, seq, host_rx_ns)
@@ -124,6 +129,7 @@ class LinkStats:
     heartbeat_gap_max: float | None  # longest time between two heartbeats sent (s): the PC's own stalls
     heartbeats_late: int  # sent more than HEARTBEAT_LATE_PERIODS after the previous one
     heartbeat_thread: str = "python"  # "native" (GIL-free) or "python" (the fallback)
+    heartbeat_realtime: bool = False  # the native thread runs SCHED_FIFO (the scheduler cannot hold it up either)
     heartbeats_starved: int = 0  # times the heartbeats stopped because Python did not feed them for feed_timeout
     rtt_last: float | None  # heartbeat echo age: round trip + up to one PC heartbeat period of waiting
     rtt_median: float | None
@@ -134,13 +140,14 @@ class LinkStats:
         def ms(x: float | None) -> str:
             return "-" if x is None else f"{x * 1e3:.2f} ms"
 
+        hb = self.heartbeat_thread + (", realtime" if self.heartbeat_realtime else "")
         return (
             f"{'up' if self.connected else 'DOWN'} rx {self.frames_rx} tx {self.frames_tx} "
             f"crc {self.crc_errors} dropped {self.dropped} gaps {self.seq_gaps} lost {self.lost_frames} "
             f"reconnects {self.reconnects} resets {self.board_resets} retries {self.retries} "
             f"timeouts {self.timeouts} rtt {ms(self.rtt_median)} ack {ms(self.ack_median)}/p99 {ms(self.ack_p99)} "
             f"heartbeat gap max {ms(self.heartbeat_gap_max)} late {self.heartbeats_late} "
-            f"starved {self.heartbeats_starved} ({self.heartbeat_thread})"
+            f"starved {self.heartbeats_starved} ({hb})"
         )
 
 
@@ -241,14 +248,26 @@ class SerialLink:
         feed_timeout: float = FEED_TIMEOUT,
         auto_feed: bool = True,
         native_heartbeat: bool | None = None,
+        heartbeat_priority: int = HEARTBEAT_PRIORITY,
     ) -> None:
         """``feed_timeout``: heartbeats stop when Python has not fed them for this long (s).
         ``auto_feed``: the link's own Python thread feeds them every period (else call :meth:`feed`).
         ``native_heartbeat``: None uses the native thread where the port allows (else the Python
-        thread, with a warning); True requires it (DriverError); False uses the Python thread."""
+        thread, with a warning); True requires it (DriverError); False uses the Python thread.
+        ``heartbeat_priority``: the native thread's SCHED_FIFO priority where the OS grants it
+        (CAP_SYS_NICE or an RLIMIT_RTPRIO, as for audio); 0 for normal scheduling."""
         for name, v in (("heartbeat_period", heartbeat_period), ("feed_timeout", feed_timeout)):
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or not 0 < v <= 3600:
                 raise DriverError(f"{address}: {name} {v!r}: expected a finite number of seconds in (0, 3600]")
+        if (
+            isinstance(heartbeat_priority, bool)
+            or not isinstance(heartbeat_priority, int)
+            or not 0 <= heartbeat_priority <= 99
+        ):
+            raise DriverError(
+                f"{address}: heartbeat_priority {heartbeat_priority!r}: expected 0 (normal scheduling) "
+                "or a SCHED_FIFO priority 1..99"
+            )
         if feed_timeout < 2 * heartbeat_period:
             raise DriverError(
                 f"{address}: feed_timeout {feed_timeout:g} s: expected at least two heartbeat periods "
@@ -260,6 +279,7 @@ class SerialLink:
         self.feed_timeout = float(feed_timeout)
         self.auto_feed = auto_feed
         self.native_heartbeat = native_heartbeat
+        self.heartbeat_priority = heartbeat_priority
         self.handshake_timeout = handshake_timeout
         self.ack_timeout = ack_timeout
         self.retries = retries
@@ -292,6 +312,7 @@ class SerialLink:
         self._starved_seen = 0
         self.heartbeat_fallback = ""  # why the Python heartbeat thread is in use ('' when native)
         self._hb_kind = "python"  # the heartbeat thread of the last open: "native" or "python"
+        self._hb_realtime = False  # it got its SCHED_FIFO priority
         self._unclaimed: dict[int, tuple[Any, int]] = {}  # ACK/NACK by acked seq, not (yet) waited for
         self._repliers: list[_Pending] = []  # commands waiting for a reply message (matched by predicate)
         self.hello: Any = None
@@ -349,6 +370,7 @@ class SerialLink:
         """Beat from the native thread on ``port`` when it can; else say once why not."""
         self._native = None
         self._hb_kind = "python"
+        self._hb_realtime = False
         self._fed_ns = time.monotonic_ns()  # opening is the first feed
         why = "native_heartbeat=False" if self.native_heartbeat is False else _native_problem(self._ms)
         fd = None
@@ -368,13 +390,35 @@ class SerialLink:
                 )
             return
         nb = _native.Beater(
-            self.heartbeat_period, self.feed_timeout, HEARTBEAT_LATE_PERIODS * self.heartbeat_period, self._seq
+            self.heartbeat_period,
+            self.feed_timeout,
+            HEARTBEAT_LATE_PERIODS * self.heartbeat_period,
+            self._seq,
+            self.heartbeat_priority,
         )
         nb.enabled = self._heartbeats_enabled
         nb.set_echo(self._last_board_hb_time)
-        nb.attach(fd)
-        nb.feed()
-        nb.start()
+        try:
+            nb.attach(fd)  # a tty or a socket, else it refuses
+            nb.feed()
+            nb.start()
+        except (OSError, ValueError) as err:
+            self.heartbeat_fallback = why = f"the native heartbeat cannot use this port ({err})"
+            if self.native_heartbeat:
+                raise DriverError(f"{self.address}: native heartbeats required, but {why}") from None
+            log.warning("%s: heartbeats from a Python thread: %s", self.address, why)
+            return
+        st = nb.stats()
+        self._hb_realtime = st["realtime"]
+        if self.heartbeat_priority and not st["realtime"] and "realtime" not in _warned:
+            _warned.add("realtime")
+            log.info(
+                "%s: the native heartbeat thread runs at normal priority (SCHED_FIFO %d refused: %s); it is free "
+                "of the GIL, but a machine with every core busy can still delay it",
+                self.address,
+                self.heartbeat_priority,
+                st["realtime_error"],
+            )
         self.heartbeat_fallback = ""
         self._hb_kind = "native"
         self._native, self._native_port, self._native_fd = nb, port, fd
@@ -728,7 +772,7 @@ class SerialLink:
                 fd, why = _plain_descriptor(port)
                 if fd is None:  # a custom opener gave another kind of port: beat from Python from now on
                     self._stop_native()
-                    self.heartbeat_fallback, self._hb_kind = why, "python"
+                    self.heartbeat_fallback, self._hb_kind, self._hb_realtime = why, "python", False
                     log.warning("%s: reconnected, heartbeats from a Python thread from now on: %s", self.address, why)
                 else:
                     nb.attach(fd)
@@ -931,12 +975,20 @@ class SerialLink:
             heartbeat_gap_max=max(gaps) if gaps else None,
             heartbeats_late=c["hb_late"] + nat["late"],
             heartbeat_thread=self._hb_kind,
+            heartbeat_realtime=self._hb_realtime,
             heartbeats_starved=c["hb_starved"] + nat["starved"],
             rtt_last=rtts[-1] if rtts else None,
             rtt_median=statistics.median(rtts) if rtts else None,
             ack_median=statistics.median(lat) if lat else None,
             ack_p99=_percentile(lat, 0.99),
         )
+
+    def heartbeat_diagnostics(self) -> dict[str, Any]:
+        """The native thread's own counters (empty for the Python thread): beats sent, lines found
+        full, write errors, the largest gap, how late it woke at worst and how long it waited at
+        worst for the write lock (to tell the scheduler from a slow writer), SCHED_FIFO granted."""
+        nb = self._native
+        return dict(nb.stats()) if nb is not None else {}
 
     def ack_latencies(self) -> list[float]:
         """Every command write -> ACK time kept (s), oldest first."""

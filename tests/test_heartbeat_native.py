@@ -52,15 +52,20 @@ def hold_gil(seconds: float) -> None:
     ctypes.PyDLL(None).usleep(int(seconds * 1e6))
 
 
-def native_threads() -> int:
+def native_tids() -> list[int]:
     """Threads of this process named by the extension (pthread_setname_np)."""
-    n = 0
+    tids = []
     for task in Path("/proc/self/task").iterdir():
         try:
-            n += (task / "comm").read_text().strip() == "tb-heartbeat"
+            if (task / "comm").read_text().strip() == "tb-heartbeat":
+                tids.append(int(task.name))
         except OSError:  # the thread ended while we looked
             pass
-    return n
+    return tids
+
+
+def native_threads() -> int:
+    return len(native_tids())
 
 
 # -- the build ---------------------------------------------------------------------------------
@@ -222,6 +227,39 @@ def test_close_ends_the_native_thread_and_a_second_open_continues_the_stream():
             time.sleep(0.1)
             assert heartbeats(peer) == n  # nothing beats for a closed link
         assert peer.dec.stats.seq_gaps == 0  # the second open went on with the first one's numbers
+
+
+@pytest.mark.parametrize("priority", [0, 10])
+def test_the_thread_runs_real_time_where_the_os_grants_it(priority):
+    with Peer() as peer, SerialLink(peer.path, heartbeat_priority=priority) as link:
+        (tid,) = native_tids()
+        policy = os.sched_getscheduler(tid)
+        s = link.stats()
+        assert s.heartbeat_realtime == (policy == os.SCHED_FIFO)
+        if priority == 0:
+            assert policy == os.SCHED_OTHER and not s.heartbeat_realtime
+        elif s.heartbeat_realtime:  # granted here (root or CAP_SYS_NICE or RLIMIT_RTPRIO)
+            assert os.sched_getparam(tid).sched_priority == priority and "realtime" in s.summary()
+        else:
+            assert link._native.stats()["realtime_error"]  # refused, and it says why
+        link.command(targets())
+    for bad in (-1, 100, 2.5, True):
+        with pytest.raises(DriverError, match="heartbeat_priority"):
+            SerialLink("/dev/null", heartbeat_priority=bad)
+
+
+def test_a_pulled_cable_detaches_the_thread_and_the_reconnect_beats_natively_again():
+    with Peer() as peer, SerialLink(peer.path, heartbeat_period=0.005) as link:
+        assert wait_for(lambda: heartbeats(peer) > 5)
+        peer.port.hangup(duration=0.3)
+        assert wait_for(lambda: not link.connected)
+        assert link._native_fd == -1  # detached before the port closed: no write on a reused descriptor
+        assert wait_for(lambda: link.connected, timeout=5.0)
+        n = heartbeats(peer)
+        assert wait_for(lambda: heartbeats(peer) > n + 10)
+        s = link.stats()
+        assert s.reconnects == 1 and s.heartbeat_thread == "native" and native_threads() == 1
+        link.command(targets())
 
 
 def test_a_beater_dropped_without_stop_ends_its_thread():
