@@ -107,6 +107,38 @@ class BoardTap:
         return out, extra
 
 
+def bench_board(address: str, **link) -> HostBoard:
+    """The host board driver as the shipped config builds it (``link``: SerialLink options)."""
+    cfg = load_config()
+    geo = cfg.geometry
+    return HostBoard(
+        address,
+        metres_per_tick=geo.metres_per_tick,
+        radians_per_flipper_tick=geo.radians_per_flipper_tick,
+        inverted=tuple(mo.inverted for mo in cfg.motors),
+        heartbeat_period=cfg.limits.heartbeat_period,
+        **link,
+    )
+
+
+def drive_back_and_forth(board: HostBoard, duration: float, cmd_rate: float, elapsed) -> tuple[int, int]:
+    """MOTOR_TARGETS at ``cmd_rate``, each waiting for its ACK, tracks back and forth (+-1.9 m),
+    until ``elapsed()`` (s, on the caller's clock) reaches ``duration``; returns (sent, failed)."""
+    period = 1.0 / cmd_rate
+    nxt = time.monotonic()
+    cmds = failures = 0
+    while (t := elapsed()) < duration:
+        v = 0.4 * math.sin(2 * math.pi * t / 30.0)
+        try:
+            board.set_tracks(round(v, 3), round(v, 3), wait=True)
+            cmds += 1
+        except Exception:
+            failures += 1
+        nxt += period
+        time.sleep(max(0.0, nxt - time.monotonic()))
+    return cmds, failures
+
+
 def percentile(xs: list[float], q: float) -> float:
     s = sorted(xs)
     return s[min(len(s) - 1, max(0, round(q * (len(s) - 1))))]
@@ -114,32 +146,16 @@ def percentile(xs: list[float], q: float) -> float:
 
 def run_scenario(name: str, *, telemetry_rate: float, duration: float, cmd_rate: float, fault_p: float,
                  steps_per_tick: int) -> dict:  # fmt: skip
-    cfg = load_config()
-    geo = cfg.geometry
     faults = []
     if fault_p > 0:
         faults = [Fault(kind="serial_drop", probability=fault_p), Fault(kind="serial_flip", probability=fault_p)]
-    sim = Simulation(
-        SimConfig(start_s=20.0, telemetry_rate=telemetry_rate, steps_per_tick=steps_per_tick),
-        world=default_world_config(support_kind="none", width=8.0, length=60.0),
-        seed=5,
-        realtime=True,
-        faults=faults,
-    )
+    sim = twin_sim(steps_per_tick, telemetry_rate=telemetry_rate, faults=faults)
     sim.start()
     tap = BoardTap(sim)
     rx_unwrap = unwrapper()
     received: list[tuple[int, int]] = []  # (unwrapped seq, msg id)
     tel: list[tuple[int, int]] = []  # (board_time_us, host_rx_ns)
-    board = HostBoard(
-        sim.serial_port,
-        metres_per_tick=geo.metres_per_tick,
-        radians_per_flipper_tick=geo.radians_per_flipper_tick,
-        inverted=tuple(mo.inverted for mo in cfg.motors),
-        heartbeat_period=cfg.limits.heartbeat_period,
-        ack_timeout=0.1,
-        retries=2,
-    )
+    board = bench_board(sim.serial_port, ack_timeout=0.1, retries=2)
     wd_stops: list[int] = []  # FAULT watchdog_stop frames the PC received (spurious: the PC kept beating)
 
     def on_frame(msg, seq, rx) -> None:
@@ -152,20 +168,8 @@ def run_scenario(name: str, *, telemetry_rate: float, duration: float, cmd_rate:
     try:
         with board:
             t0 = sim.time
-            period = 1.0 / cmd_rate
-            nxt = time.monotonic()
             wall0 = time.monotonic()
-            cmds = failures = 0
-            while sim.time - t0 < duration:
-                t = sim.time - t0
-                v = 0.4 * math.sin(2 * math.pi * t / 30.0)  # back and forth, +-1.9 m
-                try:
-                    board.set_tracks(round(v, 3), round(v, 3), wait=True)
-                    cmds += 1
-                except Exception:
-                    failures += 1
-                nxt += period
-                time.sleep(max(0.0, nxt - time.monotonic()))
+            cmds, failures = drive_back_and_forth(board, duration, cmd_rate, lambda: sim.time - t0)
             wall = time.monotonic() - wall0
             board.stop_motors(wait=True)
             time.sleep(0.3)
@@ -296,29 +300,12 @@ def run_process_twin(*, duration: float, cmd_rate: float) -> dict:
                 break
             key, _, value = line.partition("=")
             info[key] = value
-        cfg = load_config()
-        geo = cfg.geometry
         tel: list[int] = []
-        board = HostBoard(
-            info["serial"],
-            metres_per_tick=geo.metres_per_tick,
-            radians_per_flipper_tick=geo.radians_per_flipper_tick,
-            inverted=tuple(mo.inverted for mo in cfg.motors),
-            heartbeat_period=cfg.limits.heartbeat_period,
-        )
+        board = bench_board(info["serial"])
         board.add_telemetry_callback(lambda s: tel.append(s.board_time_us))
-        failures = 0
         with board:
-            period = 1.0 / cmd_rate
-            t0 = nxt = time.monotonic()
-            while time.monotonic() - t0 < duration:
-                v = 0.4 * math.sin(2 * math.pi * (time.monotonic() - t0) / 30.0)
-                try:
-                    board.set_tracks(round(v, 3), round(v, 3), wait=True)
-                except Exception:
-                    failures += 1
-                nxt += period
-                time.sleep(max(0.0, nxt - time.monotonic()))
+            t0 = time.monotonic()
+            _, failures = drive_back_and_forth(board, duration, cmd_rate, lambda: time.monotonic() - t0)
             board.stop_motors(wait=True)
             time.sleep(0.2)
             stats = board.link.stats()
@@ -340,13 +327,14 @@ def run_process_twin(*, duration: float, cmd_rate: float) -> dict:
 
 
 # -- under load: the twin in a process of its own, the PC busy -----------------------------------
-def twin_sim(steps_per_tick: int = 5) -> Simulation:
-    """The host board twin the load runs drive (the same build as the in-process scenarios' 100 Hz one)."""
+def twin_sim(steps_per_tick: int = 5, *, telemetry_rate: float = 100.0, faults: list | None = None) -> Simulation:
+    """The twins every scenario drives: an open roadway, the robot 20 m in, real time."""
     return Simulation(
-        SimConfig(start_s=20.0, telemetry_rate=100.0, steps_per_tick=steps_per_tick),
+        SimConfig(start_s=20.0, telemetry_rate=telemetry_rate, steps_per_tick=steps_per_tick),
         world=default_world_config(support_kind="none", width=8.0, length=60.0),
         seed=5,
         realtime=True,
+        faults=faults or [],
     )
 
 
@@ -559,8 +547,6 @@ def run_load(*, heartbeat: str, workers: int, recon: str, duration: float, cmd_r
              load_nice: int, pc_nice: int) -> dict:  # fmt: skip
     """One run: the twin in its own process, the load on, commands at ``cmd_rate`` waiting for
     their ACK, heartbeats from the ``heartbeat`` thread ("native" or "python")."""
-    cfg = load_config()
-    geo = cfg.geometry
     proc, serial_path = start_twin_process(steps_per_tick, twin_priority)
     ack_rx: dict[int, int] = {}  # acked seq -> host_rx_ns (the PC reader's stamp)
     wd_pc: list[int] = []  # host_rx_ns of each FAULT watchdog_stop the PC received
@@ -571,12 +557,8 @@ def run_load(*, heartbeat: str, workers: int, recon: str, duration: float, cmd_r
         elif msg.NAME == "FAULT" and msg.code == m.FaultCode.WATCHDOG_STOP:
             wd_pc.append(rx)
 
-    board = HostBoard(
+    board = bench_board(
         serial_path,
-        metres_per_tick=geo.metres_per_tick,
-        radians_per_flipper_tick=geo.radians_per_flipper_tick,
-        inverted=tuple(mo.inverted for mo in cfg.motors),
-        heartbeat_period=cfg.limits.heartbeat_period,
         ack_timeout=0.1,
         retries=2,
         native_heartbeat=heartbeat == "native",
@@ -584,7 +566,6 @@ def run_load(*, heartbeat: str, workers: int, recon: str, duration: float, cmd_r
         heartbeat_priority=priority,
     )
     board.link.add_frame_listener(on_frame)
-    cmds = failures = 0
     try:
         with Load(workers, recon, load_nice) as load, board:
             if pc_nice:  # the link's reader and this command loop (a robot's control loop) above the rest
@@ -593,17 +574,8 @@ def run_load(*, heartbeat: str, workers: int, recon: str, duration: float, cmd_r
             time.sleep(2.0 if workers or recon != "none" else 0.2)  # the load settles (the reconstruction's imports)
             busy0 = cpu_busy()
             base = board.link.stats()  # counts from here: the settling above is not measured
-            period = 1.0 / cmd_rate
-            t0 = nxt = time.monotonic()
-            while time.monotonic() - t0 < duration:
-                v = 0.4 * math.sin(2 * math.pi * (time.monotonic() - t0) / 30.0)  # back and forth
-                try:
-                    board.set_tracks(round(v, 3), round(v, 3), wait=True)
-                    cmds += 1
-                except Exception:
-                    failures += 1
-                nxt += period
-                time.sleep(max(0.0, nxt - time.monotonic()))
+            t0 = time.monotonic()
+            cmds, failures = drive_back_and_forth(board, duration, cmd_rate, lambda: time.monotonic() - t0)
             busy1 = cpu_busy()
             wall = time.monotonic() - t0
             board.stop_motors(wait=True)

@@ -26,12 +26,14 @@ import subprocess
 import threading
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 from cobs import cobs
 from conftest import start_sim
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_host_board import board_for
 from test_serial_link import Peer, targets, wait_for
 from tunnelbot.drivers import serial_link
 from tunnelbot.drivers.errors import DriverError
@@ -44,7 +46,6 @@ from tunnelbot.robot.config import load_config
 native = serial_link._native
 GENERATED = Path(codec.__file__).parent / "generated"
 CFG = load_config()
-GEO = CFG.geometry
 
 
 def hold_gil(seconds: float) -> None:
@@ -124,14 +125,7 @@ def twin(tmp_path):
 
 
 def open_board(address: str, **link) -> HostBoard:
-    return HostBoard(
-        address,
-        metres_per_tick=GEO.metres_per_tick,
-        radians_per_flipper_tick=GEO.radians_per_flipper_tick,
-        inverted=tuple(mo.inverted for mo in CFG.motors),
-        heartbeat_period=CFG.limits.heartbeat_period,
-        **link,
-    ).open()
+    return board_for(SimpleNamespace(serial_port=address), heartbeat_period=CFG.limits.heartbeat_period, **link).open()
 
 
 def watchdog_stops(board: HostBoard, since: int = 0) -> int:
