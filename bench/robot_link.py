@@ -14,6 +14,19 @@ injected byte drops and bit flips on the board -> PC direction.
 
     .venv/bin/python bench/robot_link.py --duration 20
     .venv/bin/python bench/robot_link.py --duration 600 --only 100hz   # the 10-minute run
+
+Under load (``--load N``): the twin runs in a process of its own (this script with
+``--serve-twin``, tapped at the board's end of the pty), as a real board is separate hardware;
+N processes burn a core each and a reconstruction (``recon.pipeline.reconstruct`` on the
+shared 7-Scenes frames, or a synthetic corridor) loops in this process, competing for the GIL;
+the link drives the twin at ``--cmd-rate`` with heartbeats from the Python thread, the native
+one, or both in turn (``--heartbeat``). Printed per run: heartbeat gaps at the board (p50, p99,
+max, over 50 ms), watchdog stops, feed starvations, command->ACK p50/p99/max split into the
+board's turnaround and the return leg, and how late a 1 ms sleep wakes in this process.
+``--twin-priority 5`` runs the twin SCHED_FIFO, so the load takes none of its CPU (a board's
+CPU is its own); without it, the twin's own stalls show up as gaps and slow ACKs.
+
+    .venv/bin/python bench/robot_link.py --load 2 --duration 600 --twin-priority 5
 """
 
 from __future__ import annotations

@@ -29,6 +29,7 @@
 #include <Python.h>
 
 #include <errno.h>
+#include <fcntl.h>
 #include <math.h>
 #include <poll.h>
 #include <pthread.h>
@@ -51,6 +52,7 @@ typedef struct {
     pthread_mutex_t io; /* every write on fd, every change of fd, every sequence number taken for a write */
     int fd;             /* -1: detached (under io) */
     int is_socket;      /* send(MSG_NOSIGNAL) instead of write() (under io) */
+    int nonblock;       /* a write cannot block (a socket's send is MSG_DONTWAIT; a tty opened O_NONBLOCK) */
 
     pthread_mutex_t wake_m; /* the thread's sleep; stop() wakes it */
     pthread_cond_t wake_c;
@@ -372,10 +374,15 @@ static PyObject *Beater_attach(Beater *self, PyObject *arg) {
         PyErr_Format(PyExc_ValueError, "descriptor %d is neither a tty nor a socket", fd);
         return NULL;
     }
+    int fl = fcntl(fd, F_GETFL);
+    if (fl < 0) {
+        return PyErr_SetFromErrno(PyExc_OSError);
+    }
     hb_state *s = self->s;
     lock_io(s);
     s->fd = fd;
     s->is_socket = S_ISSOCK(st.st_mode);
+    s->nonblock = s->is_socket || (fl & O_NONBLOCK); /* pyserial opens ttys O_NONBLOCK; VTIMESerial does not */
     atomic_store(&s->last_sent_ns, 0);
     pthread_mutex_unlock(&s->io);
     Py_RETURN_NONE;
@@ -460,7 +467,14 @@ static PyObject *Beater_write_frame(Beater *self, PyObject *args) {
     }
     size_t off = 0;
     int err = 0, timed_out = 0;
-    ssize_t w = put(s->fd, s->is_socket, out, n); /* the usual case: all of it at once, GIL kept */
+    ssize_t w;
+    if (s->nonblock) {
+        w = put(s->fd, s->is_socket, out, n); /* the usual case: all of it at once, GIL kept (microseconds) */
+    } else { /* a blocking descriptor may block: never with the GIL held */
+        Py_BEGIN_ALLOW_THREADS
+        w = put(s->fd, s->is_socket, out, n);
+        Py_END_ALLOW_THREADS
+    }
     if (w < 0 && errno != EAGAIN && errno != EWOULDBLOCK) {
         err = errno;
     } else {

@@ -110,9 +110,20 @@ def test_nonsense_timings_are_refused_in_one_line(bad):
 
 
 # -- against the twins in their own process: the board judges the gap -------------------------
+def as_hardware(pid: int) -> None:
+    """Run the twin's threads SCHED_FIFO where allowed: a real board has a CPU of its own, and a
+    busy machine that delays the twin's reader would read as gaps the PC never left."""
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            os.sched_setscheduler(int(task.name), os.SCHED_FIFO, os.sched_param(5))
+        except (PermissionError, ProcessLookupError):
+            pass
+
+
 @pytest.fixture
 def twin(tmp_path):
     proc, info = start_sim("--seed", "3", "--ground-truth", str(tmp_path / "sim.gt.csv"))
+    as_hardware(proc.pid)
     try:
         yield info
     finally:
@@ -341,6 +352,22 @@ def test_spy_urls_keep_their_own_write():
     with Peer() as peer, SerialLink(f"spy://{peer.path}?file=/dev/null", heartbeat_period=0.01) as link:
         assert link.stats().heartbeat_thread == "python"  # spy:// logs in write(): never bypassed
         link.command(targets())
+
+
+def test_a_blocking_descriptor_beats_natively_too():
+    """pyserial's VTIMESerial clears O_NONBLOCK (the native writer then writes with the GIL released,
+    as such a write may block): heartbeats and commands still go out natively, in order."""
+    from serial.serialposix import VTIMESerial
+
+    with (
+        Peer() as peer,
+        SerialLink(peer.path, heartbeat_period=0.005, opener=lambda a, b: VTIMESerial(a, b, timeout=0.1)) as link,
+    ):
+        assert link.stats().heartbeat_thread == "native"
+        for _ in range(20):
+            link.command(targets())
+        assert wait_for(lambda: heartbeats(peer) > 10)
+        assert peer.dec.stats.seq_gaps == 0
 
 
 class TcpBoard:
