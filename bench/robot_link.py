@@ -629,6 +629,7 @@ def run_load(*, heartbeat: str, workers: int, recon: str, duration: float, cmd_r
         "starved": stats.heartbeats_starved - base.heartbeats_starved,
         "pc_gap_max": stats.heartbeat_gap_max or 0.0,
         "pc_wake_late": diag.get("wake_late_max"),
+        "pc_fed_gap": diag.get("fed_gap_max"),
         "pc_lock_wait": diag.get("lock_wait_max"),
         "ack_p50": percentile(lat, 0.5),
         "ack_p99": percentile(lat, 0.99),
@@ -666,8 +667,9 @@ def print_load_table(rows: list[dict], *, cmd_rate: float, duration: float) -> N
     for r in rows:
         print(f"{r['heartbeat']}, {r['load']}: watchdog stops {r['wd_stops']} (FAULTs the PC received: "
               f"{r['wd_stops_pc']}), PC-side heartbeat gap max {r['pc_gap_max'] * 1e3:.1f} ms"
-              + (f" (native thread woke at worst {r['pc_wake_late'] * 1e3:.1f} ms late, waited at worst "
-                 f"{r['pc_lock_wait'] * 1e3:.2f} ms for the write lock)" if r["pc_wake_late"] is not None else "")
+              + (f", {r['pc_fed_gap'] * 1e3:.1f} ms while fed (native thread woke at worst "
+                 f"{r['pc_wake_late'] * 1e3:.1f} ms late, waited at worst {r['pc_lock_wait'] * 1e3:.2f} ms for the "
+                 "write lock)" if r["pc_wake_late"] is not None else "")
               + f", retries {r['retries']}, "
               f"timeouts {r['timeouts']}, twin largest lag caught up {r['twin_max_lag'] * 1e3:.1f} ms; "
               f"reconstruction: {r['recon_frames']} frames read in {r['wall_s']:.0f} s"

@@ -75,8 +75,10 @@ typedef struct {
     _Atomic uint64_t sent, bytes, starved, blocked, errors, late;
     _Atomic int64_t gap_max_ns, last_sent_ns; /* last_sent_ns 0: no beat to time a gap from */
     _Atomic int64_t wake_late_max_ns, lock_wait_max_ns; /* where a long gap came from: the scheduler, or the lock */
+    _Atomic int64_t fed_gap_max_ns; /* the longest gap with no starvation in it: this thread's own lateness */
     _Atomic int last_errno;
     int beating; /* fed at the previous beat (thread only): counts each starvation once */
+    int starved_since; /* a beat was skipped for want of a feed since the last one written (thread only) */
 } hb_state;
 
 static int64_t mono_ns(void) {
@@ -113,6 +115,7 @@ static void beat(hb_state *s) {
             atomic_fetch_add(&s->starved, 1);
         }
         s->beating = 0; /* the gap it leaves is counted when beats resume: the PC did stall */
+        s->starved_since = 1;
         return;
     }
     s->beating = 1;
@@ -164,10 +167,14 @@ static void beat(hb_state *s) {
     if (last) {
         int64_t gap = done - last;
         keep_max(&s->gap_max_ns, gap);
+        if (!s->starved_since) {
+            keep_max(&s->fed_gap_max_ns, gap);
+        }
         if (gap > s->late_ns) {
             atomic_fetch_add(&s->late, 1);
         }
     }
+    s->starved_since = 0;
     atomic_store(&s->last_sent_ns, done);
 }
 
@@ -238,7 +245,8 @@ static int Beater_init(Beater *self, PyObject *args, PyObject *kw) {
         return -1;
     }
     if (priority < 0 || priority > sched_get_priority_max(SCHED_FIFO)) {
-        PyErr_Format(PyExc_ValueError, "priority: expected 0 (normal scheduling) or a SCHED_FIFO priority 1..%d, found %d",
+        PyErr_Format(PyExc_ValueError,
+                     "priority: expected 0 (normal scheduling) or a SCHED_FIFO priority 1..%d, found %d",
                      sched_get_priority_max(SCHED_FIFO), priority);
         return -1;
     }
@@ -526,7 +534,8 @@ static PyObject *Beater_stats(Beater *self, PyObject *Py_UNUSED(ignored)) {
     hb_state *s = self->s;
     int64_t fed = atomic_load(&s->fed_ns);
     return Py_BuildValue(
-        "{s:K,s:K,s:K,s:K,s:K,s:K,s:d,s:i,s:O,s:d,s:I,s:O,s:s,s:d,s:d}", "sent", (unsigned long long)atomic_load(&s->sent), "bytes",
+        "{s:K,s:K,s:K,s:K,s:K,s:K,s:d,s:i,s:O,s:d,s:I,s:O,s:s,s:d,s:d,s:d}", "sent",
+        (unsigned long long)atomic_load(&s->sent), "bytes",
         (unsigned long long)atomic_load(&s->bytes), "starved", (unsigned long long)atomic_load(&s->starved), "blocked",
         (unsigned long long)atomic_load(&s->blocked), "errors", (unsigned long long)atomic_load(&s->errors), "late",
         (unsigned long long)atomic_load(&s->late), "gap_max", (double)atomic_load(&s->gap_max_ns) / 1e9, "last_errno",
@@ -534,7 +543,8 @@ static PyObject *Beater_stats(Beater *self, PyObject *Py_UNUSED(ignored)) {
         fed ? (double)(mono_ns() - fed) / 1e9 : -1.0, "seq", (unsigned int)(atomic_load(&s->seq) & 0xFFFFu),
         "realtime", s->realtime ? Py_True : Py_False, "realtime_error", s->rt_errno ? strerror(s->rt_errno) : "",
         "wake_late_max", (double)atomic_load(&s->wake_late_max_ns) / 1e9, "lock_wait_max",
-        (double)atomic_load(&s->lock_wait_max_ns) / 1e9);
+        (double)atomic_load(&s->lock_wait_max_ns) / 1e9, "fed_gap_max",
+        (double)atomic_load(&s->fed_gap_max_ns) / 1e9);
 }
 
 static PyObject *Beater_get_enabled(Beater *self, void *Py_UNUSED(closure)) {
@@ -592,7 +602,8 @@ static PyMethodDef Beater_methods[] = {
     {"next_seq", (PyCFunction)Beater_next_seq, METH_NOARGS,
      "Take a sequence number for a frame written elsewhere (a port not attached yet)."},
     {"write_frame", (PyCFunction)Beater_write_frame, METH_VARARGS,
-     "write_frame(msg_id, payload, fd, timeout) -> (seq, bytes): frame and write one message in the heartbeats' stream."},
+     "write_frame(msg_id, payload, fd, timeout) -> (seq, bytes): frame and write one message in the "
+     "heartbeats' stream."},
     {"stats", (PyCFunction)Beater_stats, METH_NOARGS, "Counters and gap statistics (seconds) as a dict."},
     {NULL, NULL, 0, NULL},
 };

@@ -71,10 +71,13 @@ log = logging.getLogger(__name__)
 HEARTBEAT_LATE_PERIODS = 3.0
 
 #: Default for how long the heartbeats go on without a feed from Python. Long enough to ride out
-#: what stalls a healthy interpreter (a full collection of a large unfrozen heap, one long
-#: open3d / numpy call that keeps the GIL: both well under a second), short enough that a hung
-#: program stops the robot within about a second (plus the board's watchdog): at the 0.8 m/s
-#: speed limit that is under a metre, and the board's own range stop still acts meanwhile.
+#: what holds a healthy interpreter for a moment (a collection of what came after the frozen heap,
+#: one open3d / numpy call that keeps the GIL), short enough that a hung program stops the robot
+#: within about a second plus the board's watchdog: about a metre at the shipped 1 m/s track
+#: limit, with the board's own range stop acting meanwhile. A longer hold (a full collection of a
+#: large unfrozen heap; open3d allocating a large TSDF volume with the GIL held) is taken for a
+#: hang and the robot stops; raise it knowingly (``feed_timeout``), since the PC's safety
+#: supervisor cannot run while the GIL is held either.
 FEED_TIMEOUT = 1.0
 
 #: SCHED_FIFO priority of the native heartbeat thread, where the OS grants it: above every normal

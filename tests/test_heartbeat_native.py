@@ -188,7 +188,9 @@ def test_a_program_that_stops_feeding_is_stopped_by_the_boards_watchdog(twin):
         assert wait_for(lambda: watchdog_stops(board, mark) == 1)
         s = board.link.stats()
         assert s.heartbeats_starved == 1
-        assert wait_for(lambda: (board.link.stats().heartbeat_gap_max or 0) >= 0.3)  # beats resumed: the gap is known
+        # beats resumed: the gap is known (the hold less the feed timeout), and told apart from the thread's own
+        assert wait_for(lambda: (board.link.stats().heartbeat_gap_max or 0) >= 0.3)
+        assert board.link.heartbeat_diagnostics()["fed_gap_max"] < 0.3
         board.set_tracks(0.0, 0.0, wait=True)  # heartbeats alive again: the board takes targets
         assert not board.latest.watchdog_stop or wait_for(lambda: not board.latest.watchdog_stop)
     finally:
