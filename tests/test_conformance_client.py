@@ -749,4 +749,5 @@ def test_a_board_reset_forgets_the_hello_and_says_so(client, twin) -> None:
     assert fault.v["code"] == D.enums["fault_code"]["board_reset"]
     assert nack_code(client.command("MOTOR_TARGETS", **targets(0.0, 0.0))) == "no_hello"
     client.hello()
+    time.sleep(3 * D.pc_heartbeat_period)  # the document: a HEARTBEAT must precede the first MOTOR_TARGETS
     assert client.command("MOTOR_TARGETS", **targets(0.0, 0.0)).name == "ACK"
