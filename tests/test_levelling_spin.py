@@ -10,7 +10,7 @@ import pytest
 from tunnelbot.hil_mocks.world import TunnelWorld, WorldConfig
 from tunnelbot.robot.config import load_config
 from tunnelbot.robot.demo import demo_world
-from tunnelbot.robot.levelling import LEVELLING_TURNS, level
+from tunnelbot.robot.levelling import LEVELLING_TURNS, level, stand_from
 from tunnelbot.robot.route import Levelling
 from tunnelbot.robot.survey_sim import _Sim
 from tunnelbot.typed_yaml import from_mapping
@@ -38,9 +38,14 @@ def test_the_spin_finds_the_twins_bias_applies_it_and_faces_the_route_again(seed
     assert sim.odometry.tilt_bias == pytest.approx(tuple(est))  # taken out of every reading from now on
     # the pivots' slip cancels going round and coming back: the robot faces the route again, truly
     assert abs(math.remainder(sim.vehicle.yaw - yaw0, 2 * math.pi)) < math.radians(1.0)
-    p = sim.pose()  # and the odometry, levelled, reads the true attitude within the floor's few mrad
+    # and the odometry, levelled, reads the true attitude within what the floor leaves (over a second's stand)
+    t0 = sim.clock_ns()
+    sim.run(1.0)
+    read = stand_from(sim.odometry.between(t0, sim.clock_ns()))
     true = sim.vehicle.T_world_base
-    assert abs(math.asin(-p.T_world_base[2, 0]) - math.asin(-true[2, 0])) < 4e-3
+    assert (
+        abs(read.pitch - math.asin(-true[2, 0])) < 3e-3 and abs(read.roll - math.atan2(true[2, 1], true[2, 2])) < 3e-3
+    )
 
 
 def test_a_spin_that_cannot_finish_is_reported_not_applied(monkeypatch):
