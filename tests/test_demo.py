@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 from conftest import run_cli
 from tunnelbot.robot.demo import DemoError, demo_world
@@ -64,9 +65,18 @@ def test_demo_end_to_end_on_a_short_roadway(tmp_path):
     a = s["accuracy"]
     assert a["ate_rmse_m"] is not None and a["ate_rmse_m"] < 0.10  # cm-level on a few metres
     assert a["odometry_ate_rmse_m"] is not None
-    # driving forward only, the tilt sensor's bias cannot be told from the floor's slope: said, not guessed
-    assert a["tilt_bias"] == {"status": "not observable"} and len(a["tilt_bias_true_rad"]) == 2
-    assert "sensor bias" in res.stdout and "not observable" in res.stdout
+    # a forward-only run cannot tell the tilt sensor's bias from a slope: the route starts with a levelling spin
+    lv, true_bias = a["levelling"], np.array(a["tilt_bias_true_rad"])
+    assert "levelling   " in res.stdout
+    if lv["status"] == "levelled":  # the twin's rough floor leaves a mrad or two (docs/results/survey.md)
+        st = lv["stations"][0]
+        assert np.abs(np.array([st["applied_pitch"], st["applied_roll"]]) - true_bias).max() < 3e-3, (st, true_bias)
+        assert a["tilt_bias"] is None  # the look-back estimate is for runs that were not levelled
+    else:  # refused (the chassis moved onto other ground): said, with the error it may leave
+        assert "gradient not levelled" in res.stdout
+    # what a surveyor reads: tied at the start station, beside the aligned ATE
+    sv = a["survey"]
+    assert sv["end_error_m"] < 0.10 and sv["distance_m"] > 3.0 and "tied at the start station" in res.stdout
     # no look-back, no pivot: no slip measured at the pivot's rate, and no line for it
     assert a["pivot_turn"] is None and a["pivot_turn_true"] is None and "pivots      turned" not in res.stdout
     sec = s["sections"]  # cross-sections of the fused map against the world's truth, where the camera saw them
@@ -83,3 +93,7 @@ def test_demo_end_to_end_on_a_short_roadway(tmp_path):
     rec = run_cli("replay", str(out / "recording"), "--json", timeout=60)
     summary = json.loads(rec.stdout)
     assert summary["closed_cleanly"] and summary["frames"] == m["frames"] and summary["truth"]
+    from tunnelbot.drivers.recording import RecordingReader
+
+    with RecordingReader(out / "recording") as r:  # the spin is in the recording, applied or refused
+        assert {e["kind"] for e in r.events()} & {"levelling", "levelling_refused"}
