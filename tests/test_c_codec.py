@@ -242,13 +242,37 @@ def _good_crc_frame(body: bytes) -> bytes:
     return b"\x00" + cobs.encode(body + crc32c.crc32c(body, seed).to_bytes(4, "little")) + b"\x00"
 
 
+def _good_crc_payloads(stream: bytes) -> list[bytes]:
+    """The payload bytes of each frame of ``stream`` whose CRC is good, in order (what the C side dumps)."""
+    import crc32c
+    from cobs import cobs
+
+    out = []
+    for chunk in stream.split(b"\x00"):
+        if not chunk:
+            continue
+        try:
+            raw = cobs.decode(chunk)
+        except cobs.DecodeError:
+            continue
+        body, crc = raw[:-4], int.from_bytes(raw[-4:], "little")
+        seed = 0 if len(body) > 3 and body[3] == m.Hello.MSG_ID else m.SPEC_HASH
+        if len(body) >= 5 and crc32c.crc32c(body, seed) == crc:
+            out.append(body[5:])
+    return out
+
+
 def _python_lines(stream: bytes) -> list[str]:
     out = []
+    payloads = iter(_good_crc_payloads(stream))
     for d in codec.FrameDecoder(rejects=True).feed(stream):
+        payload = next(payloads)
         if isinstance(d, codec.Rejected):
             out.append(f"R {d.msg_id} {d.seq} {_REASONS[d.reason]}")
         else:
-            raw = generate.payload_tokens(type(d.msg), codec.encode_payload(d.msg))
+            # the bytes as received: a string of invalid UTF-8 decodes with replacement characters
+            # (protocol.md), which would not encode back to the same bytes
+            raw = generate.payload_tokens(type(d.msg), payload[: codec.wire(type(d.msg)).size])
             out.append(f"M {d.msg.MSG_ID} {d.seq} {' '.join(raw)}".rstrip())
     return out
 
