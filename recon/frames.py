@@ -7,8 +7,9 @@ pipeline: depth in millimetres (0 invalid), colour registered to it or None, tim
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -16,7 +17,7 @@ from .depth_filter import DepthFilterConfig, DepthPreprocessor
 from .errors import InputDataError
 from .pointcloud import CameraIntrinsics, ray_table
 
-__all__ = ["Preprocess", "RGBDFrame", "Sensor", "depth_preprocess"]
+__all__ = ["Preprocess", "RGBDFrame", "ReconInput", "Sensor", "depth_preprocess"]
 
 
 Preprocess = Callable[[np.ndarray, "np.ndarray | None"], np.ndarray]
@@ -80,3 +81,28 @@ class Sensor:
                 f"ray table: expected ({self.intrinsics.height}, {self.intrinsics.width}, 3), found {self.rays.shape}"
             )
         return self.rays.astype(np.float32)
+
+
+@dataclass
+class ReconInput:
+    """An input opened into plain data: what :func:`~.pipeline.reconstruct_input` needs from a reader.
+
+    A recording, a frame-N directory or a user's own code makes one (``drivers.recon_input``
+    opens the first two). ``frames(fusion=False)`` yields the frames to register;
+    ``frames(fusion=True)`` those to fuse (a recording's undistorted depth with its colour
+    registered to it). ``ground_truth()`` is read after the frames (a recording carries it beside
+    them).
+    """
+
+    name: str
+    sensor: Sensor
+    frames: Callable[..., Iterable[RGBDFrame]]
+    count: int
+    odometry: Any = None  # Trajectory of T_odom_base, or None
+    odometry_covariances: np.ndarray | None = None  # (N, 6, 6) cumulative pose covariances
+    ground_truth: Callable[[], Any] = lambda: None  # () -> Trajectory | None
+    truth: dict | None = None  # the world's truth (twins), written to truth.json
+    levelling: list = field(default_factory=list)  # recon.levelling.LevelStation the robot applied
+    odometry_gravity: bool = True  # the odometry's roll and pitch are a tilt sensor's (a dataset's: no)
+    damage: Callable[[], dict] | None = None  # a recording's damaged chunks found while reading it
+    extras: dict = field(default_factory=dict)  # what the reader knows that recon does not use (a robot config)

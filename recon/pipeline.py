@@ -24,7 +24,7 @@ import numpy as np
 
 from .depth_filter import DepthFilterConfig
 from .errors import InputDataError, ReconError
-from .frames import Preprocess, RGBDFrame, Sensor, depth_preprocess
+from .frames import Preprocess, ReconInput, RGBDFrame, Sensor, depth_preprocess
 from .fusion import FusionConfig, TSDFFusion
 from .levelling import LevelStation, level_odometry
 from .metrics import compare, survey_errors
@@ -61,6 +61,7 @@ __all__ = [
     "fuse_frames",
     "make_prior",
     "reconstruct",
+    "reconstruct_input",
 ]
 
 
@@ -122,6 +123,7 @@ class ReconResult:
     fusion: TSDFFusion | None = None
     odometry: Trajectory | None = None  # the odometry as the prior used it (levelled), when there was one
     config: ReconConfig | None = None  # the configuration as used: scene lengths scaled (see recon.scale)
+    ground_truth: Trajectory | None = None  # the input's reference, when reconstruct_input() found one
 
 
 def _median(xs) -> float:
@@ -282,6 +284,81 @@ def reconstruct(
         fusion = fuse_frames(frames(), after, sensor, config, preprocess, source=source)
     return ReconResult(before=before, after=after, loops=loops, stats=stats, metrics=metrics, fusion=fusion,
                        odometry=odometry_raw, config=config)  # fmt: skip
+
+
+def reconstruct_input(
+    inp: ReconInput,
+    config: ReconConfig = ReconConfig(),
+    *,
+    fuse: bool = True,
+    progress: Callable[[Iterable, str], Iterable] | None = None,
+) -> tuple[ReconResult, list[RGBDFrame]]:
+    """The whole reconstruction of an opened input (``drivers.recon_input``): register, optimise, compare
+    with its ground truth when it has one, fuse the frames meant for fusion; returns the result and the
+    sample frames (``config.samples``) for the output directory. What the command line, the demo and the
+    benches call. ``progress(iterable, "registering" | "fusing")`` may wrap the frame streams."""
+    if config.prior == "odometry" and inp.odometry is None:
+        raise InputDataError(
+            f"{inp.name}: --prior odometry needs wheel odometry, but this input has none"
+            " (use --prior constant-velocity or --prior none)"
+        )
+    n = config.samples
+    pick = set(np.linspace(0, max(0, inp.count - 1), n).astype(int).tolist()) if n else set()
+    samples: list[RGBDFrame] = []
+
+    def first_pass() -> Iterable[RGBDFrame]:
+        for k, f in enumerate(inp.frames()):
+            if k in pick:
+                samples.append(f)
+            yield f
+
+    result = reconstruct(
+        first_pass,
+        inp.sensor,
+        config,
+        odometry=inp.odometry,
+        odometry_covariances=inp.odometry_covariances,
+        fuse=False,
+        progress=None if progress is None else (lambda it: progress(it, "registering")),
+        source=inp.name,
+        levelling=inp.levelling,
+        odometry_gravity=inp.odometry_gravity,
+    )
+    gt = inp.ground_truth()
+    result.ground_truth = gt
+    if gt is not None:
+        result.metrics.update(truth_metrics(result.before, result.after, gt, result.odometry))
+        if "ground_truth_not_compared" in result.metrics:
+            log.warning(
+                "%s: not compared with the ground truth: %s", inp.name, result.metrics["ground_truth_not_compared"]
+            )
+        if "odometry_not_compared" in result.metrics:
+            log.info("odometry not comparable with the ground truth: %s", result.metrics["odometry_not_compared"])
+    if fuse:
+        used = result.config or config  # scene lengths scaled to the input (recon.scale)
+        preprocess = depth_preprocess(used.depth_filter, inp.sensor.intrinsics, "fusion")
+        it = inp.frames(fusion=True)
+        if progress is not None:
+            it = progress(it, "fusing")
+        result.fusion = fuse_frames(it, result.after, inp.sensor, used, preprocess, source=inp.name)
+        result.metrics["depth_filter"]["fusion"] = preprocess is not None
+    damage = inp.damage() if inp.damage is not None else None
+    if damage and (damage["damaged_chunks"] or damage["missing_files"]):
+        result.metrics["recording_damage"] = damage  # the reader warned once per chunk as it found them
+        log.warning(
+            "%s: reconstructed without %d frame(s) lost in %d damaged chunk(s)%s (listed in metrics.json)",
+            inp.name,
+            damage["damaged_frames"],
+            len(damage["damaged_chunks"]),
+            f" and {len(damage['missing_files'])} missing file(s)" if damage["missing_files"] else "",
+        )
+    if result.metrics.get("frames_outside_odometry"):
+        log.warning(
+            "%s: %d frame(s) outside the odometry's time span were left out (no prior to register them with)",
+            inp.name,
+            result.metrics["frames_outside_odometry"],
+        )
+    return result, samples
 
 
 def _levelling_info(stations: Sequence[LevelStation], config: TiltBiasConfig, odometry: Trajectory) -> dict:

@@ -462,10 +462,10 @@ def _section_errors(sections: list[dict], truth: dict) -> dict:
     }
 
 
-def _cli(argv: list[str]) -> int:
-    from .cli import main
+def _tqdm(it, what: str):
+    from tqdm import tqdm
 
-    return main(argv)
+    return tqdm(it, desc=what, unit="frame", file=sys.stderr, dynamic_ncols=True)
 
 
 def _check_out(out: Path) -> None:
@@ -492,7 +492,11 @@ def run_demo(
 ) -> DemoResult:
     """Run the whole mission into ``out`` (see the module docstring); returns the summary."""
     from ..drivers.camera import open_camera
+    from ..drivers.recon_input import open_recording
+    from ..recon.pipeline import ReconConfig, reconstruct_input, write_outputs
+    from ..recon.report import build_report
     from .capture import Capture, CaptureOptions, format_progress, open_writer
+    from .commands_reconstruct import summary_lines
     from .config import load_config
     from .robot import Robot
     from .route import dump_route
@@ -564,18 +568,22 @@ def run_demo(
     )
     t0 = time.monotonic()
     say("demo: reconstructing with the wheel-odometry prior")
-    q = ["-q"] if quiet else []
-    recon_cfg = out / "reconstruct.yaml"
-    recon_cfg.write_text(recon_config(frames_per_scan, bool(look_back)), encoding="utf-8")
-    recon_args = ["reconstruct", str(rec), "--out", str(out), "--prior", "odometry", "--config", str(recon_cfg)]
-    if _cli([*q, *recon_args, "--no-report"]) != 0:  # the report follows, once the colour samples are in
-        raise DemoError(f"reconstruction of {rec} failed (see the message above)")
+    recon_text = recon_config(frames_per_scan, bool(look_back))
+    (out / "reconstruct.yaml").write_text(recon_text, encoding="utf-8")  # tunnelbot reconstruct --config redoes it
+    recon_cfg = from_mapping(ReconConfig, yaml.safe_load(recon_text), source=str(out / "reconstruct.yaml"))
+    inp = open_recording(rec)
+    res, samples = reconstruct_input(inp, recon_cfg, progress=None if quiet else _tqdm)
+    write_outputs(out, res, odometry=res.odometry, ground_truth=res.ground_truth, samples=samples, truth=inp.truth)
+    if not quiet:
+        for line in summary_lines(out, res.metrics, inp.extras.get("steering_efficiency")):
+            print(line, file=stream)
     timings["reconstruct_s"] = time.monotonic() - t0
-    _color_samples(rec, out / "samples")
+    _color_samples(rec, out / "samples")  # the report's figures want the colour of the sampled frames
     t0 = time.monotonic()
     say("demo: measuring and writing the report")
-    if _cli([*q, "report", str(out)]) != 0:
-        raise DemoError(f"report of {out} failed (see the message above)")
+    report = build_report(out)
+    if not quiet:
+        print(f"report: {report}", file=stream)
     timings["report_s"] = time.monotonic() - t0
     timings["total_s"] = time.monotonic() - t_start
     summary = _summarise(out, result, twins.truth, timings, twins.tilt_bias)

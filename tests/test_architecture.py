@@ -14,7 +14,7 @@ ROOMS = ("firmware_protocol", "drivers", "robot", "recon", "hil_mocks", "typed_y
 ALLOWED = {
     "typed_yaml": set(),
     "firmware_protocol": {"typed_yaml"},
-    "drivers": {"firmware_protocol", "typed_yaml"},
+    "drivers": {"firmware_protocol", "typed_yaml", "recon"},  # recon is a leaf: its plain data and geometry
     "recon": set(),
     "hil_mocks": {"firmware_protocol", "typed_yaml"},
     "robot": {"drivers", "firmware_protocol", "recon", "hil_mocks", "typed_yaml"},

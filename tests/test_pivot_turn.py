@@ -124,7 +124,7 @@ def test_the_demo_summary_puts_the_twins_ratio_beside_the_measured_one(tmp_path)
 
 
 def test_the_recorded_robot_config_gives_the_hint_its_value():
-    from tunnelbot.robot.commands_reconstruct import _steering_efficiency
+    from tunnelbot.drivers.recon_input import _steering_efficiency
 
     assert _steering_efficiency("name: r\ngeometry:\n  steering_efficiency: 0.8\n") == 0.8
     for text in (None, "", "geometry: 3\n", "geometry:\n  steering_efficiency: true\n", "{: ["):
