@@ -22,8 +22,9 @@ __all__ = ["open_frame_directory", "open_recon_input", "open_recording"]
 
 
 def open_frame_directory(
-    path: Path, stride: int, limit: int | None, odometry_file: str | None = None, frame_rate: float = 30.0
+    path: Path, stride: int = 1, limit: int | None = None, odometry_file: str | None = None, frame_rate: float = 30.0
 ) -> ReconInput:
+    """A frame-N directory (and a user's own odometry of its camera, a TUM file) as recon's plain data."""
 
     from .rgbd_dataset import FrameDirectory
 
@@ -72,7 +73,9 @@ def open_frame_directory(
                       odometry_gravity=False)  # fmt: skip
 
 
-def open_recording(path: Path, stride: int, limit: int | None) -> ReconInput:
+def open_recording(path: Path, stride: int = 1, limit: int | None = None) -> ReconInput:
+    """A recording as recon's plain data: raw depth to register, undistorted depth and registered colour
+    to fuse, the wheel odometry, the levelling spins the robot applied, the twins' truth if any."""
     from ..recon.kinect_geometry import DepthCamera, Registration, camera_from, undistort_normalized
     from .recording import RecordingReader
 
