@@ -27,8 +27,9 @@ from .levelling import describe_levelling
 from .metrics import describe_survey
 from .pivots import describe_pivot_turn
 from .tilt_bias import describe_tilt_bias
+from .trajectory import read_tum
 
-__all__ = ["ReportInputs", "build_report", "read_recon_dir", "read_tum"]
+__all__ = ["ReportInputs", "build_report", "read_recon_dir"]
 
 log = logging.getLogger(__name__)
 
@@ -40,17 +41,14 @@ TRAJ_FILES = {
 }
 
 
-def read_tum(path: Path) -> np.ndarray:
-    """TUM trajectory ``t x y z qx qy qz qw`` per line -> (N, 8) float array."""
-    try:
-        a = np.loadtxt(path, comments="#", ndmin=2)
-    except ValueError as err:
-        raise InputDataError(f"{path}: expected TUM lines 't x y z qx qy qz qw': {err}") from err
-    if a.size == 0:
+def _tum_rows(path: Path) -> np.ndarray:
+    """A TUM trajectory as (N, 8) rows ``t x y z qx qy qz qw`` (the project's one reader, strict); no poses: (0, 8)."""
+    from scipy.spatial.transform import Rotation
+
+    if not any(s.strip() and not s.lstrip().startswith("#") for s in path.read_text(encoding="utf-8").splitlines()):
         return np.zeros((0, 8))
-    if a.shape[1] != 8:
-        raise InputDataError(f"{path}: expected 8 columns (t x y z qx qy qz qw), found {a.shape[1]}")
-    return a
+    tr = read_tum(path)
+    return np.column_stack([tr.times, tr.positions, Rotation.from_matrix(tr.poses[:, :3, :3]).as_quat()])
 
 
 @dataclass
@@ -94,7 +92,7 @@ def read_recon_dir(root: str | Path) -> ReportInputs:
     for name, label in TRAJ_FILES.items():
         p = root / name
         if p.exists():
-            t = read_tum(p)
+            t = _tum_rows(p)
             if len(t):
                 ins.trajectories[label] = t
     if "ground truth" not in ins.trajectories:
