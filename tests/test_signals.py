@@ -76,12 +76,18 @@ def _now_sim(path) -> float:
     return rows[-1][0] if rows else 0.0
 
 
-def test_sigterm_mid_scan_stops_the_robot_and_closes_the_recording(twins, tmp_path):
+def _scan(twins, tmp_path, name: str):
+    """``tunnelbot scan`` of the test route on the twins, as a process; its recording directory."""
     route = tmp_path / "route.yaml"
     route.write_text(ROUTE)
-    rec = tmp_path / "terminated"
+    rec = tmp_path / name
     proc = _cli("scan", "--robot", twins.serial_port, "--kinect", twins.kinect_address, "--route", str(route),
                 "--out", str(rec), "--clear-faults", "3")  # fmt: skip
+    return proc, rec
+
+
+def test_sigterm_mid_scan_stops_the_robot_and_closes_the_recording(twins, tmp_path):
+    proc, rec = _scan(twins, tmp_path, "terminated")
     shown = 0
     deadline = time.monotonic() + 60
     try:
@@ -124,11 +130,7 @@ def test_sigterm_while_driving_from_the_keyboard_stops_the_motors(twins):
 
 
 def test_a_second_sigterm_does_not_cut_the_clean_up_short(twins, tmp_path):
-    route = tmp_path / "route.yaml"
-    route.write_text(ROUTE)
-    rec = tmp_path / "twice"
-    proc = _cli("scan", "--robot", twins.serial_port, "--kinect", twins.kinect_address, "--route", str(route),
-                "--out", str(rec), "--clear-faults", "3")  # fmt: skip
+    proc, rec = _scan(twins, tmp_path, "twice")
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
