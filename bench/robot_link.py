@@ -443,16 +443,10 @@ def recon_data(limit: int = 30):
 def recon_loop(stop: threading.Event, counted: list[int]) -> str:
     """Reconstruct the bench's frames over and over until ``stop``; counts frames read into
     ``counted[0]``; returns what went wrong ('' when stopped)."""
-    from dataclasses import replace
-
     from tunnelbot.recon.pipeline import ReconConfig, reconstruct
 
     frames, sensor, desc = recon_data()
-    # A volume sized to these frames: the default 40000 blocks (3.3 GB) are allocated by open3d
-    # with the GIL held, for 9 s on an idle machine and 40 s under this load, a stall no heartbeat
-    # that must also stop a hung program can ride out (the report in the notes says more).
-    cfg = ReconConfig()
-    cfg = replace(cfg, fusion=replace(cfg.fusion, block_count=2000))
+    cfg = ReconConfig()  # the defaults: fusion.runs_in auto puts the TSDF volume in a worker process here
 
     def feed():
         for f in frames:
@@ -505,6 +499,13 @@ class Load:
         self.probe: list[float] = []
 
     def __enter__(self) -> Load:
+        if self.recon == "thread":
+            # A robot program starts its mapping before it drives: imports, numba's kernels loaded from
+            # their cache and open3d's first calls take seconds of the GIL once, so one short pass here.
+            from tunnelbot.recon.pipeline import ReconConfig, reconstruct
+
+            frames, sensor, _ = recon_data()
+            reconstruct(lambda: iter(frames[:6]), sensor, ReconConfig(), fuse=True, source="bench-warm-up")
         for _ in range(self.workers):
             burn = f"import os; os.nice({self.nice})\nwhile True: pass"
             self.procs.append(subprocess.Popen([sys.executable, "-c", burn]))
@@ -557,7 +558,7 @@ def cpu_busy() -> tuple[int, int]:
 
 def run_load(*, heartbeat: str, workers: int, recon: str, duration: float, cmd_rate: float,
              steps_per_tick: int, feed_timeout: float, priority: int, twin_priority: int,
-             load_nice: int, pc_nice: int) -> dict:  # fmt: skip
+             load_nice: int, pc_nice: int, pc_priority: int = 0) -> dict:  # fmt: skip
     """One run: the twin in its own process, the load on, commands at ``cmd_rate`` waiting for
     their ACK, heartbeats from the ``heartbeat`` thread ("native" or "python")."""
     proc, serial_path = start_twin_process(steps_per_tick, twin_priority)
@@ -584,6 +585,9 @@ def run_load(*, heartbeat: str, workers: int, recon: str, duration: float, cmd_r
             if pc_nice:  # the link's reader and this command loop (a robot's control loop) above the rest
                 for tid in (board.link._reader.native_id, threading.get_native_id()):
                     os.setpriority(os.PRIO_PROCESS, tid, pc_nice)
+            if pc_priority:  # the same two, SCHED_FIFO (below the heartbeat thread's priority)
+                for tid in (board.link._reader.native_id, threading.get_native_id()):
+                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(pc_priority))
             time.sleep(2.0 if workers or recon != "none" else 0.2)  # the load settles (the reconstruction's imports)
             busy0 = cpu_busy()
             base = board.link.stats()  # counts from here: the settling above is not measured
@@ -612,7 +616,8 @@ def run_load(*, heartbeat: str, workers: int, recon: str, duration: float, cmd_r
         "load": f"{workers} proc"
         + {"thread": " + recon here", "process": " + recon process", "none": ""}[recon]
         + (f" (nice {load_nice})" if load_nice else "")
-        + (f", link+loop nice {pc_nice}" if pc_nice else ""),
+        + (f", link+loop nice {pc_nice}" if pc_nice else "")
+        + (f", link+loop FIFO {pc_priority}" if pc_priority else ""),
         "recon_frames": load.recon_frames[0],
         "recon_error": load.recon_error,
         "wall_s": wall,
@@ -712,6 +717,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pc-nice", type=int, default=0, metavar="N",
                     help="with --load: nice value of the link's reader thread and of the command loop (negative: "
                     "above the load; needs CAP_SYS_NICE)")  # fmt: skip
+    ap.add_argument("--pc-priority", type=int, default=0, metavar="P",
+                    help="with --load: run the link's reader thread and the command loop SCHED_FIFO at P (0: no)")
     ap.add_argument("--load-nice", type=int, default=0, metavar="N",
                     help="with --load: run the busy processes and the reconstruction at nice N (0: the same "
                     "priority as the link; a robot computer would run batch work lower)")  # fmt: skip
@@ -742,7 +749,7 @@ def main(argv: list[str] | None = None) -> int:
                                  duration=args.duration, cmd_rate=args.cmd_rate, steps_per_tick=args.steps_per_tick,
                                  feed_timeout=args.feed_timeout, priority=args.heartbeat_priority,
                                  twin_priority=args.twin_priority, load_nice=args.load_nice,
-                                 pc_nice=args.pc_nice))  # fmt: skip
+                                 pc_nice=args.pc_nice, pc_priority=args.pc_priority))  # fmt: skip
         print_load_table(rows, cmd_rate=args.cmd_rate, duration=args.duration)
         return 0
     rows = []
