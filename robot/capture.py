@@ -72,8 +72,8 @@ import yaml
 
 from ..drivers.camera import Camera, EndOfStream, KinectFrame
 from ..drivers.errors import DeviceTimeoutError, DriverError
+from ..drivers.link_heartbeat import HEARTBEAT_LATE_PERIODS
 from ..drivers.recording import MIB, RecordingError, RecordingWriter, check_recording_path
-from ..drivers.serial_link import HEARTBEAT_LATE_PERIODS
 from ..recon.levelling import LevelStation
 from ..typed_yaml import to_mapping
 from .drive import RouteFollower, wrap_angle

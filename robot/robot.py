@@ -29,7 +29,8 @@ from typing import Any
 
 from ..drivers.errors import DriverError
 from ..drivers.host_board import FaultReport, HostBoard, TelemetrySample
-from ..drivers.serial_link import LinkEvent, LinkStats
+from ..drivers.link_stats import LinkStats
+from ..drivers.serial_link import LinkEvent
 from ..firmware_protocol import messages as m
 from .config import MOTOR_NAMES
 from .drive import DriveCommand, DriveController, RouteFollower

@@ -35,7 +35,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_host_board import board_for
 from test_serial_link import Peer, targets, wait_for
-from tunnelbot.drivers import serial_link
+from tunnelbot.drivers import link_heartbeat, serial_link
 from tunnelbot.drivers.errors import DriverError
 from tunnelbot.drivers.host_board import HostBoard
 from tunnelbot.drivers.serial_link import SerialLink
@@ -43,7 +43,7 @@ from tunnelbot.firmware_protocol import codec
 from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.robot.config import load_config
 
-native = serial_link._native
+native = link_heartbeat._native
 GENERATED = Path(codec.__file__).parent / "generated"
 CFG = load_config()
 
@@ -71,11 +71,11 @@ def native_threads() -> int:
 
 # -- the build ---------------------------------------------------------------------------------
 def test_the_extension_is_built_from_the_generated_spec_in_the_tree():
-    assert native is not None, serial_link._NATIVE_MISSING  # pip install -e . builds it (scripts/install.sh)
+    assert native is not None, link_heartbeat._NATIVE_MISSING  # pip install -e . builds it (scripts/install.sh)
     header = (GENERATED / "tunnelbot_protocol.h").read_text()
     assert f"#define TB_SPEC_HASH 0x{native.SPEC_HASH:08x}UL" in header
     assert native.SPEC_HASH == m.SPEC_HASH and native.PROTOCOL_VERSION == m.PROTOCOL_VERSION
-    assert serial_link._native_problem(m.DEFAULT) == ""
+    assert link_heartbeat._native_problem(m.DEFAULT) == ""
 
 
 def test_the_native_framer_reproduces_every_generated_test_vector():
@@ -248,7 +248,7 @@ def test_the_thread_runs_real_time_where_the_os_grants_it(priority):
         elif s.heartbeat_realtime:  # granted here (root or CAP_SYS_NICE or RLIMIT_RTPRIO)
             assert os.sched_getparam(tid).sched_priority == priority and "realtime" in s.summary()
         else:
-            assert link._native.stats()["realtime_error"]  # refused, and it says why
+            assert link._hb.beater.stats()["realtime_error"]  # refused, and it says why
         link.command(targets())
     for bad in (-1, 100, 2.5, True):
         with pytest.raises(DriverError, match="heartbeat_priority"):
@@ -260,7 +260,7 @@ def test_a_pulled_cable_detaches_the_thread_and_the_reconnect_beats_natively_aga
         assert wait_for(lambda: heartbeats(peer) > 5)
         peer.port.hangup(duration=0.3)
         assert wait_for(lambda: not link.connected)
-        assert link._native_fd == -1  # detached before the port closed: no write on a reused descriptor
+        assert link._hb.fd == -1  # detached before the port closed: no write on a reused descriptor
         assert wait_for(lambda: link.connected, timeout=5.0)
         n = heartbeats(peer)
         assert wait_for(lambda: heartbeats(peer) > n + 10)
@@ -336,7 +336,7 @@ def test_heartbeats_can_be_paused_at_once():
 
 # -- ports without a descriptor, and sockets ----------------------------------------------------
 def test_loop_falls_back_to_the_python_thread_with_one_warning(caplog, monkeypatch):
-    monkeypatch.setattr(serial_link, "_warned", set())
+    monkeypatch.setattr(link_heartbeat, "_warned", set())
     caplog.set_level(logging.WARNING, logger=serial_link.__name__)
     for _ in range(2):  # loop:// echoes our HELLO: a board that agrees with us
         with SerialLink("loop://", heartbeat_period=0.01) as link:
@@ -422,7 +422,7 @@ def test_a_forked_child_cannot_write_through_the_parents_thread():
         pid = os.fork()
         if pid == 0:  # the child: no heartbeat thread here; it must not touch the parent's lock
             try:
-                link._native.write_frame(0x11, b"\x00", link._native_fd, 0.1)
+                link._hb.beater.write_frame(0x11, b"\x00", link._hb.fd, 0.1)
             except RuntimeError:
                 os._exit(0)
             os._exit(1)

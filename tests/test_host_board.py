@@ -6,9 +6,8 @@ import math
 import time
 
 import pytest
-from tunnelbot.drivers.errors import DriverError
+from tunnelbot.drivers.errors import CommandRejectedError, DriverError
 from tunnelbot.drivers.host_board import HostBoard
-from tunnelbot.drivers.serial_link import CommandRejectedError
 from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
 from tunnelbot.hil_mocks.world import default_world_config

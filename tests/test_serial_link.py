@@ -13,8 +13,8 @@ import threading
 import time
 
 import pytest
-from tunnelbot.drivers.errors import DeviceNotFoundError, DeviceTimeoutError, DriverError
-from tunnelbot.drivers.serial_link import CommandRejectedError, SerialLink
+from tunnelbot.drivers.errors import CommandRejectedError, DeviceNotFoundError, DeviceTimeoutError, DriverError
+from tunnelbot.drivers.serial_link import SerialLink
 from tunnelbot.firmware_protocol import codec
 from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.firmware_protocol.errors import SpecMismatchError
