@@ -3,6 +3,6 @@
 May import ``firmware_protocol`` only.
 """
 
-from .errors import DeviceNotFoundError, DeviceTimeoutError, DriverError, LinkLostError
+from .errors import CommandRejectedError, DeviceNotFoundError, DeviceTimeoutError, DriverError, LinkLostError
 
-__all__ = ["DeviceNotFoundError", "DeviceTimeoutError", "DriverError", "LinkLostError"]
+__all__ = ["CommandRejectedError", "DeviceNotFoundError", "DeviceTimeoutError", "DriverError", "LinkLostError"]
