@@ -44,6 +44,7 @@ import time
 from pathlib import Path
 
 from tunnelbot.drivers.host_board import HostBoard
+from tunnelbot.drivers.realtime import CONTROL_PRIORITY
 from tunnelbot.firmware_protocol import codec
 from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.hil_mocks.faults import Fault
@@ -585,9 +586,8 @@ def run_load(*, heartbeat: str, workers: int, recon: str, duration: float, cmd_r
             if pc_nice:  # the link's reader and this command loop (a robot's control loop) above the rest
                 for tid in (board.link._reader.native_id, threading.get_native_id()):
                     os.setpriority(os.PRIO_PROCESS, tid, pc_nice)
-            if pc_priority:  # the same two, SCHED_FIFO (below the heartbeat thread's priority)
-                for tid in (board.link._reader.native_id, threading.get_native_id()):
-                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(pc_priority))
+            if pc_priority:  # this command loop SCHED_FIFO too, as the robot's control loop runs (the reader does)
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(pc_priority))
             time.sleep(2.0 if workers or recon != "none" else 0.2)  # the load settles (the reconstruction's imports)
             busy0 = cpu_busy()
             base = board.link.stats()  # counts from here: the settling above is not measured
@@ -617,7 +617,7 @@ def run_load(*, heartbeat: str, workers: int, recon: str, duration: float, cmd_r
         + {"thread": " + recon here", "process": " + recon process", "none": ""}[recon]
         + (f" (nice {load_nice})" if load_nice else "")
         + (f", link+loop nice {pc_nice}" if pc_nice else "")
-        + (f", link+loop FIFO {pc_priority}" if pc_priority else ""),
+        + (f", loop FIFO {pc_priority}" if pc_priority else ""),
         "recon_frames": load.recon_frames[0],
         "recon_error": load.recon_error,
         "wall_s": wall,
@@ -717,8 +717,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pc-nice", type=int, default=0, metavar="N",
                     help="with --load: nice value of the link's reader thread and of the command loop (negative: "
                     "above the load; needs CAP_SYS_NICE)")  # fmt: skip
-    ap.add_argument("--pc-priority", type=int, default=0, metavar="P",
-                    help="with --load: run the link's reader thread and the command loop SCHED_FIFO at P (0: no)")
+    ap.add_argument("--pc-priority", type=int, default=CONTROL_PRIORITY, metavar="P",
+                    help="with --load: run the command loop SCHED_FIFO at P, as the robot's control loop runs "
+                    "(drivers/realtime.py; the link's reader thread already does); 0: normal scheduling")  # fmt: skip
     ap.add_argument("--load-nice", type=int, default=0, metavar="N",
                     help="with --load: run the busy processes and the reconstruction at nice N (0: the same "
                     "priority as the link; a robot computer would run batch work lower)")  # fmt: skip

@@ -36,6 +36,7 @@ class LinkStats:
     heartbeats_late: int  # sent more than HEARTBEAT_LATE_PERIODS after the previous one
     heartbeat_thread: str = "python"  # "native" (GIL-free) or "python" (the fallback)
     heartbeat_realtime: bool = False  # the native thread runs SCHED_FIFO (the scheduler cannot hold it up either)
+    reader_realtime: bool = False  # the reader thread runs SCHED_FIFO (drivers/realtime.py)
     heartbeats_starved: int = 0  # times the heartbeats stopped because Python did not feed them for feed_timeout
     rtt_last: float | None  # heartbeat echo age: round trip + up to one PC heartbeat period of waiting
     rtt_median: float | None

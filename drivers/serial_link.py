@@ -6,9 +6,10 @@ pyserial URL (``serial_for_url``: ``loop://``, ``socket://HOST:PORT``, ``rfc2217
 Lifecycle. :meth:`SerialLink.open` opens the port and does the handshake: it sends HELLO
 and waits for the board's HELLO, whose protocol version and spec hash are checked with
 :func:`codec.check_hello` (a board built from another spec is refused with both hashes in
-the message). A reader thread then decodes every frame, answers nothing, and dispatches:
-ACK/NACK complete :meth:`SerialLink.command` calls, HEARTBEAT echoes give the round-trip
-time, everything else goes to the listeners (``add_listener``).
+the message). A reader thread (SCHED_FIFO where allowed: ``realtime``) then decodes and stamps
+every frame (``time.monotonic_ns()`` at the read that completed it; board times stay in board
+microseconds) and dispatches: ACK/NACK complete :meth:`SerialLink.command` calls, HEARTBEAT
+echoes give the round-trip time, everything else goes to the listeners (``add_listener``).
 
 Heartbeats. The board stops the motors ``watchdog_timeout`` (100 ms) after the last HEARTBEAT;
 ``link_heartbeat`` sends them, from a native thread the GIL cannot stall where the port allows,
@@ -22,11 +23,8 @@ the link is up and whose uptime is behind what the previous boot would show is a
 reset (``stats.board_resets``; state event ``"reset"``). Frames lost on the line are counted
 by the decoder (CRC errors, sequence gaps, frames missing by sequence number).
 
-Clocks. Every received frame is stamped with ``time.monotonic_ns()`` at the read that
-completed it; board times in the messages stay in board microseconds.
-
 Parts: ``serial_port`` opens the address, ``link_handshake`` the HELLO exchange, ``link_commands``
-matches answers to commands, ``link_heartbeat`` the heartbeats, ``link_stats`` the counters.
+matches answers, ``link_heartbeat`` the heartbeats, ``link_stats`` counts, ``realtime`` priorities.
 """
 
 from __future__ import annotations
@@ -50,6 +48,7 @@ from .link_commands import CommandBook, Pending
 from .link_handshake import board_restarted, describe_hello, handshake, pc_hello
 from .link_heartbeat import FEED_TIMEOUT, HEARTBEAT_PRIORITY, Heartbeats
 from .link_stats import LinkStats, percentile
+from .realtime import READER_PRIORITY, limit_switch_interval, priority_problem, run_realtime
 from .serial_port import open_serial_port
 
 __all__ = ["LinkEvent", "SerialLink"]
@@ -89,13 +88,18 @@ class SerialLink:
         auto_feed: bool = True,
         native_heartbeat: bool | None = None,
         heartbeat_priority: int = HEARTBEAT_PRIORITY,
+        reader_priority: int = READER_PRIORITY,
     ) -> None:
         """``feed_timeout``: heartbeats stop when Python has not fed them for this long (s).
         ``auto_feed``: the link's own Python thread feeds them every period (else call :meth:`feed`).
         ``native_heartbeat``: None uses the native thread where the port allows (else the Python
         thread, with a warning); True requires it (DriverError); False uses the Python thread.
         ``heartbeat_priority``: the native thread's SCHED_FIFO priority where the OS grants it
-        (CAP_SYS_NICE or an RLIMIT_RTPRIO, as for audio); 0 for normal scheduling."""
+        (CAP_SYS_NICE or an RLIMIT_RTPRIO, as for audio); 0 for normal scheduling.
+        ``reader_priority``: the same for the reader thread, whose ACKs commands wait for."""
+        if problem := priority_problem("reader_priority", reader_priority):
+            raise DriverError(f"{address}: {problem}")
+        self.reader_priority, self.reader_realtime = reader_priority, False
         self._hb = Heartbeats(
             address,
             messages or m.DEFAULT,
@@ -154,6 +158,7 @@ class SerialLink:
         """Open the port and handshake; raises with the address on any failure."""
         if self._running:
             return self
+        limit_switch_interval()  # for the reader's ACKs (drivers/realtime.py)
         port = self._opener(self.address, self.baudrate)
         try:
             leftover = self._handshake(port)
@@ -406,6 +411,7 @@ class SerialLink:
 
     # -- receiving -----------------------------------------------------------------------
     def _read_loop(self, leftover: list[tuple[Any, int, int]]) -> None:
+        self.reader_realtime = run_realtime(self.reader_priority, "the serial link's reader thread")
         for msg, seq, rx in leftover:
             self._dispatch(msg, seq, rx)
         backoff = 0.05
@@ -553,8 +559,7 @@ class SerialLink:
         d = self.decoder_stats()
         rtts = list(self._rtts)
         lat = list(self._commands.ack_latencies)
-        c = self._c
-        hb = self._hb
+        c, hb = self._c, self._hb
         beats = hb.counts()
         return LinkStats(
             address=self.address,
@@ -578,6 +583,7 @@ class SerialLink:
             heartbeats_late=beats.late,
             heartbeat_thread=hb.kind,
             heartbeat_realtime=hb.realtime,
+            reader_realtime=self.reader_realtime,
             heartbeats_starved=beats.starved,
             rtt_last=rtts[-1] if rtts else None,
             rtt_median=statistics.median(rtts) if rtts else None,
@@ -586,9 +592,7 @@ class SerialLink:
         )
 
     def heartbeat_diagnostics(self) -> dict[str, Any]:
-        """The native thread's own counters (empty for the Python thread): beats sent, lines found
-        full, write errors, the largest gap, how late it woke at worst and how long it waited at
-        worst for the write lock (to tell the scheduler from a slow writer), SCHED_FIFO granted."""
+        """The native thread's own counters (empty for the Python thread), as link_heartbeat says."""
         return self._hb.diagnostics()
 
     def ack_latencies(self) -> list[float]:

@@ -153,7 +153,7 @@ class _GridProcess:
             )
         except OSError as err:
             ours.close()
-            raise ReconError(f"TSDF fusion: could not start its worker process ({err}); set fusion.runs_in: here") from None
+            raise ReconError(f"TSDF fusion: could not start its worker ({err}); set fusion.runs_in: here") from None
         finally:
             theirs.close()
         self.conn = Connection(os.dup(ours.fileno()))

@@ -44,7 +44,7 @@ def serve(conn: Connection) -> int:
         except ReconError as err:
             failed = failed or str(err)
             answer = ("error", str(err))
-        except Exception as err:  # noqa: BLE001 - the parent says it; this process has no terminal of its own
+        except Exception as err:
             failed = f"TSDF fusion worker: internal error: {type(err).__name__}: {err}"
             answer = ("error", failed)
         try:

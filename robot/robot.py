@@ -30,6 +30,7 @@ from typing import Any
 from ..drivers.errors import DriverError
 from ..drivers.host_board import FaultReport, HostBoard, TelemetrySample
 from ..drivers.link_stats import LinkStats
+from ..drivers.realtime import CONTROL_PRIORITY, run_realtime
 from ..drivers.serial_link import LinkEvent
 from ..firmware_protocol import messages as m
 from .config import MOTOR_NAMES
@@ -282,6 +283,7 @@ class Robot:
                 log.debug("stop not sent: %s", err)
 
     def _control_loop(self) -> None:
+        run_realtime(CONTROL_PRIORITY, "the robot's control loop")  # on time with every core busy
         period = 1.0 / self.control_rate
         nxt = time.monotonic()
         last = nxt

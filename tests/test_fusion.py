@@ -125,12 +125,12 @@ def test_the_worker_ends_when_its_parent_is_killed(tmp_path):
 
     code = (
         "import sys, numpy as np\n"
-        "sys.path.insert(0, %r)\n"
+        f"sys.path.insert(0, {str(os.path.dirname(__file__))!r})\n"
         "import test_fusion as t\n"
         "f = t._fuse('process', 1)\n"
         "print(f._grid.proc.pid, flush=True)\n"
         "import time; time.sleep(60)\n"
-    ) % str(os.path.dirname(__file__))
+    )
     parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     try:
         worker = int(parent.stdout.readline())
