@@ -45,7 +45,7 @@ from pathlib import Path
 
 from tunnelbot.drivers.host_board import HostBoard
 from tunnelbot.drivers.realtime import CONTROL_PRIORITY
-from tunnelbot.firmware_protocol import codec
+from tunnelbot.firmware_protocol import codec, framing
 from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.hil_mocks.faults import Fault
 from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
@@ -108,7 +108,7 @@ class BoardTap:
         out, extra = self.inner(data) if self.inner is not None else (data, 0.0)
         now = time.monotonic()
         try:
-            body = codec._cobs_decode(data.strip(b"\x00"))  # the clean frame, before the fault
+            body = framing.cobs_decode(data.strip(b"\x00"))  # the clean frame, before the fault
             seq, mid = body[1] | body[2] << 8, body[3]
         except Exception:
             return out, extra

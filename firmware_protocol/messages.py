@@ -1,4 +1,4 @@
-"""Typed, immutable message classes, generated from ``spec.yaml`` at import time.
+"""Typed, immutable message classes, generated from ``spec.yaml`` into ``generated/messages.py``.
 
 One frozen, slotted, keyword-only dataclass per message (CamelCase of the spec name) and
 one IntEnum / IntFlag per enum / flags table, so the classes cannot drift from the spec
@@ -8,15 +8,25 @@ IntEnum members and flags to IntFlag.
 
 Enum members are UPPER_CASE (``ControlMode.VELOCITY``) with the spec's lower-case names as
 aliases (``ControlMode.velocity`` is the same member).
+
+The classes of the package's spec are real source (``generated/messages.py``, written by
+``python -m tunnelbot.firmware_protocol.generate`` and checked in), so editors and type checkers
+see them; this module binds each one's ``SPEC`` once the file's spec hash matches ``spec.yaml``.
+A file generated from another spec is not used: the classes are then built from the spec at
+import (with a warning), so the generator still runs and the tests say the file is stale.
+:func:`build_messages` builds the classes of any other spec the same way (tests, tools).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import enum
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
+from .generated import messages as generated
+from .generated.messages import *  # noqa: F403 - the classes and enums, as source for editors
 from .spec import FieldSpec, MessageSpec, Spec, camel, load_spec
 
 __all__ = [
@@ -110,7 +120,7 @@ def _make_class(msg: MessageSpec, spec: Spec, spec_hash: int, enums: dict, flags
 
 
 def build_messages(spec: Spec) -> MessageSet:
-    """Generate the message classes and enums for ``spec``."""
+    """Generate the message classes and enums for ``spec`` (at run time: for a spec other than the package's)."""
     spec_hash = spec.spec_hash
     enums = {name: _make_enum(name, e.values, enum.IntEnum) for name, e in spec.enums.items()}
     flags = {
@@ -118,9 +128,13 @@ def build_messages(spec: Spec) -> MessageSet:
         for name, f in spec.flags.items()
     }
     classes = tuple(_make_class(msg, spec, spec_hash, enums, flags) for msg in spec.messages)
+    return _message_set(spec, enums, flags, classes)
+
+
+def _message_set(spec: Spec, enums: dict, flags: dict, classes: tuple[type, ...]) -> MessageSet:
     return MessageSet(
         spec=spec,
-        spec_hash=spec_hash,
+        spec_hash=spec.spec_hash,
         protocol_version=spec.protocol_version,
         enums=enums,
         flags=flags,
@@ -131,7 +145,24 @@ def build_messages(spec: Spec) -> MessageSet:
     )
 
 
-DEFAULT: MessageSet = build_messages(load_spec())
+def _default_set(spec: Spec) -> MessageSet:
+    """The checked-in classes when they were generated from ``spec``; else ``spec``'s, built now."""
+    if generated.SPEC_HASH == spec.spec_hash:
+        for cls in generated.MESSAGES:
+            cls.SPEC = spec.message(cls.NAME)
+        return _message_set(spec, dict(generated.ENUMS), dict(generated.FLAGS), generated.MESSAGES)
+    warnings.warn(
+        f"{generated.__file__} is stale (spec hash {generated.SPEC_HASH:08x}, spec.yaml {spec.spec_hash:08x}); "
+        "using classes built at import: run python -m tunnelbot.firmware_protocol.generate",
+        stacklevel=2,
+    )
+    built = build_messages(spec)
+    for obj in (*built.messages, *built.enums.values(), *built.flags.values()):
+        globals()[obj.__name__] = obj
+    return built
+
+
+DEFAULT: MessageSet = _default_set(load_spec())
 SPEC: Spec = DEFAULT.spec
 PROTOCOL_VERSION: int = DEFAULT.protocol_version
 SPEC_HASH: int = DEFAULT.spec_hash
@@ -139,15 +170,9 @@ MESSAGES: tuple[type, ...] = DEFAULT.messages
 MESSAGES_BY_NAME: dict[str, type] = DEFAULT.by_name
 MESSAGES_BY_ID: dict[int, type] = DEFAULT.by_id
 CAN_MESSAGES_BY_BASE: dict[int, type] = DEFAULT.can_by_base
-
-for _cls in DEFAULT.messages:
-    globals()[_cls.__name__] = _cls
-    __all__.append(_cls.__name__)
-for _e in (*DEFAULT.enums.values(), *DEFAULT.flags.values()):
-    _e.__module__ = __name__
-    globals()[_e.__name__] = _e
-    __all__.append(_e.__name__)
-del _cls, _e
+#: True when the classes are the checked-in source (the codec then uses the checked-in codecs too)
+GENERATED: bool = DEFAULT.messages is generated.MESSAGES
+__all__ += generated.__all__
 
 
 def __getattr__(name: str) -> Any:

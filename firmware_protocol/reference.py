@@ -10,7 +10,7 @@ are encoded by the codec at generation time, so they cannot drift from the wire.
 
 from __future__ import annotations
 
-from . import codec
+from . import codec, framing
 from . import messages as m
 from .spec import CRC_SIZE, HEADER_SIZE, FieldSpec, MessageSpec, Spec
 
@@ -78,7 +78,7 @@ def _example_frames(spec: Spec) -> list[str]:
     seq = 5
     payload = codec.encode_payload(hb)
     body = bytes([spec.protocol_version, seq & 0xFF, seq >> 8, hb.MSG_ID, len(payload)]) + payload
-    crc = codec._crc(body, spec.spec_hash)
+    crc = framing.crc(body, spec.spec_hash)
     frame = codec.encode_frame(hb, seq)
     hello = m.Hello(board_kind=m.BoardKind.PC, board_id=0, firmware_version="tunnelbot-pc", uptime=0.0)
     hello_frame = codec.encode_frame(hello, 0)
@@ -121,8 +121,8 @@ def markdown(spec: Spec) -> str:
     largest = max(spec.serial_messages, key=lambda msg: msg.size)
     max_body = HEADER_SIZE + ser.max_payload + CRC_SIZE
     seed_register = spec.spec_hash ^ 0xFFFFFFFF
-    check = codec._crc(b"123456789", 0)
-    check_seeded = codec._crc(b"123456789", spec.spec_hash)
+    check = framing.crc(b"123456789", 0)
+    check_seeded = framing.crc(b"123456789", spec.spec_hash)
     o: list[str] = [
         "<!-- Generated from firmware_protocol/spec.yaml by tunnelbot.firmware_protocol.generate; do not edit. -->",
         f"<!-- protocol_version {spec.protocol_version}, spec hash {spec.spec_hash:08x} -->\n",
@@ -180,7 +180,7 @@ def markdown(spec: Spec) -> str:
         f"`crc32(data, value)`): the register starts at `spec_hash XOR 0xFFFFFFFF` = `{seed_register:08x}` for "
         f'this spec. Check value: crc32c("123456789", initial=0x{spec.spec_hash:08x}) = `{check_seeded:08x}`.',
         "  - A receiver may instead run the CRC over body and CRC together: with the right seed the result is "
-        f"always `{codec.CRC_RESIDUE:08x}`.",
+        f"always `{framing.CRC_RESIDUE:08x}`.",
         "  - A frame whose CRC fails is dropped **unanswered**: corruption, or a peer built from another spec. "
         "Nothing in it can be trusted, not even its `seq` or id, so there is nobody to answer. HELLO's zero seed "
         "and fixed layout let two ends built from different specs still read each other's HELLO and report "

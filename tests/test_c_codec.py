@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from tunnelbot.firmware_protocol import codec, fault_injection, generate
+from tunnelbot.firmware_protocol import codec, fault_injection, gen_vectors, generate
 from tunnelbot.firmware_protocol import messages as m
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -99,13 +99,13 @@ def test_vectors_cover_every_message(vectors) -> None:
 
 def test_python_agrees_with_the_vectors(vectors) -> None:
     for v in vectors["serial"]:
-        msg = generate.message_from_fields(v["message"], v["fields"])
+        msg = gen_vectors.message_from_fields(v["message"], v["fields"])
         assert codec.encode_frame(msg, v["seq"]).hex() == v["frame"], v["message"]
         (d,) = codec.FrameDecoder().feed(bytes.fromhex(v["frame"]))
         assert d.msg == msg and d.seq == v["seq"]
-        assert generate.payload_tokens(type(msg), codec.encode_payload(msg)) == v["raw"]
+        assert gen_vectors.payload_tokens(type(msg), codec.encode_payload(msg)) == v["raw"]
     for v in vectors["can"]:
-        msg = generate.message_from_fields(v["message"], v["fields"])
+        msg = gen_vectors.message_from_fields(v["message"], v["fields"])
         assert codec.can_encode(msg, v["slave_id"]) == (v["can_id"], bytes.fromhex(v["data"]))
         assert codec.can_decode(v["can_id"], bytes.fromhex(v["data"])) == (v["slave_id"], msg)
 
@@ -140,7 +140,7 @@ any_serial = st.sampled_from(SERIAL).flatmap(
 @given(msg=any_serial, seq=st.integers(0, 0xFFFF))
 def test_c_and_python_agree_on_random_messages(harness, msg, seq) -> None:
     frame = codec.encode_frame(msg, seq)
-    raw = generate.payload_tokens(type(msg), codec.encode_payload(msg))
+    raw = gen_vectors.payload_tokens(type(msg), codec.encode_payload(msg))
     (reply,) = harness.ask(f"E {msg.MSG_ID} {seq} {' '.join(raw)}")
     assert reply == f"F {frame.hex()}"
     lines = harness.ask(f"D {frame.hex()}")
@@ -152,7 +152,7 @@ def test_c_and_python_agree_on_random_messages(harness, msg, seq) -> None:
 def test_c_and_python_agree_on_random_can_frames(harness, cls, seed, slave) -> None:
     msg = fault_injection.random_message(random.Random(seed), cls)
     can_id, data = codec.can_encode(msg, slave)
-    raw = generate.payload_tokens(cls, data)
+    raw = gen_vectors.payload_tokens(cls, data)
     assert harness.ask(f"CE {cls.BASE_ID} {slave} {' '.join(raw)}") == [f"C {can_id} {data.hex()}"]
     assert harness.ask(f"CD {can_id} {data.hex()}") == [f"CM {cls.BASE_ID} {slave} {' '.join(raw)}"]
 
@@ -223,7 +223,7 @@ def test_c_decoder_survives_fault_injection_like_python(harness) -> None:
     py = codec.FrameDecoder().feed(bytes(stream))
     lines = harness.ask(f"D {bytes(stream).hex()}")
     expected = [
-        f"M {d.msg.MSG_ID} {d.seq} " + " ".join(generate.payload_tokens(type(d.msg), codec.encode_payload(d.msg)))
+        f"M {d.msg.MSG_ID} {d.seq} " + " ".join(gen_vectors.payload_tokens(type(d.msg), codec.encode_payload(d.msg)))
         for d in py
     ]
     assert [x.rstrip() for x in lines[:-1]] == [x.rstrip() for x in expected]
@@ -272,7 +272,7 @@ def _python_lines(stream: bytes) -> list[str]:
         else:
             # the bytes as received: a string of invalid UTF-8 decodes with replacement characters
             # (protocol.md), which would not encode back to the same bytes
-            raw = generate.payload_tokens(type(d.msg), payload[: codec.wire(type(d.msg)).size])
+            raw = gen_vectors.payload_tokens(type(d.msg), payload[: codec.wire(type(d.msg)).size])
             out.append(f"M {d.msg.MSG_ID} {d.seq} {' '.join(raw)}".rstrip())
     return out
 
