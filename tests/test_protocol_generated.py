@@ -1,16 +1,26 @@
-"""The committed generated files are current, and the CAN database decodes like codec.can_decode."""
+"""The committed generated files are current, the CAN database decodes like codec.can_decode, and the
+package runs on the generated Python (and never on a stale one)."""
 
 from __future__ import annotations
 
+import ast
+import dataclasses
 import math
 import random
+import struct
 import subprocess
 import sys
+from pathlib import Path
 
 import cantools
 import pytest
-from tunnelbot.firmware_protocol import codec, fault_injection, generate, reference
+import yaml
+from tunnelbot.firmware_protocol import codec, fault_injection, gen_python, generate, reference, wire
 from tunnelbot.firmware_protocol import messages as m
+from tunnelbot.firmware_protocol.generated import codecs as generated_codecs
+from tunnelbot.firmware_protocol.generated import messages as generated_messages
+from tunnelbot.firmware_protocol.spec import replace_message
+from tunnelbot.typed_yaml import to_mapping
 
 CAN = [c for c in m.MESSAGES if c.LINK == "can"]
 
@@ -99,3 +109,93 @@ def test_markdown_reference_gives_what_a_client_needs_exactly() -> None:
         assert f"| `{name}` | {ps.unit} | {reference.num(ps.default)} |" in text
     for mo in spec.can.motors:
         assert f"| `{mo.name}` | {mo.kind} | {mo.slave} | {mo.channel} | {'yes' if mo.inverted else 'no'} |" in text
+
+
+# ----------------------------------------------------------------------------- the generated Python
+def test_checked_in_python_is_what_the_spec_gives() -> None:
+    """generated/messages.py and codecs.py, regenerated in memory, equal the checked-in files (like the C)."""
+    files = {generate.PY_MESSAGES: gen_python.messages_source(m.SPEC), generate.PY_CODECS: gen_python.codecs_source(m.SPEC)}
+    assert generate.stale(files=files) == [], "run: python -m tunnelbot.firmware_protocol.generate"
+
+
+def test_a_spec_change_makes_the_checked_in_python_stale() -> None:
+    other = replace_message(m.SPEC, "LOG", description="a changed description")
+    files = {generate.PY_MESSAGES: gen_python.messages_source(other), generate.PY_CODECS: gen_python.codecs_source(other)}
+    assert generate.stale(files=files) == [generate.PY_MESSAGES, generate.PY_CODECS]
+
+
+def test_the_package_runs_on_the_checked_in_python() -> None:
+    assert m.GENERATED and m.MESSAGES is generated_messages.MESSAGES
+    for cls in m.MESSAGES:
+        assert cls.__module__ == generated_messages.__name__ and cls.SPEC is m.SPEC.message(cls.NAME)
+        encode, build, frame = generated_codecs.CODECS[cls.NAME]
+        w = codec.wire(cls)
+        assert (w.encode, w.build, w.frame) == (encode, build, frame)
+    assert m.ControlMode is generated_messages.ControlMode and m.ControlMode.velocity is m.ControlMode.VELOCITY
+
+
+def test_nothing_in_the_protocol_package_builds_code_at_run_time() -> None:
+    for path in sorted(Path(generate.__file__).parent.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
+                assert node.func.id not in ("exec", "eval", "compile"), f"{path}:{node.lineno} calls {node.func.id}"
+
+
+def _outcome(fn, *args):
+    try:
+        return "ok", fn(*args)
+    except Exception:
+        return "refused", None
+
+
+def test_a_set_from_another_spec_encodes_and_decodes_like_the_generated_code() -> None:
+    """The interpreted codec (message sets built at run time) and the generated one agree, value for value."""
+    rng = random.Random(26)
+    for cls in m.MESSAGES:
+        w = codec.wire(cls)
+        encode, build, frame = wire.interpreted(cls, cls.SPEC, m.DEFAULT, w.struct)
+        for k in range(300):
+            msg = fault_injection.random_message(rng, cls)
+            if k % 3 == 0 and cls.SPEC.fields:  # and values the spec refuses: range, type, length
+                f = rng.choice(cls.SPEC.fields)
+                bad = rng.choice([1e12, -1e12, -1, 2**70, "x", None, math.nan, (), (1,) * 9, True])
+                msg = dataclasses.replace(msg, **{f.name: bad})
+            assert _outcome(encode, msg) == _outcome(w.encode, msg), (cls.NAME, msg)
+            payload = bytes(rng.getrandbits(8) for _ in range(w.size))
+            if k % 2 == 0:
+                payload = codec.encode_payload(fault_injection.random_message(rng, cls))
+            values = w.unpack_from(payload)
+            assert _outcome(build, values) == _outcome(w.build, values), (cls.NAME, payload.hex())
+            if frame is not None:
+                version = m.PROTOCOL_VERSION + (k % 7 == 0)
+                body = struct.pack("<BHBB", version, k, cls.MSG_ID, len(payload) + (k % 11 == 0)) + payload + bytes(4)
+                assert _outcome(frame, body) == _outcome(w.frame, body), (cls.NAME, body.hex())
+
+
+STALE_SCRIPT = """
+import sys, warnings
+from tunnelbot.firmware_protocol import spec
+spec.DEFAULT_SPEC_PATH = sys.argv[1]
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    from tunnelbot.firmware_protocol import codec, generate, messages as m
+print(caught[0].message if caught else "no warning")
+hb = m.Heartbeat(sender_time=1, echo_time=2)
+(d,) = codec.FrameDecoder().feed(codec.encode_frame(hb, 5))
+print(not m.GENERATED, m.Heartbeat.__module__, d.msg == hb, m.SPEC_HASH == spec.load_spec().spec_hash)
+print(" ".join(generate.stale()))
+"""
+
+
+def test_stale_checked_in_python_is_not_used_and_the_generator_still_runs(tmp_path) -> None:
+    """Edit spec.yaml and forget to regenerate: the classes are built from the spec (with a warning),
+    so nothing runs on stale code, the generator can still run, and --check names the stale files."""
+    other = replace_message(m.SPEC, "LOG", description="a spec edited without regenerating")
+    path = tmp_path / "spec.yaml"
+    path.write_text(yaml.safe_dump(to_mapping(other), sort_keys=False))
+    run = subprocess.run([sys.executable, "-c", STALE_SCRIPT, str(path)], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    warning, state, stale = run.stdout.splitlines()
+    assert "is stale" in warning and "run python -m tunnelbot.firmware_protocol.generate" in warning
+    assert state == "True tunnelbot.firmware_protocol.messages True True"
+    assert {generate.PY_MESSAGES, generate.PY_CODECS} <= set(stale.split())
