@@ -55,6 +55,12 @@ def outputs(spec: Spec | None = None) -> dict[str, str]:
     return files
 
 
+def python_outputs(spec: Spec | None = None) -> dict[str, str]:
+    """File name -> content for the generated Python alone (cheap: no test vectors)."""
+    spec = spec or m.SPEC
+    return {PY_MESSAGES: messages_source(spec), PY_CODECS: codecs_source(spec)}
+
+
 def stale(directory: Path = GENERATED, files: dict[str, str] | None = None) -> list[str]:
     """Generated files whose committed content differs from what the spec gives (``files``: outputs())."""
     return [

@@ -15,7 +15,7 @@ from pathlib import Path
 import cantools
 import pytest
 import yaml
-from tunnelbot.firmware_protocol import codec, fault_injection, gen_python, generate, reference, wire
+from tunnelbot.firmware_protocol import codec, fault_injection, generate, reference, wire
 from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.firmware_protocol.generated import codecs as generated_codecs
 from tunnelbot.firmware_protocol.generated import messages as generated_messages
@@ -114,14 +114,12 @@ def test_markdown_reference_gives_what_a_client_needs_exactly() -> None:
 # ----------------------------------------------------------------------------- the generated Python
 def test_checked_in_python_is_what_the_spec_gives() -> None:
     """generated/messages.py and codecs.py, regenerated in memory, equal the checked-in files (like the C)."""
-    files = {generate.PY_MESSAGES: gen_python.messages_source(m.SPEC), generate.PY_CODECS: gen_python.codecs_source(m.SPEC)}
-    assert generate.stale(files=files) == [], "run: python -m tunnelbot.firmware_protocol.generate"
+    assert generate.stale(files=generate.python_outputs()) == [], "run: python -m tunnelbot.firmware_protocol.generate"
 
 
 def test_a_spec_change_makes_the_checked_in_python_stale() -> None:
     other = replace_message(m.SPEC, "LOG", description="a changed description")
-    files = {generate.PY_MESSAGES: gen_python.messages_source(other), generate.PY_CODECS: gen_python.codecs_source(other)}
-    assert generate.stale(files=files) == [generate.PY_MESSAGES, generate.PY_CODECS]
+    assert generate.stale(files=generate.python_outputs(other)) == [generate.PY_MESSAGES, generate.PY_CODECS]
 
 
 def test_the_package_runs_on_the_checked_in_python() -> None:

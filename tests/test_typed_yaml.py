@@ -371,7 +371,8 @@ def test_a_good_definition_passes_and_its_bounds_apply():
 
 
 # the wire messages' field metadata is the codec's (scale, wire type); YAML never loads them
-NOT_LOADED_FROM_YAML = {"tunnelbot.firmware_protocol.messages"}
+# (built at run time in messages, generated from the spec into generated/messages)
+NOT_LOADED_FROM_YAML = {"tunnelbot.firmware_protocol.messages", "tunnelbot.firmware_protocol.generated.messages"}
 
 
 def _package_dataclasses():
