@@ -275,7 +275,8 @@ def _message_codecs(msg: MessageSpec, spec: Spec, mod: _Module) -> str:
         dec.append(f"    {', '.join(dec_names)}, = v")
     dec.extend(dec_pre)
     dec.extend(_checks(dec_checks))
-    dec += [f"    o = {twin}()", *dec_sets, f"    o.__class__ = {cls}", "    return o"]
+    make = f"    o: Any = {twin}()  # the twin becomes a {cls} below"
+    dec += [make, *dec_sets, f"    o.__class__ = {cls}", "    return o"]
     source = "".join(head) + "\n\n" + "\n".join(enc) + "\n\n\n" + "\n".join(dec) + "\n"
     if msg.link == "serial":
         # HELLO keeps its layout across protocol versions, so any version is delivered
@@ -289,10 +290,10 @@ def _message_codecs(msg: MessageSpec, spec: Spec, mod: _Module) -> str:
             f"    h_ver, h_seq, h_len, {''.join(n + ', ' for n in dec_names)}= {unpack}(body)",
             *dec_pre,
             *_checks(header + frm_checks),
-            f"    o = {twin}()",
+            make,
             *frm_sets,
             f"    o.__class__ = {cls}",
-            "    d = DecodedBuilder()",
+            "    d: Any = DecodedBuilder()",
             "    d.msg = o",
             "    d.seq = h_seq",
             "    d.__class__ = Decoded",

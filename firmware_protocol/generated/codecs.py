@@ -105,7 +105,7 @@ def encode_hello(msg: Hello) -> bytes:
 
 def build_hello(v: tuple) -> Hello:
     r_protocol_version_0, r_spec_hash_0, r_board_kind_0, r_board_id_0, r_firmware_version_0, r_uptime_0, = v
-    o = _HelloBuilder()
+    o: Any = _HelloBuilder()  # the twin becomes a Hello below
     o.protocol_version = r_protocol_version_0
     o.spec_hash = r_spec_hash_0
     o.board_kind = _E_board_kind[r_board_kind_0]
@@ -120,7 +120,7 @@ def frame_hello(body: bytes) -> Decoded:
     h_ver, h_seq, h_len, r_protocol_version_0, r_spec_hash_0, r_board_kind_0, r_board_id_0, r_firmware_version_0, r_uptime_0, = _unpack_frame_hello(body)
     if not (h_len == 27):
         raise InvalidValueError()
-    o = _HelloBuilder()
+    o: Any = _HelloBuilder()  # the twin becomes a Hello below
     o.protocol_version = r_protocol_version_0
     o.spec_hash = r_spec_hash_0
     o.board_kind = _E_board_kind[r_board_kind_0]
@@ -128,7 +128,7 @@ def frame_hello(body: bytes) -> Decoded:
     o.firmware_version = decode_str(r_firmware_version_0)
     o.uptime = r_uptime_0 / 1000
     o.__class__ = Hello
-    d = DecodedBuilder()
+    d: Any = DecodedBuilder()
     d.msg = o
     d.seq = h_seq
     d.__class__ = Decoded
@@ -154,7 +154,7 @@ def encode_heartbeat(msg: Heartbeat) -> bytes:
 
 def build_heartbeat(v: tuple) -> Heartbeat:
     r_sender_time_0, r_echo_time_0, = v
-    o = _HeartbeatBuilder()
+    o: Any = _HeartbeatBuilder()  # the twin becomes a Heartbeat below
     o.sender_time = r_sender_time_0
     o.echo_time = r_echo_time_0
     o.__class__ = Heartbeat
@@ -166,11 +166,11 @@ def frame_heartbeat(body: bytes) -> Decoded:
     if not (h_ver == 1
             and h_len == 16):
         raise InvalidValueError()
-    o = _HeartbeatBuilder()
+    o: Any = _HeartbeatBuilder()  # the twin becomes a Heartbeat below
     o.sender_time = r_sender_time_0
     o.echo_time = r_echo_time_0
     o.__class__ = Heartbeat
-    d = DecodedBuilder()
+    d: Any = DecodedBuilder()
     d.msg = o
     d.seq = h_seq
     d.__class__ = Decoded
@@ -222,7 +222,7 @@ def build_motor_targets(v: tuple) -> MotorTargets:
             and -3200 <= r_flipper_target_2 <= 3200
             and -3200 <= r_flipper_target_3 <= 3200):
         raise InvalidValueError()
-    o = _MotorTargetsBuilder()
+    o: Any = _MotorTargetsBuilder()  # the twin becomes a MotorTargets below
     o.track_mode = (_E_control_mode[r_track_mode_0], _E_control_mode[r_track_mode_1],)
     o.track_velocity = (r_track_velocity_0 / 1000, r_track_velocity_1 / 1000,)
     o.flipper_mode = (_E_control_mode[r_flipper_mode_0], _E_control_mode[r_flipper_mode_1], _E_control_mode[r_flipper_mode_2], _E_control_mode[r_flipper_mode_3],)
@@ -242,13 +242,13 @@ def frame_motor_targets(body: bytes) -> Decoded:
             and -3200 <= r_flipper_target_2 <= 3200
             and -3200 <= r_flipper_target_3 <= 3200):
         raise InvalidValueError()
-    o = _MotorTargetsBuilder()
+    o: Any = _MotorTargetsBuilder()  # the twin becomes a MotorTargets below
     o.track_mode = (_E_control_mode[r_track_mode_0], _E_control_mode[r_track_mode_1],)
     o.track_velocity = (r_track_velocity_0 / 1000, r_track_velocity_1 / 1000,)
     o.flipper_mode = (_E_control_mode[r_flipper_mode_0], _E_control_mode[r_flipper_mode_1], _E_control_mode[r_flipper_mode_2], _E_control_mode[r_flipper_mode_3],)
     o.flipper_target = (r_flipper_target_0 / 1000, r_flipper_target_1 / 1000, r_flipper_target_2 / 1000, r_flipper_target_3 / 1000,)
     o.__class__ = MotorTargets
-    d = DecodedBuilder()
+    d: Any = DecodedBuilder()
     d.msg = o
     d.seq = h_seq
     d.__class__ = Decoded
@@ -275,7 +275,7 @@ def encode_estop(msg: Estop) -> bytes:
 
 def build_estop(v: tuple) -> Estop:
     r_source_0, = v
-    o = _EstopBuilder()
+    o: Any = _EstopBuilder()  # the twin becomes a Estop below
     o.source = _E_estop_source[r_source_0]
     o.__class__ = Estop
     return o
@@ -286,10 +286,10 @@ def frame_estop(body: bytes) -> Decoded:
     if not (h_ver == 1
             and h_len == 1):
         raise InvalidValueError()
-    o = _EstopBuilder()
+    o: Any = _EstopBuilder()  # the twin becomes a Estop below
     o.source = _E_estop_source[r_source_0]
     o.__class__ = Estop
-    d = DecodedBuilder()
+    d: Any = DecodedBuilder()
     d.msg = o
     d.seq = h_seq
     d.__class__ = Decoded
@@ -312,7 +312,7 @@ def encode_clear_estop(msg: ClearEstop) -> bytes:
 
 
 def build_clear_estop(v: tuple) -> ClearEstop:
-    o = _ClearEstopBuilder()
+    o: Any = _ClearEstopBuilder()  # the twin becomes a ClearEstop below
     o.__class__ = ClearEstop
     return o
 
@@ -322,9 +322,9 @@ def frame_clear_estop(body: bytes) -> Decoded:
     if not (h_ver == 1
             and h_len == 0):
         raise InvalidValueError()
-    o = _ClearEstopBuilder()
+    o: Any = _ClearEstopBuilder()  # the twin becomes a ClearEstop below
     o.__class__ = ClearEstop
-    d = DecodedBuilder()
+    d: Any = DecodedBuilder()
     d.msg = o
     d.seq = h_seq
     d.__class__ = Decoded
@@ -377,7 +377,7 @@ def build_telemetry(v: tuple) -> Telemetry:
             and -31416 <= r_pitch_0 <= 31416
             and -31416 <= r_roll_0 <= 31416):
         raise InvalidValueError()
-    o = _TelemetryBuilder()
+    o: Any = _TelemetryBuilder()  # the twin becomes a Telemetry below
     o.board_time = r_board_time_0
     o.encoder = (r_encoder_0, r_encoder_1, r_encoder_2, r_encoder_3, r_encoder_4, r_encoder_5,)
     o.current = (r_current_0 / 1000, r_current_1 / 1000, r_current_2 / 1000, r_current_3 / 1000, r_current_4 / 1000, r_current_5 / 1000,)
@@ -402,7 +402,7 @@ def frame_telemetry(body: bytes) -> Decoded:
             and -31416 <= r_pitch_0 <= 31416
             and -31416 <= r_roll_0 <= 31416):
         raise InvalidValueError()
-    o = _TelemetryBuilder()
+    o: Any = _TelemetryBuilder()  # the twin becomes a Telemetry below
     o.board_time = r_board_time_0
     o.encoder = (r_encoder_0, r_encoder_1, r_encoder_2, r_encoder_3, r_encoder_4, r_encoder_5,)
     o.current = (r_current_0 / 1000, r_current_1 / 1000, r_current_2 / 1000, r_current_3 / 1000, r_current_4 / 1000, r_current_5 / 1000,)
@@ -411,7 +411,7 @@ def frame_telemetry(body: bytes) -> Decoded:
     o.range = r_range_0 / 1000
     o.status = _FF_status[r_status_0]
     o.__class__ = Telemetry
-    d = DecodedBuilder()
+    d: Any = DecodedBuilder()
     d.msg = o
     d.seq = h_seq
     d.__class__ = Decoded
@@ -442,7 +442,7 @@ def build_set_param(v: tuple) -> SetParam:
     r_param_0, r_value_0, = v
     if not (-3.4028234663852886e+38 <= r_value_0 <= 3.4028234663852886e+38):
         raise InvalidValueError()
-    o = _SetParamBuilder()
+    o: Any = _SetParamBuilder()  # the twin becomes a SetParam below
     o.param = _E_param_id[r_param_0]
     o.value = r_value_0
     o.__class__ = SetParam
@@ -455,11 +455,11 @@ def frame_set_param(body: bytes) -> Decoded:
             and h_len == 6
             and -3.4028234663852886e+38 <= r_value_0 <= 3.4028234663852886e+38):
         raise InvalidValueError()
-    o = _SetParamBuilder()
+    o: Any = _SetParamBuilder()  # the twin becomes a SetParam below
     o.param = _E_param_id[r_param_0]
     o.value = r_value_0
     o.__class__ = SetParam
-    d = DecodedBuilder()
+    d: Any = DecodedBuilder()
     d.msg = o
     d.seq = h_seq
     d.__class__ = Decoded
@@ -486,7 +486,7 @@ def encode_get_param(msg: GetParam) -> bytes:
 
 def build_get_param(v: tuple) -> GetParam:
     r_param_0, = v
-    o = _GetParamBuilder()
+    o: Any = _GetParamBuilder()  # the twin becomes a GetParam below
     o.param = _E_param_id[r_param_0]
     o.__class__ = GetParam
     return o
@@ -497,10 +497,10 @@ def frame_get_param(body: bytes) -> Decoded:
     if not (h_ver == 1
             and h_len == 2):
         raise InvalidValueError()
-    o = _GetParamBuilder()
+    o: Any = _GetParamBuilder()  # the twin becomes a GetParam below
     o.param = _E_param_id[r_param_0]
     o.__class__ = GetParam
-    d = DecodedBuilder()
+    d: Any = DecodedBuilder()
     d.msg = o
     d.seq = h_seq
     d.__class__ = Decoded
@@ -531,7 +531,7 @@ def build_param_value(v: tuple) -> ParamValue:
     r_param_0, r_value_0, = v
     if not (-3.4028234663852886e+38 <= r_value_0 <= 3.4028234663852886e+38):
         raise InvalidValueError()
-    o = _ParamValueBuilder()
+    o: Any = _ParamValueBuilder()  # the twin becomes a ParamValue below
     o.param = _E_param_id[r_param_0]
     o.value = r_value_0
     o.__class__ = ParamValue
@@ -544,11 +544,11 @@ def frame_param_value(body: bytes) -> Decoded:
             and h_len == 6
             and -3.4028234663852886e+38 <= r_value_0 <= 3.4028234663852886e+38):
         raise InvalidValueError()
-    o = _ParamValueBuilder()
+    o: Any = _ParamValueBuilder()  # the twin becomes a ParamValue below
     o.param = _E_param_id[r_param_0]
     o.value = r_value_0
     o.__class__ = ParamValue
-    d = DecodedBuilder()
+    d: Any = DecodedBuilder()
     d.msg = o
     d.seq = h_seq
     d.__class__ = Decoded
@@ -577,7 +577,7 @@ def encode_ack(msg: Ack) -> bytes:
 
 def build_ack(v: tuple) -> Ack:
     r_acked_id_0, r_acked_seq_0, r_flags_0, = v
-    o = _AckBuilder()
+    o: Any = _AckBuilder()  # the twin becomes a Ack below
     o.acked_id = r_acked_id_0
     o.acked_seq = r_acked_seq_0
     o.flags = _F_ack_flags[r_flags_0]
@@ -590,12 +590,12 @@ def frame_ack(body: bytes) -> Decoded:
     if not (h_ver == 1
             and h_len == 4):
         raise InvalidValueError()
-    o = _AckBuilder()
+    o: Any = _AckBuilder()  # the twin becomes a Ack below
     o.acked_id = r_acked_id_0
     o.acked_seq = r_acked_seq_0
     o.flags = _FF_ack_flags[r_flags_0]
     o.__class__ = Ack
-    d = DecodedBuilder()
+    d: Any = DecodedBuilder()
     d.msg = o
     d.seq = h_seq
     d.__class__ = Decoded
@@ -624,7 +624,7 @@ def encode_nack(msg: Nack) -> bytes:
 
 def build_nack(v: tuple) -> Nack:
     r_acked_id_0, r_acked_seq_0, r_code_0, = v
-    o = _NackBuilder()
+    o: Any = _NackBuilder()  # the twin becomes a Nack below
     o.acked_id = r_acked_id_0
     o.acked_seq = r_acked_seq_0
     o.code = _E_nack_code[r_code_0]
@@ -637,12 +637,12 @@ def frame_nack(body: bytes) -> Decoded:
     if not (h_ver == 1
             and h_len == 4):
         raise InvalidValueError()
-    o = _NackBuilder()
+    o: Any = _NackBuilder()  # the twin becomes a Nack below
     o.acked_id = r_acked_id_0
     o.acked_seq = r_acked_seq_0
     o.code = _E_nack_code[r_code_0]
     o.__class__ = Nack
-    d = DecodedBuilder()
+    d: Any = DecodedBuilder()
     d.msg = o
     d.seq = h_seq
     d.__class__ = Decoded
@@ -672,7 +672,7 @@ def encode_fault(msg: Fault) -> bytes:
 
 def build_fault(v: tuple) -> Fault:
     r_code_0, r_source_0, r_detail_0, r_board_time_0, = v
-    o = _FaultBuilder()
+    o: Any = _FaultBuilder()  # the twin becomes a Fault below
     o.code = _E_fault_code[r_code_0]
     o.source = r_source_0
     o.detail = r_detail_0
@@ -686,13 +686,13 @@ def frame_fault(body: bytes) -> Decoded:
     if not (h_ver == 1
             and h_len == 15):
         raise InvalidValueError()
-    o = _FaultBuilder()
+    o: Any = _FaultBuilder()  # the twin becomes a Fault below
     o.code = _E_fault_code[r_code_0]
     o.source = r_source_0
     o.detail = r_detail_0
     o.board_time = r_board_time_0
     o.__class__ = Fault
-    d = DecodedBuilder()
+    d: Any = DecodedBuilder()
     d.msg = o
     d.seq = h_seq
     d.__class__ = Decoded
@@ -722,7 +722,7 @@ def encode_log(msg: Log) -> bytes:
 
 def build_log(v: tuple) -> Log:
     r_level_0, r_text_0, = v
-    o = _LogBuilder()
+    o: Any = _LogBuilder()  # the twin becomes a Log below
     o.level = _E_log_level[r_level_0]
     o.text = decode_str(r_text_0)
     o.__class__ = Log
@@ -734,11 +734,11 @@ def frame_log(body: bytes) -> Decoded:
     if not (h_ver == 1
             and h_len == 97):
         raise InvalidValueError()
-    o = _LogBuilder()
+    o: Any = _LogBuilder()  # the twin becomes a Log below
     o.level = _E_log_level[r_level_0]
     o.text = decode_str(r_text_0)
     o.__class__ = Log
-    d = DecodedBuilder()
+    d: Any = DecodedBuilder()
     d.msg = o
     d.seq = h_seq
     d.__class__ = Decoded
@@ -774,7 +774,7 @@ def build_slave_targets(v: tuple) -> SlaveTargets:
     if not (-5000 <= r_target_0 <= 5000
             and -5000 <= r_target_1 <= 5000):
         raise InvalidValueError()
-    o = _SlaveTargetsBuilder()
+    o: Any = _SlaveTargetsBuilder()  # the twin becomes a SlaveTargets below
     o.mode = (_E_control_mode[r_mode_0], _E_control_mode[r_mode_1],)
     o.target = (r_target_0 / 1000, r_target_1 / 1000,)
     o.counter = r_counter_0
@@ -810,7 +810,7 @@ def build_slave_encoders(v: tuple) -> SlaveEncoders:
     r_encoder_0, r_encoder_1, r_state_0, r_counter_0, = v
     r_encoder_0 = _from_bytes(r_encoder_0, 'little', signed=True)
     r_encoder_1 = _from_bytes(r_encoder_1, 'little', signed=True)
-    o = _SlaveEncodersBuilder()
+    o: Any = _SlaveEncodersBuilder()  # the twin becomes a SlaveEncoders below
     o.encoder = (r_encoder_0, r_encoder_1,)
     o.state = _E_slave_state[r_state_0]
     o.counter = r_counter_0
@@ -845,7 +845,7 @@ def build_slave_currents(v: tuple) -> SlaveCurrents:
     if not (-32000 <= r_current_0 <= 32000
             and -32000 <= r_current_1 <= 32000):
         raise InvalidValueError()
-    o = _SlaveCurrentsBuilder()
+    o: Any = _SlaveCurrentsBuilder()  # the twin becomes a SlaveCurrents below
     o.current = (r_current_0 / 1000, r_current_1 / 1000,)
     o.supply = r_supply_0 / 100
     o.counter = r_counter_0
@@ -880,7 +880,7 @@ def encode_slave_status(msg: SlaveStatus) -> bytes:
 def build_slave_status(v: tuple) -> SlaveStatus:
     r_state_0, r_faults_0, r_uptime_0, r_spec_hash16_0, r_counter_0, = v
     r_uptime_0 = _from_bytes(r_uptime_0, 'little', signed=False)
-    o = _SlaveStatusBuilder()
+    o: Any = _SlaveStatusBuilder()  # the twin becomes a SlaveStatus below
     o.state = _E_slave_state[r_state_0]
     o.faults = _F_slave_faults[r_faults_0]
     o.uptime = r_uptime_0 / 10
@@ -915,7 +915,7 @@ def build_slave_param_set(v: tuple) -> SlaveParamSet:
     r_param_0, r_value_0, r_get_only_0, r_counter_0, = v
     if not (-3.4028234663852886e+38 <= r_value_0 <= 3.4028234663852886e+38):
         raise InvalidValueError()
-    o = _SlaveParamSetBuilder()
+    o: Any = _SlaveParamSetBuilder()  # the twin becomes a SlaveParamSet below
     o.param = _E_param_id[r_param_0]
     o.value = r_value_0
     o.get_only = r_get_only_0
@@ -949,7 +949,7 @@ def build_slave_param_value(v: tuple) -> SlaveParamValue:
     r_param_0, r_value_0, r_ok_0, r_counter_0, = v
     if not (-3.4028234663852886e+38 <= r_value_0 <= 3.4028234663852886e+38):
         raise InvalidValueError()
-    o = _SlaveParamValueBuilder()
+    o: Any = _SlaveParamValueBuilder()  # the twin becomes a SlaveParamValue below
     o.param = _E_param_id[r_param_0]
     o.value = r_value_0
     o.ok = r_ok_0
