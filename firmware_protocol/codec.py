@@ -25,12 +25,11 @@ from typing import Any
 from . import messages as m
 from .decoder import DecoderStats, FrameDecoder
 from .errors import DecodeError, EncodeError, ProtocolError, SpecMismatchError, VersionMismatchError
-from .framing import CRC_RESIDUE, HEADER, Decoded, Rejected, cobs_encode, crc, max_encoded_size
+from .framing import HEADER, Decoded, Rejected, cobs_encode, crc, max_encoded_size
 from .spec import CAN_ID_SPACING
 from .wire import WIRES, Wire, explain, explain_raw, raw_to_value, register, round_f32, set_of, value_to_raw, wire
 
 __all__ = [
-    "CRC_RESIDUE",
     "CounterTracker",
     "DecodeError",
     "Decoded",

@@ -19,9 +19,6 @@ from .wire import WIRES, first_bad, register
 
 __all__ = ["DecoderStats", "FrameDecoder"]
 
-_crc = crc
-_cobs_decode = cobs_decode
-
 
 @dataclass(slots=True)
 class DecoderStats:
@@ -121,7 +118,7 @@ class FrameDecoder:
             stats.oversize += 1
             return None
         try:
-            body = _cobs_decode(part)
+            body = cobs_decode(part)
         except Exception:
             stats.cobs_errors += 1
             return None
@@ -130,7 +127,7 @@ class FrameDecoder:
             stats.bad_length += 1
             return None
         mid = body[3]
-        if _crc(body, 0 if mid == self._hello else self._spec_hash) != CRC_RESIDUE:
+        if crc(body, 0 if mid == self._hello else self._spec_hash) != CRC_RESIDUE:
             stats.crc_errors += 1
             return None
         seq = body[1] | body[2] << 8
@@ -165,8 +162,8 @@ class FrameDecoder:
     def _slow(self, part: bytes) -> Decoded | Rejected | None:
         """A part the fast path refused: a HELLO (CRC seeded with 0), or counted (and reported or dropped)."""
         try:
-            body = _cobs_decode(part)
-            if body[3] == self._hello and _crc(body, 0) == CRC_RESIDUE:
+            body = cobs_decode(part)
+            if body[3] == self._hello and crc(body, 0) == CRC_RESIDUE:
                 return self._hello_frame(body)
         except Exception:  # noqa: S110 - _reject below classifies and counts it
             pass
@@ -196,8 +193,8 @@ class FrameDecoder:
             # unpacks, checks and builds in one call. Anything it refuses (and HELLO) goes
             # to _slow, off the hot path, which delivers a HELLO or counts why it dropped.
             try:
-                body = _cobs_decode(part)
-                if _crc(body, seed) != CRC_RESIDUE:
+                body = cobs_decode(part)
+                if crc(body, seed) != CRC_RESIDUE:
                     raise RejectError
                 d = fast[body[3]](body)
             except Exception:
