@@ -83,16 +83,18 @@ def _class_source(msg: MessageSpec, spec: Spec) -> str:
         f"class {msg.class_name}:\n",
         _doc(msg.description or msg.name, "    "),
         "\n",
-        f"    NAME: ClassVar[str] = {msg.name!r}\n",
-        f"    LINK: ClassVar[str] = {msg.link!r}\n",
-        f"    DIRECTION: ClassVar[str] = {msg.direction!r}\n",
+        # class constants unannotated and SPEC declared for type checkers only: the dataclass's
+        # __dataclass_fields__ are then the message's fields alone, as with build_messages()
+        f"    NAME = {msg.name!r}\n",
+        f"    LINK = {msg.link!r}\n",
+        f"    DIRECTION = {msg.direction!r}\n",
     ]
     if msg.link == "serial":
-        out.append(f"    MSG_ID: ClassVar[int] = {msg.id:#04x}\n")
+        out.append(f"    MSG_ID = {msg.id:#04x}\n")
     else:
-        out.append(f"    BASE_ID: ClassVar[int] = {msg.base_id:#05x}\n")
-    out.append("    #: the field spec; bound by tunnelbot.firmware_protocol.messages once the spec hash matches\n")
-    out.append("    SPEC: ClassVar[MessageSpec]\n")
+        out.append(f"    BASE_ID = {msg.base_id:#05x}\n")
+    out.append("    if TYPE_CHECKING:  # bound by tunnelbot.firmware_protocol.messages once the spec hash matches\n")
+    out.append("        SPEC: ClassVar[MessageSpec]\n")
     if msg.fields:
         out.append("\n")
     for f in msg.fields:
@@ -119,8 +121,8 @@ def messages_source(spec: Spec) -> str:
         "Import them from :mod:`tunnelbot.firmware_protocol.messages`, which binds each class's ``SPEC``\n"
         "after checking that this file was generated from the spec in the tree.\n"
         '"""\n\n',
-        "import enum\nfrom dataclasses import dataclass, field\nfrom typing import ClassVar\n\n",
-        "from ..spec import MessageSpec\n\n",
+        "import enum\nfrom dataclasses import dataclass, field\nfrom typing import TYPE_CHECKING, ClassVar\n\n",
+        "if TYPE_CHECKING:\n    from ..spec import MessageSpec\n\n",
         "__all__ = [\n" + "".join(f'    "{n}",\n' for n in sorted(names)) + "]\n\n",
         f"PROTOCOL_VERSION = {spec.protocol_version}\n",
         f"SPEC_HASH = {spec.spec_hash:#010x}\n",

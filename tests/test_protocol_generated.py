@@ -132,6 +132,37 @@ def test_the_package_runs_on_the_checked_in_python() -> None:
     assert m.ControlMode is generated_messages.ControlMode and m.ControlMode.velocity is m.ControlMode.VELOCITY
 
 
+def _shape(t: object) -> object:
+    """An annotation with enum classes by name (the built and the generated ones are other objects)."""
+    args = getattr(t, "__args__", None)
+    return (t.__origin__, *map(_shape, args)) if args else getattr(t, "__name__", t)
+
+
+def test_the_generated_classes_are_what_build_messages_gives() -> None:
+    """Same fields, types, defaults, metadata, slots, constants and docs as the classes built at run time."""
+    built = m.build_messages(m.SPEC)
+    for gen, dyn in zip(m.MESSAGES, built.messages, strict=True):
+        assert gen.__name__ == dyn.__name__ and gen.__doc__ == dyn.__doc__ and gen.__slots__ == dyn.__slots__
+        assert gen.__dataclass_params__.__repr__() == dyn.__dataclass_params__.__repr__()
+        assert list(gen.__dataclass_fields__) == list(dyn.__dataclass_fields__)  # no ClassVar pseudo-fields
+        for a, b in zip(dataclasses.fields(gen), dataclasses.fields(dyn), strict=True):
+            assert (a.name, a.kw_only, dict(a.metadata), _shape(a.type)) == (
+                b.name,
+                b.kw_only,
+                dict(b.metadata),
+                _shape(b.type),
+            )
+            assert a.default == b.default and type(a.default).__name__ == type(b.default).__name__, (gen.NAME, a.name)
+        for const in ("NAME", "LINK", "DIRECTION", "MSG_ID", "BASE_ID", "SPEC"):
+            assert getattr(gen, const, None) == getattr(dyn, const, None), (gen.NAME, const)
+    for name, cls in (*m.DEFAULT.enums.items(), *m.DEFAULT.flags.items()):
+        other = built.enums.get(name) or built.flags[name]
+        assert cls.__name__ == other.__name__ and type(cls).__mro__[1:] == type(other).__mro__[1:]
+        assert cls.__bases__ == other.__bases__
+        assert {k: int(v) for k, v in cls.__members__.items()} == {k: int(v) for k, v in other.__members__.items()}
+        assert list(cls) == [other[e.name] for e in cls] and [e.name for e in cls] == [e.name for e in other]
+
+
 def test_nothing_in_the_protocol_package_builds_code_at_run_time() -> None:
     for path in sorted(Path(generate.__file__).parent.rglob("*.py")):
         for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):

@@ -8,9 +8,10 @@ after checking that this file was generated from the spec in the tree.
 
 import enum
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
-from ..spec import MessageSpec
+if TYPE_CHECKING:
+    from ..spec import MessageSpec
 
 __all__ = [
     "Ack",
@@ -261,12 +262,12 @@ class SlaveFaults(enum.IntFlag):
 class Hello:
     """Sent by the board as its first frame after power-on or a reset, and by the PC to open the link; the board answers every HELLO with its own. Its CRC is seeded with 0 and its layout never changes, so two ends built from different specs read each other's HELLO and refuse each other naming both hashes. The board accepts MOTOR_TARGETS, SET_PARAM and CLEAR_ESTOP only after a PC HELLO whose protocol_version and spec_hash match its own."""
 
-    NAME: ClassVar[str] = 'HELLO'
-    LINK: ClassVar[str] = 'serial'
-    DIRECTION: ClassVar[str] = 'both'
-    MSG_ID: ClassVar[int] = 0x01
-    #: the field spec; bound by tunnelbot.firmware_protocol.messages once the spec hash matches
-    SPEC: ClassVar[MessageSpec]
+    NAME = 'HELLO'
+    LINK = 'serial'
+    DIRECTION = 'both'
+    MSG_ID = 0x01
+    if TYPE_CHECKING:  # bound by tunnelbot.firmware_protocol.messages once the spec hash matches
+        SPEC: ClassVar[MessageSpec]
 
     protocol_version: int = field(default=1, metadata={'unit': None, 'scale': None, 'range': None, 'type': 'u8', 'description': "protocol_version of the sender's spec"})
     spec_hash: int = field(default=0x19eb99aa, metadata={'unit': None, 'scale': None, 'range': None, 'type': 'u32', 'description': "the sender's spec hash (CRC-32C of the canonical spec)"})
@@ -280,12 +281,12 @@ class Hello:
 class Heartbeat:
     """Periodic keep-alive, both ways, never answered. The host stops the motors when the PC's heartbeats stop for watchdog_timeout."""
 
-    NAME: ClassVar[str] = 'HEARTBEAT'
-    LINK: ClassVar[str] = 'serial'
-    DIRECTION: ClassVar[str] = 'both'
-    MSG_ID: ClassVar[int] = 0x02
-    #: the field spec; bound by tunnelbot.firmware_protocol.messages once the spec hash matches
-    SPEC: ClassVar[MessageSpec]
+    NAME = 'HEARTBEAT'
+    LINK = 'serial'
+    DIRECTION = 'both'
+    MSG_ID = 0x02
+    if TYPE_CHECKING:  # bound by tunnelbot.firmware_protocol.messages once the spec hash matches
+        SPEC: ClassVar[MessageSpec]
 
     sender_time: int = field(metadata={'unit': 'us', 'scale': None, 'range': None, 'type': 'u64', 'description': "the sender's monotonic clock"})
     echo_time: int = field(metadata={'unit': 'us', 'scale': None, 'range': None, 'type': 'u64', 'description': 'sender_time of the last heartbeat received from the other end (for round-trip time), 0 if none'})
@@ -295,12 +296,12 @@ class Heartbeat:
 class MotorTargets:
     """Targets for all six motors, in the robot's sense (positive forward, arms up). Tracks run in velocity mode (or off); flippers in position, velocity or off. Values beyond the board's limits are clamped and the ACK says so (ACK.flags). An accepted target clears a watchdog stop."""
 
-    NAME: ClassVar[str] = 'MOTOR_TARGETS'
-    LINK: ClassVar[str] = 'serial'
-    DIRECTION: ClassVar[str] = 'pc_to_board'
-    MSG_ID: ClassVar[int] = 0x10
-    #: the field spec; bound by tunnelbot.firmware_protocol.messages once the spec hash matches
-    SPEC: ClassVar[MessageSpec]
+    NAME = 'MOTOR_TARGETS'
+    LINK = 'serial'
+    DIRECTION = 'pc_to_board'
+    MSG_ID = 0x10
+    if TYPE_CHECKING:  # bound by tunnelbot.firmware_protocol.messages once the spec hash matches
+        SPEC: ClassVar[MessageSpec]
 
     track_mode: tuple[ControlMode, ...] = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'u8[2]', 'description': 'left and right track mode'})
     track_velocity: tuple[float, ...] = field(metadata={'unit': 'm/s', 'scale': 0.001, 'range': (-5.0, 5.0), 'type': 'i16[2]', 'description': 'left and right track surface speed, positive forward'})
@@ -312,12 +313,12 @@ class MotorTargets:
 class Estop:
     """Latch the emergency stop; motors off until CLEAR_ESTOP. Fail-safe - a frame with this id and a good CRC latches the stop whatever else it holds (a wrong length, an undefined source, no HELLO yet) and is ACKed."""
 
-    NAME: ClassVar[str] = 'ESTOP'
-    LINK: ClassVar[str] = 'serial'
-    DIRECTION: ClassVar[str] = 'pc_to_board'
-    MSG_ID: ClassVar[int] = 0x11
-    #: the field spec; bound by tunnelbot.firmware_protocol.messages once the spec hash matches
-    SPEC: ClassVar[MessageSpec]
+    NAME = 'ESTOP'
+    LINK = 'serial'
+    DIRECTION = 'pc_to_board'
+    MSG_ID = 0x11
+    if TYPE_CHECKING:  # bound by tunnelbot.firmware_protocol.messages once the spec hash matches
+        SPEC: ClassVar[MessageSpec]
 
     source: EstopSource = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'u8', 'description': ''})
 
@@ -326,24 +327,24 @@ class Estop:
 class ClearEstop:
     """Release the e-stop latch. Motors stay at zero until a fresh MOTOR_TARGETS."""
 
-    NAME: ClassVar[str] = 'CLEAR_ESTOP'
-    LINK: ClassVar[str] = 'serial'
-    DIRECTION: ClassVar[str] = 'pc_to_board'
-    MSG_ID: ClassVar[int] = 0x12
-    #: the field spec; bound by tunnelbot.firmware_protocol.messages once the spec hash matches
-    SPEC: ClassVar[MessageSpec]
+    NAME = 'CLEAR_ESTOP'
+    LINK = 'serial'
+    DIRECTION = 'pc_to_board'
+    MSG_ID = 0x12
+    if TYPE_CHECKING:  # bound by tunnelbot.firmware_protocol.messages once the spec hash matches
+        SPEC: ClassVar[MessageSpec]
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Telemetry:
     """The host's periodic state report (telemetry_rate, 100 Hz by default)."""
 
-    NAME: ClassVar[str] = 'TELEMETRY'
-    LINK: ClassVar[str] = 'serial'
-    DIRECTION: ClassVar[str] = 'board_to_pc'
-    MSG_ID: ClassVar[int] = 0x20
-    #: the field spec; bound by tunnelbot.firmware_protocol.messages once the spec hash matches
-    SPEC: ClassVar[MessageSpec]
+    NAME = 'TELEMETRY'
+    LINK = 'serial'
+    DIRECTION = 'board_to_pc'
+    MSG_ID = 0x20
+    if TYPE_CHECKING:  # bound by tunnelbot.firmware_protocol.messages once the spec hash matches
+        SPEC: ClassVar[MessageSpec]
 
     board_time: int = field(metadata={'unit': 'us', 'scale': None, 'range': None, 'type': 'u64', 'description': 'host board monotonic clock at sampling'})
     encoder: tuple[int, ...] = field(metadata={'unit': 'ticks', 'scale': None, 'range': None, 'type': 'i32[6]', 'description': "accumulated quadrature counts per motor, in the motor's own sense (an inverted motor counts down while its part moves forward / up); wraps at 2^31; restart from the slaves' counts after a board reset"})
@@ -358,12 +359,12 @@ class Telemetry:
 class SetParam:
     """Set a host parameter; answered by PARAM_VALUE with the value now held, then ACK; or by NACK (never clamped)."""
 
-    NAME: ClassVar[str] = 'SET_PARAM'
-    LINK: ClassVar[str] = 'serial'
-    DIRECTION: ClassVar[str] = 'pc_to_board'
-    MSG_ID: ClassVar[int] = 0x30
-    #: the field spec; bound by tunnelbot.firmware_protocol.messages once the spec hash matches
-    SPEC: ClassVar[MessageSpec]
+    NAME = 'SET_PARAM'
+    LINK = 'serial'
+    DIRECTION = 'pc_to_board'
+    MSG_ID = 0x30
+    if TYPE_CHECKING:  # bound by tunnelbot.firmware_protocol.messages once the spec hash matches
+        SPEC: ClassVar[MessageSpec]
 
     param: ParamId = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'u16', 'description': ''})
     value: float = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'f32', 'description': ''})
@@ -373,12 +374,12 @@ class SetParam:
 class GetParam:
     """Read a host parameter; answered by PARAM_VALUE, then ACK; or by NACK."""
 
-    NAME: ClassVar[str] = 'GET_PARAM'
-    LINK: ClassVar[str] = 'serial'
-    DIRECTION: ClassVar[str] = 'pc_to_board'
-    MSG_ID: ClassVar[int] = 0x31
-    #: the field spec; bound by tunnelbot.firmware_protocol.messages once the spec hash matches
-    SPEC: ClassVar[MessageSpec]
+    NAME = 'GET_PARAM'
+    LINK = 'serial'
+    DIRECTION = 'pc_to_board'
+    MSG_ID = 0x31
+    if TYPE_CHECKING:  # bound by tunnelbot.firmware_protocol.messages once the spec hash matches
+        SPEC: ClassVar[MessageSpec]
 
     param: ParamId = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'u16', 'description': ''})
 
@@ -387,12 +388,12 @@ class GetParam:
 class ParamValue:
     """A parameter's current value (the answer to GET_PARAM and SET_PARAM)."""
 
-    NAME: ClassVar[str] = 'PARAM_VALUE'
-    LINK: ClassVar[str] = 'serial'
-    DIRECTION: ClassVar[str] = 'board_to_pc'
-    MSG_ID: ClassVar[int] = 0x32
-    #: the field spec; bound by tunnelbot.firmware_protocol.messages once the spec hash matches
-    SPEC: ClassVar[MessageSpec]
+    NAME = 'PARAM_VALUE'
+    LINK = 'serial'
+    DIRECTION = 'board_to_pc'
+    MSG_ID = 0x32
+    if TYPE_CHECKING:  # bound by tunnelbot.firmware_protocol.messages once the spec hash matches
+        SPEC: ClassVar[MessageSpec]
 
     param: ParamId = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'u16', 'description': ''})
     value: float = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'f32', 'description': ''})
@@ -402,12 +403,12 @@ class ParamValue:
 class Ack:
     """A command was accepted; flags say what the board changed in it."""
 
-    NAME: ClassVar[str] = 'ACK'
-    LINK: ClassVar[str] = 'serial'
-    DIRECTION: ClassVar[str] = 'board_to_pc'
-    MSG_ID: ClassVar[int] = 0x40
-    #: the field spec; bound by tunnelbot.firmware_protocol.messages once the spec hash matches
-    SPEC: ClassVar[MessageSpec]
+    NAME = 'ACK'
+    LINK = 'serial'
+    DIRECTION = 'board_to_pc'
+    MSG_ID = 0x40
+    if TYPE_CHECKING:  # bound by tunnelbot.firmware_protocol.messages once the spec hash matches
+        SPEC: ClassVar[MessageSpec]
 
     acked_id: int = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'u8', 'description': 'message id of the command'})
     acked_seq: int = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'u16', 'description': 'frame sequence number of the command'})
@@ -418,12 +419,12 @@ class Ack:
 class Nack:
     """A frame with a good CRC was refused, with the reason. The board acted on nothing in it."""
 
-    NAME: ClassVar[str] = 'NACK'
-    LINK: ClassVar[str] = 'serial'
-    DIRECTION: ClassVar[str] = 'board_to_pc'
-    MSG_ID: ClassVar[int] = 0x41
-    #: the field spec; bound by tunnelbot.firmware_protocol.messages once the spec hash matches
-    SPEC: ClassVar[MessageSpec]
+    NAME = 'NACK'
+    LINK = 'serial'
+    DIRECTION = 'board_to_pc'
+    MSG_ID = 0x41
+    if TYPE_CHECKING:  # bound by tunnelbot.firmware_protocol.messages once the spec hash matches
+        SPEC: ClassVar[MessageSpec]
 
     acked_id: int = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'u8', 'description': 'message id of the refused frame (whatever it was, even one not in the spec)'})
     acked_seq: int = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'u16', 'description': 'its frame sequence number'})
@@ -434,12 +435,12 @@ class Nack:
 class Fault:
     """A fault or reset the board detected."""
 
-    NAME: ClassVar[str] = 'FAULT'
-    LINK: ClassVar[str] = 'serial'
-    DIRECTION: ClassVar[str] = 'board_to_pc'
-    MSG_ID: ClassVar[int] = 0x50
-    #: the field spec; bound by tunnelbot.firmware_protocol.messages once the spec hash matches
-    SPEC: ClassVar[MessageSpec]
+    NAME = 'FAULT'
+    LINK = 'serial'
+    DIRECTION = 'board_to_pc'
+    MSG_ID = 0x50
+    if TYPE_CHECKING:  # bound by tunnelbot.firmware_protocol.messages once the spec hash matches
+        SPEC: ClassVar[MessageSpec]
 
     code: FaultCode = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'u16', 'description': ''})
     source: int = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'u8', 'description': '0 for the host, the slave id for a slave'})
@@ -451,12 +452,12 @@ class Fault:
 class Log:
     """Board diagnostics text."""
 
-    NAME: ClassVar[str] = 'LOG'
-    LINK: ClassVar[str] = 'serial'
-    DIRECTION: ClassVar[str] = 'board_to_pc'
-    MSG_ID: ClassVar[int] = 0x51
-    #: the field spec; bound by tunnelbot.firmware_protocol.messages once the spec hash matches
-    SPEC: ClassVar[MessageSpec]
+    NAME = 'LOG'
+    LINK = 'serial'
+    DIRECTION = 'board_to_pc'
+    MSG_ID = 0x51
+    if TYPE_CHECKING:  # bound by tunnelbot.firmware_protocol.messages once the spec hash matches
+        SPEC: ClassVar[MessageSpec]
 
     level: LogLevel = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'u8', 'description': ''})
     text: str = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'str[96]', 'description': 'UTF-8, cut at a character boundary'})
@@ -466,12 +467,12 @@ class Log:
 class SlaveTargets:
     """Targets for the slave's two motors (channel 0, 1), sent at host_command_rate. Units as in MOTOR_TARGETS but in the motor's own sense - the host negates an inverted motor's target - and already clamped to the host's limits."""
 
-    NAME: ClassVar[str] = 'SLAVE_TARGETS'
-    LINK: ClassVar[str] = 'can'
-    DIRECTION: ClassVar[str] = 'host_to_slave'
-    BASE_ID: ClassVar[int] = 0x100
-    #: the field spec; bound by tunnelbot.firmware_protocol.messages once the spec hash matches
-    SPEC: ClassVar[MessageSpec]
+    NAME = 'SLAVE_TARGETS'
+    LINK = 'can'
+    DIRECTION = 'host_to_slave'
+    BASE_ID = 0x100
+    if TYPE_CHECKING:  # bound by tunnelbot.firmware_protocol.messages once the spec hash matches
+        SPEC: ClassVar[MessageSpec]
 
     mode: tuple[ControlMode, ...] = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'u8[2]', 'description': ''})
     target: tuple[float, ...] = field(metadata={'unit': 'm/s or rad or rad/s', 'scale': 0.001, 'range': (-5.0, 5.0), 'type': 'i16[2]', 'description': ''})
@@ -482,12 +483,12 @@ class SlaveTargets:
 class SlaveEncoders:
     """The slave's two encoder counts (channel 0, 1; 24-bit, wrapping; the host accumulates the deltas), at slave_report_rate."""
 
-    NAME: ClassVar[str] = 'SLAVE_ENCODERS'
-    LINK: ClassVar[str] = 'can'
-    DIRECTION: ClassVar[str] = 'slave_to_host'
-    BASE_ID: ClassVar[int] = 0x180
-    #: the field spec; bound by tunnelbot.firmware_protocol.messages once the spec hash matches
-    SPEC: ClassVar[MessageSpec]
+    NAME = 'SLAVE_ENCODERS'
+    LINK = 'can'
+    DIRECTION = 'slave_to_host'
+    BASE_ID = 0x180
+    if TYPE_CHECKING:  # bound by tunnelbot.firmware_protocol.messages once the spec hash matches
+        SPEC: ClassVar[MessageSpec]
 
     encoder: tuple[int, ...] = field(metadata={'unit': 'ticks', 'scale': None, 'range': None, 'type': 'i24[2]', 'description': ''})
     state: SlaveState = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'u8', 'description': ''})
@@ -498,12 +499,12 @@ class SlaveEncoders:
 class SlaveCurrents:
     """The slave's two motor currents (motor's own sense) and supply voltage, at slave_report_rate."""
 
-    NAME: ClassVar[str] = 'SLAVE_CURRENTS'
-    LINK: ClassVar[str] = 'can'
-    DIRECTION: ClassVar[str] = 'slave_to_host'
-    BASE_ID: ClassVar[int] = 0x200
-    #: the field spec; bound by tunnelbot.firmware_protocol.messages once the spec hash matches
-    SPEC: ClassVar[MessageSpec]
+    NAME = 'SLAVE_CURRENTS'
+    LINK = 'can'
+    DIRECTION = 'slave_to_host'
+    BASE_ID = 0x200
+    if TYPE_CHECKING:  # bound by tunnelbot.firmware_protocol.messages once the spec hash matches
+        SPEC: ClassVar[MessageSpec]
 
     current: tuple[float, ...] = field(metadata={'unit': 'A', 'scale': 0.001, 'range': (-32.0, 32.0), 'type': 'i16[2]', 'description': ''})
     supply: float = field(metadata={'unit': 'V', 'scale': 0.01, 'range': (0.0, 655.35), 'type': 'u16', 'description': ''})
@@ -514,12 +515,12 @@ class SlaveCurrents:
 class SlaveStatus:
     """The slave's heartbeat, at slave_status_rate. spec_hash16 (low 16 bits of the spec hash) catches a slave built from another spec."""
 
-    NAME: ClassVar[str] = 'SLAVE_STATUS'
-    LINK: ClassVar[str] = 'can'
-    DIRECTION: ClassVar[str] = 'slave_to_host'
-    BASE_ID: ClassVar[int] = 0x280
-    #: the field spec; bound by tunnelbot.firmware_protocol.messages once the spec hash matches
-    SPEC: ClassVar[MessageSpec]
+    NAME = 'SLAVE_STATUS'
+    LINK = 'can'
+    DIRECTION = 'slave_to_host'
+    BASE_ID = 0x280
+    if TYPE_CHECKING:  # bound by tunnelbot.firmware_protocol.messages once the spec hash matches
+        SPEC: ClassVar[MessageSpec]
 
     state: SlaveState = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'u8', 'description': ''})
     faults: SlaveFaults = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'u8', 'description': ''})
@@ -532,12 +533,12 @@ class SlaveStatus:
 class SlaveParamSet:
     """Set one of the slave's loop parameters (param ids as for the host); the slave answers SLAVE_PARAM_VALUE."""
 
-    NAME: ClassVar[str] = 'SLAVE_PARAM_SET'
-    LINK: ClassVar[str] = 'can'
-    DIRECTION: ClassVar[str] = 'host_to_slave'
-    BASE_ID: ClassVar[int] = 0x300
-    #: the field spec; bound by tunnelbot.firmware_protocol.messages once the spec hash matches
-    SPEC: ClassVar[MessageSpec]
+    NAME = 'SLAVE_PARAM_SET'
+    LINK = 'can'
+    DIRECTION = 'host_to_slave'
+    BASE_ID = 0x300
+    if TYPE_CHECKING:  # bound by tunnelbot.firmware_protocol.messages once the spec hash matches
+        SPEC: ClassVar[MessageSpec]
 
     param: ParamId = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'u8', 'description': ''})
     value: float = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'f32', 'description': ''})
@@ -549,12 +550,12 @@ class SlaveParamSet:
 class SlaveParamValue:
     """A slave parameter's current value."""
 
-    NAME: ClassVar[str] = 'SLAVE_PARAM_VALUE'
-    LINK: ClassVar[str] = 'can'
-    DIRECTION: ClassVar[str] = 'slave_to_host'
-    BASE_ID: ClassVar[int] = 0x380
-    #: the field spec; bound by tunnelbot.firmware_protocol.messages once the spec hash matches
-    SPEC: ClassVar[MessageSpec]
+    NAME = 'SLAVE_PARAM_VALUE'
+    LINK = 'can'
+    DIRECTION = 'slave_to_host'
+    BASE_ID = 0x380
+    if TYPE_CHECKING:  # bound by tunnelbot.firmware_protocol.messages once the spec hash matches
+        SPEC: ClassVar[MessageSpec]
 
     param: ParamId = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'u8', 'description': ''})
     value: float = field(metadata={'unit': None, 'scale': None, 'range': None, 'type': 'f32', 'description': ''})
