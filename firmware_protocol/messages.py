@@ -171,7 +171,7 @@ MESSAGES_BY_NAME: dict[str, type] = DEFAULT.by_name
 MESSAGES_BY_ID: dict[int, type] = DEFAULT.by_id
 CAN_MESSAGES_BY_BASE: dict[int, type] = DEFAULT.can_by_base
 #: True when the classes are the checked-in source (the codec then uses the checked-in codecs too)
-GENERATED: bool = DEFAULT.messages is generated.MESSAGES
+GENERATED_IS_CURRENT: bool = DEFAULT.messages is generated.MESSAGES
 __all__ += generated.__all__
 
 

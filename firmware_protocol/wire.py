@@ -55,7 +55,7 @@ class Wire:
         self.build: Callable[[tuple], Any]
         #: ``frame(body) -> Decoded`` for a COBS-decoded serial frame whose CRC was checked
         self.frame: Callable[[bytes], Decoded] | None
-        if ms is m.DEFAULT and m.GENERATED:
+        if ms is m.DEFAULT and m.GENERATED_IS_CURRENT:
             self.encode, self.build, self.frame = compiled.CODECS[msg.name]
         else:
             self.encode, self.build, self.frame = interpreted(cls, msg, ms, self.struct)

@@ -123,7 +123,7 @@ def test_a_spec_change_makes_the_checked_in_python_stale() -> None:
 
 
 def test_the_package_runs_on_the_checked_in_python() -> None:
-    assert m.GENERATED and m.MESSAGES is generated_messages.MESSAGES
+    assert m.GENERATED_IS_CURRENT and m.MESSAGES is generated_messages.MESSAGES
     for cls in m.MESSAGES:
         assert cls.__module__ == generated_messages.__name__ and cls.SPEC is m.SPEC.message(cls.NAME)
         encode, build, frame = generated_codecs.CODECS[cls.NAME]
@@ -211,7 +211,7 @@ with warnings.catch_warnings(record=True) as caught:
 print(caught[0].message if caught else "no warning")
 hb = m.Heartbeat(sender_time=1, echo_time=2)
 (d,) = codec.FrameDecoder().feed(codec.encode_frame(hb, 5))
-print(not m.GENERATED, m.Heartbeat.__module__, d.msg == hb, m.SPEC_HASH == spec.load_spec().spec_hash)
+print(not m.GENERATED_IS_CURRENT, m.Heartbeat.__module__, d.msg == hb, m.SPEC_HASH == spec.load_spec().spec_hash)
 print(" ".join(generate.stale()))
 """
 
