@@ -48,7 +48,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from ..firmware_protocol.schema import from_mapping, load_yaml, param, to_mapping
+from ..typed_yaml import from_mapping, load_yaml, param, to_mapping
 from .errors import SimError
 
 __all__ = [

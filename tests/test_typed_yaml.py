@@ -17,7 +17,6 @@ import pytest
 import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from tunnelbot import typed_yaml
 from tunnelbot.typed_yaml import (
     MAX_DEPTH,
     MAX_NUMBER_CHARS,
@@ -394,9 +393,3 @@ def test_every_constrained_dataclass_of_the_package_is_well_defined():
     assert {"Config", "RegistrationConfig", "FusionConfig", "DepthFilterConfig", "Route"} <= names, names
     for cls in classes:
         check_definition(cls)
-
-
-def test_the_old_import_path_is_the_same_loader():
-    from tunnelbot.firmware_protocol import schema
-
-    assert schema.from_mapping is typed_yaml.from_mapping and schema.SchemaError is typed_yaml.SchemaError
