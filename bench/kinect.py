@@ -54,11 +54,11 @@ class FixedRenderer:
 def real_renderer():
     """(renderer, pose source, label) for KinectSim in the default world, or None."""
     try:
-        from tunnelbot.hil_mocks import kinect_sim, world
+        from tunnelbot.hil_mocks import kinect_sim, world, world_config
     except ImportError:
         return None
     try:
-        w = world.TunnelWorld(world.WorldConfig())
+        w = world.TunnelWorld(world_config.WorldConfig())
         sim = kinect_sim.KinectSim(w)  # default mount, intrinsics and noise
         T = w.centerline(3.0)
     except Exception as err:  # the renderer's constructor is another engineer's; report, don't crash

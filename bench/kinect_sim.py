@@ -22,7 +22,8 @@ import numpy as np
 from tunnelbot.hil_mocks.errors import SimError
 from tunnelbot.hil_mocks.kinect_sim import KinectSim
 from tunnelbot.hil_mocks.vehicle import TrackedVehicle, VehicleParams
-from tunnelbot.hil_mocks.world import TunnelWorld, load_world
+from tunnelbot.hil_mocks.world import TunnelWorld
+from tunnelbot.hil_mocks.world_config import load_world
 
 ROOT = Path(__file__).resolve().parents[1]
 

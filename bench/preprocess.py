@@ -100,7 +100,8 @@ def errors(out, ref, region=None):
 
 def sim_frames(n):
     from tunnelbot.hil_mocks.kinect_sim import KinectNoise, KinectSim
-    from tunnelbot.hil_mocks.world import DebrisPile, TunnelWorld, WorldConfig
+    from tunnelbot.hil_mocks.world import TunnelWorld
+    from tunnelbot.hil_mocks.world_config import DebrisPile, WorldConfig
 
     w = TunnelWorld(
         WorldConfig(seed=5, length=30.0, debris=(DebrisPile(s=5.0, offset=0.5, height=0.4),), curvature=0.02)
@@ -221,7 +222,8 @@ def enhance_table(sims, kitchen):
 
 def measure_table():
     import open3d as o3d
-    from tunnelbot.hil_mocks.world import DebrisPile, TunnelWorld, WorldConfig
+    from tunnelbot.hil_mocks.world import TunnelWorld
+    from tunnelbot.hil_mocks.world_config import DebrisPile, WorldConfig
 
     print("\n## Measurements on a dense sample of the simulated world surface (stand-in for the fused map)")
     hdr = ("world", "quantity", "n", "median error", "worst error")
@@ -343,7 +345,8 @@ def fused_table(demo_dirs: list[str]) -> None:
 def _debris_budget(d: Path, P: np.ndarray, m) -> list[str]:
     """Rows splitting each pile's volume error by source, for a run whose world file is known."""
     from scipy import ndimage
-    from tunnelbot.hil_mocks.world import TunnelWorld, load_world
+    from tunnelbot.hil_mocks.world import TunnelWorld
+    from tunnelbot.hil_mocks.world_config import load_world
 
     if not (d / "world.yaml").is_file():
         return []
@@ -387,7 +390,8 @@ def _debris_budget(d: Path, P: np.ndarray, m) -> list[str]:
 
 def perfect_map_table(seeds: int) -> None:
     """The debris error on perfect and exact-ray maps of ``seeds`` demo worlds: what no fusion can remove."""
-    from tunnelbot.hil_mocks.world import TunnelWorld, WorldConfig
+    from tunnelbot.hil_mocks.world import TunnelWorld
+    from tunnelbot.hil_mocks.world_config import WorldConfig
     from tunnelbot.robot.demo import demo_world
     from tunnelbot.typed_yaml import from_mapping
 
@@ -492,7 +496,8 @@ def _perfect_map_debris(world_yaml: Path) -> list[tuple[float, float, str]]:
     floor has 1 cm RMS bumps of 0.3-2 m, so the part under a pile differs from the kriged
     floor by what this row shows, whatever the map.
     """
-    from tunnelbot.hil_mocks.world import TunnelWorld, load_world
+    from tunnelbot.hil_mocks.world import TunnelWorld
+    from tunnelbot.hil_mocks.world_config import load_world
 
     w = TunnelWorld(load_world(world_yaml))
     return [(t["s"], err, "%") for t, (err, _, _) in zip(w.debris, _perfect_map_errors(w), strict=True)]

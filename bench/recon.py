@@ -304,7 +304,8 @@ def simulate(args, render: bool = True):
     sequence cached before it was recorded."""
     from tunnelbot.hil_mocks.kinect_sim import KinectSim
     from tunnelbot.hil_mocks.vehicle import TrackedVehicle, VehicleParams
-    from tunnelbot.hil_mocks.world import TunnelWorld, WorldConfig
+    from tunnelbot.hil_mocks.world import TunnelWorld
+    from tunnelbot.hil_mocks.world_config import WorldConfig
     from tunnelbot.recon.kinect_geometry import DepthCamera, camera_from, undistort_normalized
 
     L = args.sim_length

@@ -56,7 +56,7 @@ from typing import Any
 import numpy as np
 
 from .errors import SimError
-from .world import CLASS_NAMES
+from .world_raycast import CLASS_NAMES
 
 __all__ = [
     "DEFAULT_COLOR_INTRINSICS",

@@ -245,7 +245,8 @@ _WORLD_CACHE: dict[str, Any] = {}
 def default_world() -> Any:
     """The default tunnel world (seed 0), built once per process."""
     if "default" not in _WORLD_CACHE:
-        from .world import TunnelWorld, default_world_config
+        from .world import TunnelWorld
+        from .world_config import default_world_config
 
         _WORLD_CACHE["default"] = TunnelWorld(default_world_config(seed=0))
     return _WORLD_CACHE["default"]

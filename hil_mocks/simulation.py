@@ -216,7 +216,8 @@ class Simulation:
         can_channel: str | None = None,
     ) -> None:
         from .vehicle import TrackedVehicle, VehicleParams  # the WORLD engineer's modules
-        from .world import TunnelWorld, WorldConfig, default_world_config
+        from .world import TunnelWorld
+        from .world_config import WorldConfig, default_world_config
 
         self.config = cfg = (config or SimConfig()).checked()
         self.seed = int(seed)

@@ -123,7 +123,7 @@ def sim_config_from(cfg: Config):
 def _run(args: argparse.Namespace) -> int:
     from ..hil_mocks.faults import load_faults
     from ..hil_mocks.simulation import Simulation
-    from ..hil_mocks.world import load_world
+    from ..hil_mocks.world_config import load_world
     from .config import load_config
 
     # everything that can be wrong with the input fails here, before a port is opened

@@ -113,7 +113,8 @@ _POSE_SLOTS = 19  # 16 (T_world_base row-major) + sim time + host ns + valid fla
 
 
 def _world(world_map: dict):
-    from ..hil_mocks.world import TunnelWorld, WorldConfig
+    from ..hil_mocks.world import TunnelWorld
+    from ..hil_mocks.world_config import WorldConfig
 
     return TunnelWorld(from_mapping(WorldConfig, world_map, source="demo world"))
 
@@ -514,7 +515,7 @@ def run_demo(
             print(text, file=stream, flush=True)
 
     (out / "world.yaml").write_text(
-        "# tunnelbot world file of this demo run (load with hil_mocks.world.load_world)\n"
+        "# tunnelbot world file of this demo run (load with hil_mocks.world_config.load_world)\n"
         + yaml.safe_dump(world_map, sort_keys=False),
         encoding="utf-8",
     )

@@ -26,7 +26,8 @@ import numpy as np
 
 from ..hil_mocks.kinect_sim import KinectSim
 from ..hil_mocks.vehicle import TrackedVehicle, VehicleParams
-from ..hil_mocks.world import TunnelWorld, WorldConfig
+from ..hil_mocks.world import TunnelWorld
+from ..hil_mocks.world_config import WorldConfig
 from ..recon.kinect_geometry import DepthCamera, camera_from, undistort_normalized
 from ..recon.levelling import LevelStation
 from ..recon.pipeline import RGBDFrame, Sensor

@@ -186,7 +186,8 @@ def test_sim_camera_with_the_real_renderer():
     """hil_mocks.kinect_sim's frames through the transport keep the real backend's shapes and units."""
     kinect_sim = pytest.importorskip("tunnelbot.hil_mocks.kinect_sim")
     world_mod = pytest.importorskip("tunnelbot.hil_mocks.world")
-    world = world_mod.TunnelWorld(world_mod.WorldConfig())
+    world_config = pytest.importorskip("tunnelbot.hil_mocks.world_config")
+    world = world_mod.TunnelWorld(world_config.WorldConfig())
     sim = kinect_sim.KinectSim(world, seed=3)
     T = world.centerline(3.0)
     with (

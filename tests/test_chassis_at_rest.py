@@ -20,7 +20,8 @@ from tunnelbot.firmware_protocol import codec
 from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.hil_mocks.motor import MotorBank, flipper_motor, track_motor
 from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
-from tunnelbot.hil_mocks.world import TunnelWorld, default_world_config
+from tunnelbot.hil_mocks.world import TunnelWorld
+from tunnelbot.hil_mocks.world_config import default_world_config
 
 pytestmark = pytest.mark.hil
 

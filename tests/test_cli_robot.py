@@ -15,7 +15,7 @@ from tunnelbot.drivers.errors import DriverError
 from tunnelbot.drivers.host_board import param_id
 from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
-from tunnelbot.hil_mocks.world import default_world_config
+from tunnelbot.hil_mocks.world_config import default_world_config
 
 
 @pytest.fixture(scope="module")

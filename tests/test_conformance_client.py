@@ -476,7 +476,7 @@ def f32(x: float) -> float:
 @pytest.fixture(scope="module")
 def twin():
     from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
-    from tunnelbot.hil_mocks.world import default_world_config
+    from tunnelbot.hil_mocks.world_config import default_world_config
 
     world = default_world_config(support_kind="none", width=8.0)
     with Simulation(SimConfig(start_s=5.0), world=world, seed=4, realtime=True) as sim:

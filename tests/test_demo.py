@@ -11,7 +11,7 @@ from tunnelbot.robot.demo import DemoError, demo_world
 
 
 def test_demo_world_has_every_feature_and_validates():
-    from tunnelbot.hil_mocks.world import WorldConfig
+    from tunnelbot.hil_mocks.world_config import WorldConfig
     from tunnelbot.typed_yaml import from_mapping
 
     for length in (8.0, 24.0, 120.0):

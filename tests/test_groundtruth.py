@@ -16,7 +16,8 @@ from tunnelbot.hil_mocks.groundtruth import (
     read_ground_truth,
 )
 from tunnelbot.hil_mocks.vehicle import TrackedVehicle, VehicleParams
-from tunnelbot.hil_mocks.world import DebrisPile, TunnelWorld, default_world_config
+from tunnelbot.hil_mocks.world import TunnelWorld
+from tunnelbot.hil_mocks.world_config import DebrisPile, default_world_config
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ from tunnelbot.drivers.host_board import HostBoard
 from tunnelbot.drivers.serial_link import CommandRejectedError
 from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
-from tunnelbot.hil_mocks.world import default_world_config
+from tunnelbot.hil_mocks.world_config import default_world_config
 from tunnelbot.robot.config import load_config
 
 pytestmark = pytest.mark.hil

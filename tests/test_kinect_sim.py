@@ -18,7 +18,9 @@ from tunnelbot.hil_mocks.kinect_sim import (
     KinectNoise,
     KinectSim,
 )
-from tunnelbot.hil_mocks.world import CLASS_NAMES, MeshWorld, TunnelWorld, load_world
+from tunnelbot.hil_mocks.world import TunnelWorld
+from tunnelbot.hil_mocks.world_config import load_world
+from tunnelbot.hil_mocks.world_raycast import CLASS_NAMES, MeshWorld
 
 DI = DEFAULT_DEPTH_INTRINSICS.scaled(0.5)  # the flat-wall tests run at half resolution (statistics are per pixel)
 K = DI.matrix()

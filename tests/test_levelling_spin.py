@@ -7,7 +7,8 @@ import math
 
 import numpy as np
 import pytest
-from tunnelbot.hil_mocks.world import TunnelWorld, WorldConfig
+from tunnelbot.hil_mocks.world import TunnelWorld
+from tunnelbot.hil_mocks.world_config import WorldConfig
 from tunnelbot.robot.config import load_config
 from tunnelbot.robot.demo import demo_world
 from tunnelbot.robot.levelling import LEVELLING_TURNS, level, stand_from

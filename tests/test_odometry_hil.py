@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 import pytest
-from tunnelbot.hil_mocks.world import default_world_config
+from tunnelbot.hil_mocks.world_config import default_world_config
 from tunnelbot.robot.config import load_config
 from tunnelbot.robot.kinematics import TrackKinematics
 from tunnelbot.robot.odometry import Odometry, OdometryNoise, TiltFilter

@@ -124,7 +124,8 @@ def test_estop_latch_is_cleared_only_by_clear_estop(pc, sim):
 
 @pytest.mark.slow
 def test_range_stop_before_an_obstacle_and_reverse_allowed(make_sim):
-    from tunnelbot.hil_mocks.world import Obstacle, TunnelWorld, default_world_config
+    from tunnelbot.hil_mocks.world import TunnelWorld
+    from tunnelbot.hil_mocks.world_config import Obstacle, default_world_config
 
     world = TunnelWorld(
         default_world_config(length=8.0, support_kind="none", obstacles=(Obstacle(s=3.2, height=0.6, width=1.0),))

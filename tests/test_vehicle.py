@@ -17,7 +17,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from tunnelbot.hil_mocks.errors import SimError
 from tunnelbot.hil_mocks.vehicle import TrackedVehicle, VehicleParams
-from tunnelbot.hil_mocks.world import Obstacle, TunnelWorld, default_world_config
+from tunnelbot.hil_mocks.world import TunnelWorld
+from tunnelbot.hil_mocks.world_config import Obstacle, default_world_config
 from tunnelbot.typed_yaml import SchemaError, from_mapping
 
 P = VehicleParams()

@@ -10,13 +10,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from tunnelbot.hil_mocks.world import (
-    CLASS_NAMES,
-    DebrisPile,
-    TunnelWorld,
-    default_world_config,
-    load_world,
-)
+from tunnelbot.hil_mocks.world import TunnelWorld
+from tunnelbot.hil_mocks.world_config import DebrisPile, default_world_config, load_world
+from tunnelbot.hil_mocks.world_raycast import CLASS_NAMES
+from tunnelbot.hil_mocks.world_section import profile_samples, section_profile
 from tunnelbot.typed_yaml import SchemaError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -71,7 +68,7 @@ def test_bad_world_file_fails_with_one_line_naming_the_key(tmp_path, text, key):
 
 def test_centreline_is_continuous_with_unit_speed(curved_world):
     s = np.linspace(0.0, curved_world.length, 3001)
-    x, y = curved_world._centre_xy(s)
+    x, y = curved_world.path.centre_xy(s)
     step = np.hypot(np.diff(x), np.diff(y))
     assert np.allclose(step, s[1] - s[0], rtol=1e-6)
     # heading matches the direction of travel
@@ -84,7 +81,7 @@ def test_centreline_is_continuous_with_unit_speed(curved_world):
 @settings(max_examples=50, deadline=None)
 @given(s=st.floats(0.0, 30.0), d=st.floats(-1.9, 1.9))
 def test_project_inverts_path_coordinates(curved_world, s, d):
-    x, y = curved_world._xy_of(np.array([s]), np.array([d]))
+    x, y = curved_world.path.xy_of(np.array([s]), np.array([d]))
     s2, d2 = curved_world.project(x, y)
     assert s2[0] == pytest.approx(s, abs=1e-9)
     assert d2[0] == pytest.approx(d, abs=1e-9)
@@ -95,7 +92,7 @@ def test_analytic_floor_matches_the_mesh(curved_world, short_world):
         rng = np.random.default_rng(3)
         s = rng.uniform(0.5, w.length - 0.5, 400)
         d = rng.uniform(-1.0, 1.0, 400)
-        x, y = w._xy_of(s, d)
+        x, y = w.path.xy_of(s, d)
         z = w.floor_height(x, y)
         t, n, cls = w.raycast_full(np.column_stack([x, y, z + 1.0]), np.tile([0.0, 0.0, -1.0], (400, 1)))
         ok = cls == CLASS_NAMES.index("floor")
@@ -182,9 +179,9 @@ def test_cross_section_area_of_a_smooth_rectangular_tunnel_is_exact():
 
 def test_featureless_span_has_smooth_walls_and_no_supports(short_world):
     cfg = short_world.config
-    m = short_world._n_profile()
+    m = profile_samples(cfg)
     rough_in = short_world._ring(np.array([9.5]), m)
-    nominal = short_world._profile(m)
+    nominal = section_profile(cfg, m)
     assert np.allclose(rough_in[0][0], nominal[1]) and np.allclose(rough_in[1][0], nominal[2])
     rough_out = short_world._ring(np.array([2.5]), m)
     dev = np.hypot(rough_out[0][0] - nominal[1], rough_out[1][0] - nominal[2])

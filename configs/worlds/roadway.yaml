@@ -1,5 +1,5 @@
 # A coal-mine roadway for the demo and the reconstruction benches (tunnelbot world file).
-# Load with tunnelbot.hil_mocks.world.load_world(PATH); all units SI (m, rad).
+# Load with tunnelbot.hil_mocks.world_config.load_world(PATH); all units SI (m, rad).
 # 80 m long: straight start, a gentle left curve, a 15 m featureless stretch (smooth walls,
 # no props: ICP cannot observe translation along the axis there), props in rows, debris piles
 # of known volume, a timber chock and a barrel as obstacles.
