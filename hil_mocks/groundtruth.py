@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from .errors import SimError
 
@@ -90,30 +91,23 @@ _NAMES = tuple(c[0] for c in COLUMNS)
 
 
 def quat_from_matrix(R: np.ndarray) -> tuple[float, float, float, float]:
-    """Unit quaternion (x, y, z, w) of a rotation matrix (Shepperd's method, w >= 0)."""
-    m = np.asarray(R, dtype=float)[:3, :3]
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        w, x, y, z = 0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-        w, x, y, z = (m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
-    elif m[1, 1] > m[2, 2]:
-        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-        w, x, y, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s
-    else:
-        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-        w, x, y, z = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s
-    q = np.array([x, y, z, w])
-    q /= np.linalg.norm(q)
+    """Unit quaternion (x, y, z, w) of a rotation matrix, w >= 0 (TUM order, scalar last).
+
+    ``R`` is taken as a rotation (``assume_valid``: not re-orthonormalised, half the cost per
+    sample); the vehicle's attitude is one by construction.
+    """
+    q = Rotation.from_matrix(np.asarray(R, dtype=float)[:3, :3], assume_valid=True).as_quat()
     if q[3] < 0:
         q = -q
     return float(q[0]), float(q[1]), float(q[2]), float(q[3])
 
 
 def matrix_from_quat(qx: float, qy: float, qz: float, qw: float) -> np.ndarray:
-    """3x3 rotation of a unit quaternion (x, y, z, w)."""
+    """3x3 rotation of a unit quaternion (x, y, z, w).
+
+    The formula itself, not ``Rotation.from_quat``: that normalises first, which would move
+    the matrices of a file's 9-digit quaternions by ~1e-9 (their norms are 1 to 9 digits).
+    """
     x, y, z, w = qx, qy, qz, qw
     return np.array(
         [
