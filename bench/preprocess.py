@@ -462,10 +462,10 @@ def _perfect_map_errors(w) -> list[tuple[float, float, float]]:
 def _exact_ray_errors(w, look_back: float | None) -> list[tuple[float, float, float]]:
     """:func:`_pile_errors` on the points the Kinect's rays hit from the demo's stops near each pile."""
     from tunnelbot.hil_mocks.kinect_sim import DEFAULT_DEPTH_INTRINSICS as K
-    from tunnelbot.hil_mocks.simulation import SimConfig, _rpy_xyz
+    from tunnelbot.hil_mocks.sim_config import SimConfig, transform_from_xyz_rpy
 
     sc = SimConfig()
-    T_base_cam = _rpy_xyz(sc.kinect_xyz, sc.kinect_rpy)
+    T_base_cam = transform_from_xyz_rpy(sc.kinect_xyz, sc.kinect_rpy)
     u, v = np.meshgrid(np.arange(0, K.width, 2), np.arange(0, K.height, 2))
     rays = np.column_stack([((u - K.cx) / K.fx).ravel(), ((v - K.cy) / K.fy).ravel(), np.ones(u.size)])
     rays /= np.linalg.norm(rays, axis=1, keepdims=True)

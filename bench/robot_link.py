@@ -47,7 +47,8 @@ from tunnelbot.drivers.host_board import HostBoard
 from tunnelbot.firmware_protocol import codec
 from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.hil_mocks.faults import Fault
-from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
+from tunnelbot.hil_mocks.sim_config import SimConfig
+from tunnelbot.hil_mocks.simulation import Simulation
 from tunnelbot.hil_mocks.world_config import default_world_config
 from tunnelbot.robot.config import load_config
 

@@ -28,7 +28,8 @@ import numpy as np
 import serial
 from tunnelbot.firmware_protocol import codec
 from tunnelbot.firmware_protocol import messages as m
-from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
+from tunnelbot.hil_mocks.sim_config import SimConfig
+from tunnelbot.hil_mocks.simulation import Simulation
 
 
 def _sim(seed: int, gt: Path) -> Simulation:

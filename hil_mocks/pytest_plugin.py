@@ -3,7 +3,7 @@
 Register with ``pytest_plugins = ["tunnelbot.hil_mocks.pytest_plugin"]`` in a conftest.py.
 
 * ``make_sim(**kw)`` builds and starts a :class:`~.simulation.Simulation` (keyword arguments
-  that name a :class:`~.simulation.SimConfig` field override it; the rest go to Simulation;
+  that name a :class:`~.sim_config.SimConfig` field override it; the rest go to Simulation;
   ``start=False`` only opens it). Every simulation it made is stopped after the test; each
   gets its own pty, its own random CAN multicast group and a ground-truth file in tmp_path.
 * ``sim``: one started simulation with the defaults (real time, default world).
@@ -259,7 +259,8 @@ def sim_world() -> Any:
 
 @pytest.fixture
 def make_sim(tmp_path) -> Iterator[Callable[..., Any]]:
-    from .simulation import SimConfig, Simulation
+    from .sim_config import SimConfig
+    from .simulation import Simulation
 
     made: list[Simulation] = []
     names = {f.name for f in dataclasses.fields(SimConfig)}

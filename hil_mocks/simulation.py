@@ -42,161 +42,33 @@ second simulation given the same path is refused rather than interleaved into it
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 from collections.abc import Iterable
-from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import can
 import numpy as np
 
-from ..firmware_protocol import messages as m
-from ..typed_yaml import from_mapping, param, to_mapping
+from ..typed_yaml import to_mapping
 from . import can_bus
 from .errors import SimError
 from .faults import MOTOR_NAMES, Fault, FaultPlan, FaultSchedule
-from .host_board import HostBoard, HostSettings
-from .motor import MotorBank, flipper_motor, track_motor
+from .host_board import HostBoard
 from .pty_port import PtyPort
 from .rundir import RunDir
-from .slave_board import Channel, SlaveBoard, SlaveParams
+from .sim_config import SimConfig, transform_from_xyz_rpy
+from .sim_wiring import drivetrain, host_settings, slave_boards
+from .slave_board import SlaveBoard
 
-__all__ = ["MOTOR_NAMES", "SimConfig", "Simulation"]
+__all__ = ["MOTOR_NAMES", "Simulation"]
 
 log = logging.getLogger(__name__)
 
-_TRACK = (True, True, False, False, False, False)
 #: s the loop thread sleeps between physics steps while the serial port has I/O waiting: long
 #: enough for the port's thread to take the GIL, short against the 1 ms step
 _IO_YIELD = 1e-4
-
-
-@dataclass(frozen=True, kw_only=True)
-class SimConfig:
-    """Everything the twins are built and wired with (defaults = configs/tunnelbot.yaml)."""
-
-    # geometry and drivetrain
-    track_gauge: float = param(default=0.50, unit="m", gt=0.05, le=3.0)
-    steering_efficiency: float = param(default=0.80, gt=0.1, le=1.0)
-    sprocket_radius: float = param(default=0.085, unit="m", gt=0.005, le=0.5)
-    track_gear_ratio: float = param(default=28.0, gt=0.0, le=10000.0)
-    flipper_gear_ratio: float = param(default=160.0, gt=0.0, le=100000.0)
-    encoder_ticks_per_rev: int = param(default=2048, ge=4, le=1 << 20)
-    track_length: float = param(default=0.65, unit="m", gt=0.05, le=5.0)
-    flipper_length: float = param(default=0.30, unit="m", gt=0.01, le=2.0)
-    flipper_min_angle: float = param(default=-1.5708, unit="rad", ge=-math.pi, le=math.pi)
-    flipper_max_angle: float = param(default=1.5708, unit="rad", ge=-math.pi, le=math.pi)
-    body_length: float = param(default=0.80, unit="m", gt=0.05, le=5.0)
-    body_width: float = param(default=0.60, unit="m", gt=0.05, le=5.0)
-    body_height: float = param(default=0.30, unit="m", gt=0.02, le=3.0)
-    mass: float = param(default=65.0, unit="kg", gt=0.1, le=5000.0)
-    # wiring (six motors in spec order)
-    motor_slave: tuple[int, int, int, int, int, int] = param(default=(1, 1, 2, 2, 3, 3), ge=1, le=15)
-    motor_channel: tuple[int, int, int, int, int, int] = param(default=(0, 1, 0, 1, 0, 1), ge=0, le=1)
-    motor_inverted: tuple[bool, bool, bool, bool, bool, bool] = (False, True, False, True, False, True)
-    max_current: tuple[float, float, float, float, float, float] = param(
-        default=(20.0, 20.0, 8.0, 8.0, 8.0, 8.0), unit="A", gt=0.0, le=100.0
-    )
-    slave_ids: tuple[int, ...] = param(default=(1, 2, 3), ge=1, le=15, min_len=1, max_len=15)
-    supply_voltage: float = param(default=24.0, unit="V", gt=1.0, le=100.0)
-    # serial line
-    baudrate: int = param(default=1_000_000, unit="bit/s", ge=1200, le=12_000_000)
-    serial_latency: float = param(default=0.0, unit="s", ge=0.0, le=1.0, doc="USB-serial adapter latency")
-    # host firmware parameters (the values a reset returns to)
-    telemetry_rate: float = param(default=100.0, unit="Hz", ge=1.0, le=1000.0)
-    watchdog_timeout: float = param(default=0.10, unit="s", ge=0.005, le=10.0)
-    range_stop_distance: float = param(default=0.35, unit="m", ge=0.0, le=10.0)
-    max_track_speed: float = param(default=1.0, unit="m/s", ge=0.01, le=5.0)
-    max_flipper_speed: float = param(default=1.0, unit="rad/s", ge=0.01, le=20.0)
-    slave_report_rate: float = param(default=100.0, unit="Hz", ge=1.0, le=1000.0)
-    track_kp: float = param(default=20.0, unit="V/(m/s)", ge=0.0, le=1e4)
-    track_ki: float = param(default=150.0, unit="V/m", ge=0.0, le=1e5)
-    track_kd: float = param(default=0.0, unit="V/(m/s^2)", ge=0.0, le=1e3)
-    flipper_kp: float = param(default=400.0, unit="V/rad", ge=0.0, le=1e5)
-    flipper_ki: float = param(default=200.0, unit="V/(rad s)", ge=0.0, le=1e5)
-    flipper_kd: float = param(default=5.0, unit="V/(rad/s)", ge=0.0, le=1e3)
-    firmware_version: str = param(default="1.0.0-sim", min_len=1, max_len=16)
-    slave_host_timeout: float = param(default=0.1, unit="s", gt=0.0, le=10.0, doc="slaves hold without targets")
-    slave_status_rate: float = param(default=10.0, unit="Hz", ge=0.1, le=1000.0)
-    # sensors
-    tilt_noise_std: float = param(default=0.002, unit="rad", ge=0.0, le=0.5)
-    range_xyz: tuple[float, float, float] = param(default=(0.40, 0.0, 0.20), unit="m", ge=-5.0, le=5.0)
-    range_rpy: tuple[float, float, float] = param(default=(0.0, 0.0, 0.0), unit="rad", ge=-7.0, le=7.0)
-    range_min: float = param(default=0.05, unit="m", ge=0.0, le=10.0)
-    range_max: float = param(default=8.0, unit="m", gt=0.0, le=100.0)
-    range_noise_std: float = param(default=0.01, unit="m", ge=0.0, le=1.0)
-    kinect_xyz: tuple[float, float, float] = param(default=(0.30, 0.0, 0.45), unit="m", ge=-5.0, le=5.0)
-    # the same mount as configs/tunnelbot.yaml's sensors.kinect (pitched up 12°), which `tunnelbot sim` passes
-    kinect_rpy: tuple[float, float, float] = param(default=(-1.3614, 0.0, -1.5708), unit="rad", ge=-7.0, le=7.0)
-    # simulation
-    physics_rate: float = param(default=1000.0, unit="Hz", ge=100.0, le=10000.0)
-    steps_per_tick: int = param(default=10, ge=1, le=100, doc="physics steps per I/O tick")
-    realtime_max_lag: float = param(
-        default=0.02, unit="s", ge=0.0, le=1.0, doc="real time: catch up at most this much, then let sim time slip"
-    )
-    contact_period: float = param(default=0.02, unit="s", gt=0.0, le=0.1, doc="vehicle floor-contact solve period")
-    ground_truth_rate: float = param(default=100.0, unit="Hz", gt=0.0, le=10000.0)
-    start_s: float = param(default=1.0, unit="m", ge=0.0, doc="start position along the tunnel centreline")
-    can_channel: str | None = param(default=None, doc="INTERFACE:CHANNEL; a SocketCAN channel is used if it exists")
-    can_listen: float = param(
-        default=0.25, unit="s", ge=0.0, le=10.0, doc="listen on a named CAN channel before starting: refuse if busy"
-    )
-
-    def validate(self, fail) -> None:
-        if self.flipper_min_angle >= self.flipper_max_angle:
-            fail("flipper_min_angle", f"below flipper_max_angle ({self.flipper_max_angle:g})",
-                 f"{self.flipper_min_angle:g}")  # fmt: skip
-        pairs = list(zip(self.motor_slave, self.motor_channel, strict=True))
-        for i, (sid, ch) in enumerate(pairs):
-            if sid not in self.slave_ids:
-                fail(f"motor_slave[{i}]", f"one of slave_ids {list(self.slave_ids)}", str(sid))
-            if (sid, ch) in pairs[:i]:
-                fail(f"motor_channel[{i}]", "a slave channel not used by another motor", f"slave {sid} channel {ch}")
-        if self.range_min >= self.range_max:
-            fail("range_min", f"below range_max ({self.range_max:g} m)", f"{self.range_min:g} m")
-        if self.watchdog_timeout * self.physics_rate < 2:
-            fail("watchdog_timeout", "at least two physics steps", f"{self.watchdog_timeout:g} s")
-
-    def checked(self) -> SimConfig:
-        """This configuration validated like a YAML file (SchemaError naming the key)."""
-        return from_mapping(SimConfig, to_mapping(self), source="simulation config")
-
-    @property
-    def metres_per_tick(self) -> float:
-        return 2 * math.pi * self.sprocket_radius / (self.encoder_ticks_per_rev * self.track_gear_ratio)
-
-    def host_params(self) -> dict[int, float]:
-        P = m.ParamId
-        return {
-            int(P.TRACK_KP): self.track_kp,
-            int(P.TRACK_KI): self.track_ki,
-            int(P.TRACK_KD): self.track_kd,
-            int(P.FLIPPER_KP): self.flipper_kp,
-            int(P.FLIPPER_KI): self.flipper_ki,
-            int(P.FLIPPER_KD): self.flipper_kd,
-            int(P.WATCHDOG_TIMEOUT): self.watchdog_timeout,
-            int(P.TELEMETRY_RATE): self.telemetry_rate,
-            int(P.RANGE_STOP_DISTANCE): self.range_stop_distance,
-            int(P.MAX_TRACK_SPEED): self.max_track_speed,
-            int(P.SLAVE_REPORT_RATE): self.slave_report_rate,
-            int(P.MAX_FLIPPER_SPEED): self.max_flipper_speed,
-        }
-
-
-def _rpy_xyz(xyz: tuple[float, float, float], rpy: tuple[float, float, float]) -> np.ndarray:
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    out = np.eye(4)
-    out[:3, :3] = [
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ]
-    out[:3, 3] = xyz
-    return out
 
 
 class Simulation:
@@ -273,7 +145,8 @@ class Simulation:
         self._clock_ref: tuple[float, float, float] | None = None  # wall0, sim0, speed
         self._gt_period = 1.0 / cfg.ground_truth_rate
         self._gt_next = 0.0
-        self._build_drivetrain()
+        self.bank, self.sign = drivetrain(cfg)
+        self._voltage = np.zeros(6)
         # the pty link and the temp ground truth live in a directory named after this process, which the
         # next simulation sweeps away if this one dies without removing it (see rundir)
         self._run_dir = RunDir()
@@ -287,81 +160,6 @@ class Simulation:
         self.host: HostBoard | None = None
         self.slaves: list[SlaveBoard] = []
         self._started = False
-
-    # -- construction ------------------------------------------------------------------
-    def _build_drivetrain(self) -> None:
-        cfg = self.config
-        tpr = cfg.encoder_ticks_per_rev
-        # Half the body's mass, reflected through the sprocket, is part of each track motor's inertia:
-        # the vehicle's load torque includes m·a (from its lagged acceleration estimate), which fed
-        # back explicitly to a motor ~6x lighter than the body is unstable; tick() takes it back out.
-        body = 0.5 * cfg.mass * cfg.sprocket_radius**2
-        params = [
-            track_motor(
-                gear_ratio=cfg.track_gear_ratio, ticks_per_rev=tpr, max_current=cfg.max_current[i], load_inertia=body
-            )
-            if _TRACK[i]
-            else flipper_motor(gear_ratio=cfg.flipper_gear_ratio, ticks_per_rev=tpr, max_current=cfg.max_current[i])
-            for i in range(6)
-        ]
-        self.bank = MotorBank(params)
-        self.sign = np.array([-1.0 if inv else 1.0 for inv in cfg.motor_inverted])
-        self._voltage = np.zeros(6)
-
-    def _make_slaves(self) -> list[SlaveBoard]:
-        cfg = self.config
-        sp = SlaveParams(
-            track_kp=cfg.track_kp,
-            track_ki=cfg.track_ki,
-            track_kd=cfg.track_kd,
-            flipper_kp=cfg.flipper_kp,
-            flipper_ki=cfg.flipper_ki,
-            flipper_kd=cfg.flipper_kd,
-            slave_report_rate=cfg.slave_report_rate,
-            max_flipper_speed=cfg.max_flipper_speed,
-            max_track_speed=cfg.max_track_speed,
-        )
-        slaves = []
-        for sid in cfg.slave_ids:
-            chans = []
-            for ch in (0, 1):
-                idx = next((i for i in range(6) if cfg.motor_slave[i] == sid and cfg.motor_channel[i] == ch), None)
-                if idx is None:
-                    continue
-                if _TRACK[idx]:
-                    unit = cfg.sprocket_radius / cfg.track_gear_ratio
-                    lo, hi = -math.inf, math.inf
-                else:
-                    unit = 1.0 / cfg.flipper_gear_ratio
-                    # the arm's limits in the motor's own direction
-                    a, b = cfg.flipper_min_angle, cfg.flipper_max_angle
-                    lo, hi = (a, b) if not cfg.motor_inverted[idx] else (-b, -a)
-                chans.append(
-                    Channel(
-                        motor=idx,
-                        kind="track" if _TRACK[idx] else "flipper",
-                        unit_per_rad=unit,
-                        ticks_per_unit=cfg.encoder_ticks_per_rev / (2 * math.pi) / unit,
-                        min_pos=lo,
-                        max_pos=hi,
-                    )
-                )
-            if len(chans) != 2:
-                raise SimError(f"simulation config: slave {sid} drives {len(chans)} motor(s); each slave drives two")
-            slaves.append(
-                SlaveBoard(
-                    sid,
-                    (chans[0], chans[1]),
-                    self.bank,
-                    self._slave_bus,
-                    params=replace(sp),
-                    supply_voltage=cfg.supply_voltage,
-                    host_timeout=cfg.slave_host_timeout,
-                    status_rate=cfg.slave_status_rate,
-                    faults=self.schedule,
-                )
-            )
-        return slaves
 
     def _open_bus(self) -> Any:
         bus = can_bus.open_bus(self.can_channel)
@@ -392,20 +190,9 @@ class Simulation:
             # The three slave twins share one socket (each filters its own id): a multicast
             # bus delivers every frame to every socket, so fewer sockets is less work.
             self._slave_bus = self._open_bus()
-            self.slaves = self._make_slaves()
-            settings = HostSettings(
-                params=cfg.host_params(),
-                motor_slave=cfg.motor_slave,
-                motor_channel=cfg.motor_channel,
-                motor_inverted=cfg.motor_inverted,
-                motor_kind=tuple("track" if k else "flipper" for k in _TRACK),
-                slave_ids=cfg.slave_ids,
-                flipper_min_angle=cfg.flipper_min_angle,
-                flipper_max_angle=cfg.flipper_max_angle,
-                firmware_version=cfg.firmware_version,
-            )
+            self.slaves = slave_boards(cfg, self.bank, self._slave_bus, self.schedule)
             self.host = HostBoard(
-                settings,
+                host_settings(cfg),
                 self.port,
                 host_bus,
                 read_tilt=self._read_tilt,
@@ -584,7 +371,7 @@ class Simulation:
         from .kinect_server import KinectServer
 
         cfg = self.config
-        T_base_kinect = _rpy_xyz(cfg.kinect_xyz, cfg.kinect_rpy)
+        T_base_kinect = transform_from_xyz_rpy(cfg.kinect_xyz, cfg.kinect_rpy)
         renderer = KinectSim(self.world, T_base_kinect=T_base_kinect, seed=self.seed)
         self._kinect_server = KinectServer(renderer, self._kinect_pose, pacing="sim")
         self._kinect_server.start()

@@ -70,7 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def sim_config_from(cfg: Config):
     """The twins' build for a robot configuration (lives here: hil_mocks may not import robot)."""
-    from ..hil_mocks.simulation import SimConfig
+    from ..hil_mocks.sim_config import SimConfig
     from .config import MOTOR_NAMES
 
     g = cfg.geometry

@@ -125,7 +125,8 @@ def _parent_gone(ppid: int) -> bool:
 
 def _physics_main(world_map, seed, gt_path, pose, conn, stop, ppid) -> None:
     """Child process: the boards, CAN bus, motors and vehicle; publishes the true pose for the Kinect."""
-    from ..hil_mocks.simulation import SimConfig, Simulation
+    from ..hil_mocks.sim_config import SimConfig
+    from ..hil_mocks.simulation import Simulation
 
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s twins: %(message)s")
     sim = None

@@ -19,7 +19,8 @@ from hypothesis import strategies as st
 from tunnelbot.firmware_protocol import codec
 from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.hil_mocks.motor import MotorBank, flipper_motor, track_motor
-from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
+from tunnelbot.hil_mocks.sim_config import SimConfig
+from tunnelbot.hil_mocks.simulation import Simulation
 from tunnelbot.hil_mocks.world import TunnelWorld
 from tunnelbot.hil_mocks.world_config import default_world_config
 

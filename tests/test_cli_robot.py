@@ -14,7 +14,8 @@ from conftest import ROOT, run_cli
 from tunnelbot.drivers.errors import DriverError
 from tunnelbot.drivers.host_board import param_id
 from tunnelbot.firmware_protocol import messages as m
-from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
+from tunnelbot.hil_mocks.sim_config import SimConfig
+from tunnelbot.hil_mocks.simulation import Simulation
 from tunnelbot.hil_mocks.world_config import default_world_config
 
 

@@ -43,7 +43,7 @@ def test_default_loads_into_frozen_typed_objects():
 
 
 def test_the_twins_mount_the_kinect_where_the_config_says():
-    from tunnelbot.hil_mocks.simulation import SimConfig
+    from tunnelbot.hil_mocks.sim_config import SimConfig
 
     k = load_config(DEFAULT_CONFIG).sensors.kinect
     assert SimConfig().kinect_rpy == pytest.approx(k.rpy) and SimConfig().kinect_xyz == pytest.approx(k.xyz)

@@ -475,7 +475,8 @@ def f32(x: float) -> float:
 
 @pytest.fixture(scope="module")
 def twin():
-    from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
+    from tunnelbot.hil_mocks.sim_config import SimConfig
+    from tunnelbot.hil_mocks.simulation import Simulation
     from tunnelbot.hil_mocks.world_config import default_world_config
 
     world = default_world_config(support_kind="none", width=8.0)

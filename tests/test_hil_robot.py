@@ -22,7 +22,8 @@ from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.firmware_protocol.errors import SpecMismatchError
 from tunnelbot.firmware_protocol.spec import replace_message
 from tunnelbot.hil_mocks.faults import Fault
-from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
+from tunnelbot.hil_mocks.sim_config import SimConfig
+from tunnelbot.hil_mocks.simulation import Simulation
 from tunnelbot.hil_mocks.world_config import Obstacle, default_world_config
 from tunnelbot.robot.config import load_config
 from tunnelbot.robot.robot import Robot

@@ -10,7 +10,8 @@ from tunnelbot.drivers.errors import DriverError
 from tunnelbot.drivers.host_board import HostBoard
 from tunnelbot.drivers.serial_link import CommandRejectedError
 from tunnelbot.firmware_protocol import messages as m
-from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
+from tunnelbot.hil_mocks.sim_config import SimConfig
+from tunnelbot.hil_mocks.simulation import Simulation
 from tunnelbot.hil_mocks.world_config import default_world_config
 from tunnelbot.robot.config import load_config
 

@@ -507,7 +507,8 @@ def test_waiting_frames_drains_without_blocking_and_counts_a_receive_error():
 
 
 def test_the_ground_truth_temp_file_is_removed_on_stop_and_a_given_path_kept(tmp_path):
-    from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
+    from tunnelbot.hil_mocks.sim_config import SimConfig
+    from tunnelbot.hil_mocks.simulation import Simulation
 
     own = Simulation(SimConfig(), seed=1, realtime=False)
     own.open()
@@ -528,7 +529,7 @@ def test_the_twins_and_the_shipped_config_are_built_as_the_spec_says():
     import dataclasses
 
     from tunnelbot.hil_mocks.host_board import HostSettings
-    from tunnelbot.hil_mocks.simulation import SimConfig
+    from tunnelbot.hil_mocks.sim_config import SimConfig
     from tunnelbot.robot.config import load_config
 
     spec, cfg = m.SPEC, SimConfig()
