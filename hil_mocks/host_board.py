@@ -63,39 +63,27 @@ import can
 from ..firmware_protocol import codec
 from ..firmware_protocol import messages as m
 from ..firmware_protocol.errors import ProtocolError
+from . import host_rules as rules
+from .host_can import Notice, SlaveSide
 
 if TYPE_CHECKING:
     from .pty_port import PtyPort
 
-__all__ = ["PARAM_LIMITS", "HostBoard", "HostSettings"]
+__all__ = ["HostBoard", "HostSettings"]
 
 log = logging.getLogger(__name__)
 
 P = m.ParamId
-_PARAMS = {P[name.upper()]: ps for name, ps in m.SPEC.parameters.items()}
-#: Accepted range of each host parameter (SI units, the spec's); SET_PARAM outside it is NACKed bad_value.
-PARAM_LIMITS: dict[int, tuple[float, float]] = {pid: ps.range for pid, ps in _PARAMS.items()}
-#: the same bounds as float32, as the value on the wire is: the bound itself is accepted
-_F32_LIMITS = {pid: (codec.round_f32(lo), codec.round_f32(hi)) for pid, (lo, hi) in PARAM_LIMITS.items()}
-_READ_ONLY = frozenset(pid for pid, ps in _PARAMS.items() if ps.read_only)
-#: which motor kinds' slaves each forwarded parameter goes to (SLAVE_PARAM_SET)
-_FORWARD_KINDS = {"track": {"track"}, "flipper": {"flipper"}, "all": {"track", "flipper"}}
-_FORWARDED = {pid: _FORWARD_KINDS[ps.forwarded_to] for pid, ps in _PARAMS.items() if ps.forwarded_to != "none"}
-
 S = m.Status
 F = m.FaultCode
 N = m.NackCode
 A = m.AckFlags
-_OFF, _VEL, _POS = m.ControlMode.OFF, m.ControlMode.VELOCITY, m.ControlMode.POSITION
+_OFF, _VEL, _POS = rules.OFF, rules.VEL, rules.POS
 _ESTOP_ID = m.Estop.MSG_ID
 #: answers: never answered themselves, so a peer that echoes what it hears cannot make a loop
 _ANSWER_IDS = frozenset({m.Ack.MSG_ID, m.Nack.MSG_ID})
-_BOARD_ONLY = frozenset(c.MSG_ID for c in m.MESSAGES_BY_ID.values() if c.DIRECTION == "board_to_pc")
 #: commands refused until the PC's matching HELLO since this boot (the HELLO rule)
 _NEED_HELLO = (m.MotorTargets, m.SetParam, m.ClearEstop)
-_PARAM_IDS = frozenset({m.GetParam.MSG_ID, m.SetParam.MSG_ID})
-#: a target beyond a limit by more than this share of it is clamped and flagged (the limit is float32)
-_LIMIT_SLACK = 1e-6
 
 
 class ResetCause(enum.IntEnum):
@@ -125,21 +113,6 @@ class HostSettings:
     slave_timeout: float = m.SPEC.can.slave_timeout  # s without any frame from a slave -> slave_lost
     sensor_rate: float = 100.0  # Hz, tilt and range sampling
     boot_time: float = m.SPEC.serial.boot_time  # s from reset release to HELLO
-
-
-@dataclass
-class _SlaveLink:
-    slave_id: int
-    seen: float | None = None
-    ok: bool = False
-    lost_reported: bool = False
-    raw: list[int | None] = None  # type: ignore[assignment]
-    state: int = int(m.SlaveState.BOOT)
-    faults: int = 0
-    spec_ok: bool = True
-
-    def __post_init__(self) -> None:
-        self.raw = [None, None]
 
 
 class HostBoard:
@@ -185,7 +158,7 @@ class HostBoard:
         self.boot_t = t
         self.cause = cause
         # the spec's defaults, the build's values over them, the wiring's limits for the read-only ones
-        self.params: dict[int, float] = {pid: ps.default for pid, ps in _PARAMS.items()} | dict(st.params)
+        self.params: dict[int, float] = {pid: ps.default for pid, ps in rules.PARAMS.items()} | dict(st.params)
         self.params[P.FLIPPER_MIN_ANGLE] = st.flipper_min_angle
         self.params[P.FLIPPER_MAX_ANGLE] = st.flipper_max_angle
         self.seq = 0
@@ -200,14 +173,10 @@ class HostBoard:
         self.targets_valid = False  # a MOTOR_TARGETS is in force
         self.modes = [_OFF] * 6
         self.targets = [0.0] * 6  # robot frame
-        self.enc = [0] * 6
-        self.current = [0.0] * 6
         self.tilt: tuple[float, float] | None = None
         self.range: float | None = None
-        self.slaves = {sid: _SlaveLink(sid) for sid in st.slave_ids}
-        self.slave_counters = {sid: 0 for sid in st.slave_ids}
-        self.param_counters = {sid: 0 for sid in st.slave_ids}
-        self.can_rx = codec.CounterTracker()
+        #: the CAN side: the slaves as last heard, the encoder counts and currents they report
+        self.can = SlaveSide(st, self.bus, self.stats)
         self.next_telemetry = t + st.boot_time
         self.next_heartbeat = t + st.boot_time
         self.next_command = t + st.boot_time
@@ -269,25 +238,16 @@ class HostBoard:
             bits |= S.RANGE_STOP
         if self.targets_valid and not self.estop and any(mo != _OFF for mo in self.modes):
             bits |= S.MOTORS_ENABLED
-        for sid, flag in zip(self.settings.slave_ids[:3], (S.SLAVE1_OK, S.SLAVE2_OK, S.SLAVE3_OK), strict=False):
-            if self.slaves[sid].ok:
-                bits |= flag
+        bits |= self.can.status_bits()
         if self.tilt is not None:
             bits |= S.TILT_VALID
         if self.range is not None:
             bits |= S.RANGE_VALID
-        faults = 0
-        for link in self.slaves.values():
-            faults |= link.faults
-        if faults & m.SlaveFaults.OVERCURRENT:
-            bits |= S.OVERCURRENT
-        if faults & m.SlaveFaults.ENCODER_FAULT:
-            bits |= S.ENCODER_FAULT
         return bits
 
     def telemetry(self, t: float) -> None:
-        enc = tuple(((e + (1 << 31)) & 0xFFFFFFFF) - (1 << 31) for e in self.enc)
-        cur = tuple(max(-32.0, min(32.0, c)) for c in self.current)
+        enc = tuple(((e + (1 << 31)) & 0xFFFFFFFF) - (1 << 31) for e in self.can.enc)
+        cur = tuple(max(-32.0, min(32.0, c)) for c in self.can.current)
         pitch, roll = self.tilt if self.tilt is not None else (0.0, 0.0)
         rng = self.range if self.range is not None else 0.0
         self.send(
@@ -356,14 +316,14 @@ class HostBoard:
                     self._power_on_at = None
                     self._boot(t, getattr(self, "_pending_cause", ResetCause.EXTERNAL))
                 else:
-                    self._drain_can(t, discard=True)
+                    self.can.receive(t, discard=True)
                     return
             if self.hello_due is not None:  # still booting: the UART is not listening yet
-                self._drain_can(t, discard=True)
+                self.can.receive(t, discard=True)
                 return
             for stamp, data in chunks:
                 self._serial_chunk(t, stamp, data)
-            self._drain_can(t)
+            self._report(t, self.can.receive(t))
 
     def _serial_chunk(self, t: float, stamp: float, data: bytes) -> None:
         # arrival on the simulation clock (the same clock the watchdog runs on); may be slightly
@@ -379,98 +339,15 @@ class HostBoard:
             except ProtocolError as err:  # a reply we could not encode: a firmware bug, say so
                 log.error("host twin: %s", err)
 
-    def _drain_can(self, t: float, *, discard: bool = False) -> None:
-        bus = self.bus
-        if bus is None:
-            return
-        while True:
-            try:
-                msg = bus.recv(0)
-            except (can.CanError, OSError):
-                self.stats["can_errors"] += 1
-                return
-            if msg is None:
-                return
-            if discard or msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
-                continue
-            base = msg.arbitration_id & ~0x7F
-            if base in (0x100, 0x300):
-                continue  # host-to-slave traffic (our own, echoed by the bus, or a user's)
-            try:
-                sid, decoded = codec.can_decode(msg.arbitration_id, bytes(msg.data))
-            except ProtocolError:
-                self.stats["can_errors"] += 1
-                continue
-            link = self.slaves.get(sid)
-            if link is None:
-                continue
-            self.stats["can_rx"] += 1
-            self.can_rx.update(msg.arbitration_id, decoded.counter)
-            self._on_slave(t, link, decoded)
-
-    def _on_slave(self, t: float, link: _SlaveLink, msg: object) -> None:
-        link.seen = t
-        if not link.ok:
-            link.ok = True
-            if link.lost_reported:
-                self.log_line(m.LogLevel.INFO, f"slave {link.slave_id} is back")
-            link.lost_reported = False
-        sid = link.slave_id
-        if isinstance(msg, m.SlaveEncoders):
-            for ch in (0, 1):
-                idx = self._motor_index(sid, ch)
-                raw = msg.encoder[ch]
-                last = link.raw[ch]
-                if idx is None:
-                    continue
-                if last is None:
-                    self.enc[idx] = raw  # re-based on the slave's count after a (host) boot
-                else:
-                    delta = ((raw - last + (1 << 23)) & 0xFFFFFF) - (1 << 23)
-                    self.enc[idx] += delta
-                link.raw[ch] = raw
-            self._slave_state(t, link, int(msg.state))
-        elif isinstance(msg, m.SlaveCurrents):
-            for ch in (0, 1):
-                idx = self._motor_index(sid, ch)
-                if idx is not None:
-                    self.current[idx] = msg.current[ch]
-        elif isinstance(msg, m.SlaveStatus):
-            self._slave_state(t, link, int(msg.state))
-            new = int(msg.faults) & ~link.faults
-            link.faults = int(msg.faults)
-            if new & m.SlaveFaults.OVERCURRENT:
-                self.fault(t, F.OVERCURRENT, sid, self._first_motor(sid))
-                self.log_line(m.LogLevel.ERROR, f"slave {sid}: motor at its current limit")
-            if new & m.SlaveFaults.ENCODER_FAULT:
-                self.fault(t, F.ENCODER_FAULT, sid, self._first_motor(sid))
-                self.log_line(m.LogLevel.ERROR, f"slave {sid}: a driven motor's encoder does not move")
-            if msg.spec_hash16 != (m.SPEC_HASH & 0xFFFF):
-                if link.spec_ok:
-                    self.fault(t, F.SLAVE_SPEC_MISMATCH, sid, msg.spec_hash16)
-                    self.log_line(m.LogLevel.ERROR, f"slave {sid} built from another spec ({msg.spec_hash16:04x})")
-                link.spec_ok = False
-            else:
-                link.spec_ok = True
-        elif isinstance(msg, m.SlaveParamValue) and not msg.ok:
-            self.log_line(m.LogLevel.WARNING, f"slave {sid} refused parameter {m.ParamId(msg.param).name.lower()}")
-
-    def _slave_state(self, t: float, link: _SlaveLink, state: int) -> None:
-        if state == m.SlaveState.BUS_OFF and link.state != m.SlaveState.BUS_OFF:
-            self.fault(t, F.CAN_BUS_OFF, link.slave_id, 0)
-            self.log_line(m.LogLevel.ERROR, f"slave {link.slave_id} recovered from CAN bus-off")
-        link.state = state
-
-    def _motor_index(self, sid: int, ch: int) -> int | None:
-        st = self.settings
-        for i in range(6):
-            if st.motor_slave[i] == sid and st.motor_channel[i] == ch:
-                return i
-        return None
-
-    def _first_motor(self, sid: int) -> int:
-        idx = self._motor_index(sid, 0)
-        return -1 if idx is None else idx
+    def _report(self, t: float, notices: list[Notice]) -> None:
+        """Tell the PC what the CAN side saw, in order; a lost slave stops the motors."""
+        for n in notices:
+            if n.fault is not None:
+                self.fault(t, *n.fault)
+            if n.log is not None:
+                self.log_line(*n.log)
+            if n.lost and self.targets_valid:
+                self.stop_all(t)
 
     # -- serial commands -----------------------------------------------------------------
     def _ack(self, msg: object, seq: int, flags: int = 0) -> None:
@@ -488,17 +365,7 @@ class HostBoard:
             return
         if r.msg_id in _ANSWER_IDS:
             return
-        if r.reason == "unknown_id" or r.msg_id in _BOARD_ONLY:
-            code = N.UNKNOWN_MESSAGE
-        elif r.reason == "bad_length":
-            code = N.BAD_LENGTH
-        elif r.reason == "bad_version":
-            code = N.SPEC_MISMATCH
-        elif r.msg_id in _PARAM_IDS and r.field == "param":
-            code = N.UNKNOWN_PARAM
-        else:
-            code = N.BAD_VALUE
-        self._nack(r.msg_id, r.seq, code)
+        self._nack(r.msg_id, r.seq, rules.refusal(r))
 
     def _on_serial(self, t: float, msg: object, seq: int, t_rx: float | None = None) -> None:
         if isinstance(msg, m.Heartbeat):
@@ -565,26 +432,8 @@ class HostBoard:
         if any(int(mo) == _POS for mo in msg.track_mode):
             self._nack(msg.MSG_ID, seq, N.BAD_VALUE)
             return
-        flags = 0
-        vmax = self.params[P.MAX_TRACK_SPEED]
-        fmax = self.params[P.MAX_FLIPPER_SPEED]
-        lo, hi = self.params[P.FLIPPER_MIN_ANGLE], self.params[P.FLIPPER_MAX_ANGLE]
-        modes = [int(x) for x in msg.track_mode] + [int(x) for x in msg.flipper_mode]
-        targets = []
-        for mode, v in zip(msg.track_mode, msg.track_velocity, strict=True):
-            if int(mode) == _VEL and _beyond(abs(v), vmax):
-                flags |= A.TRACK_SPEED_LIMITED
-            targets.append(max(-vmax, min(vmax, v)))
-        for mode, value in zip(msg.flipper_mode, msg.flipper_target, strict=True):
-            if int(mode) == _POS:
-                if _beyond(value, hi) or _beyond(-value, -lo):
-                    flags |= A.FLIPPER_ANGLE_LIMITED
-                targets.append(max(lo, min(hi, value)))
-            else:
-                if int(mode) == _VEL and _beyond(abs(value), fmax):
-                    flags |= A.FLIPPER_SPEED_LIMITED
-                targets.append(max(-fmax, min(fmax, value)))
-        forward = self._forward(modes, targets)
+        modes, targets, flags = rules.clamp_targets(msg, self.params)
+        forward = rules.drives_forward(modes, targets)
         if forward and self.range is not None and self.range < self.params[P.RANGE_STOP_DISTANCE]:
             targets[0] = targets[1] = 0.0  # the hardware stop holds: no driving into the obstacle
             self.range_stop = True
@@ -600,18 +449,12 @@ class HostBoard:
         self.next_command = t
         self._ack(msg, seq, flags)
 
-    @staticmethod
-    def _forward(modes: list[int], targets: list[float]) -> bool:
-        left = targets[0] if modes[0] == _VEL else 0.0
-        right = targets[1] if modes[1] == _VEL else 0.0
-        return left + right > 1e-3
-
     def _on_set_param(self, t: float, msg: m.SetParam, seq: int) -> None:
         pid = int(msg.param)
-        if pid in _READ_ONLY:
+        if pid in rules.READ_ONLY:
             self._nack(msg.MSG_ID, seq, N.READ_ONLY_PARAM)
             return
-        lo, hi = _F32_LIMITS[pid]
+        lo, hi = rules.F32_LIMITS[pid]
         value = float(msg.value)
         if not (math.isfinite(value) and lo <= value <= hi):
             self._nack(msg.MSG_ID, seq, N.BAD_VALUE)
@@ -624,25 +467,12 @@ class HostBoard:
         self._ack(msg, seq)
 
     def _forward_param(self, pid: int, value: float) -> None:
-        kinds = _FORWARDED.get(pid)
+        kinds = rules.FORWARDED.get(pid)
         if kinds is None:
             return
         st = self.settings
         sids = sorted({st.motor_slave[i] for i in range(6) if st.motor_kind[i] in kinds})
-        for sid in sids:
-            counter = self.param_counters[sid]
-            self.param_counters[sid] = (counter + 1) & 0xFF
-            self._can_send(m.SlaveParamSet(param=pid, value=value, get_only=0, counter=counter), sid)
-
-    def _can_send(self, msg: object, sid: int) -> None:
-        if self.bus is None:
-            return
-        aid, data = codec.can_encode(msg, sid)
-        try:
-            self.bus.send(can.Message(arbitration_id=aid, data=data, is_extended_id=False), timeout=0.01)
-            self.stats["can_tx"] += 1
-        except (can.CanError, OSError):
-            self.stats["can_errors"] += 1
+        self.can.send_param(pid, value, sids)
 
     # -- the 1 kHz firmware tick -----------------------------------------------------------
     def step(self, t: float) -> None:
@@ -697,7 +527,7 @@ class HostBoard:
         limit = self.params[P.RANGE_STOP_DISTANCE]
         if self.range is None:
             return
-        if self.range < limit and self._forward(self.modes, self.targets) and not self.estop:
+        if self.range < limit and rules.drives_forward(self.modes, self.targets) and not self.estop:
             self.targets[0] = self.targets[1] = 0.0
             self.next_command = t
             if not self.range_stop:
@@ -709,35 +539,9 @@ class HostBoard:
 
     def _command_slaves(self, t: float) -> None:
         st = self.settings
-        per_slave: dict[int, list] = {sid: [[_OFF, _OFF], [0.0, 0.0]] for sid in st.slave_ids}
-        for i in range(6):
-            sid, ch = st.motor_slave[i], st.motor_channel[i]
-            if sid not in per_slave:
-                continue
-            mode = self.modes[i] if not self.estop else (_VEL if self.modes[i] != _OFF else _OFF)
-            target = self.targets[i] if (self.targets_valid and not self.estop) else 0.0
-            if st.motor_inverted[i]:
-                target = -target
-            per_slave[sid][0][ch] = int(mode)
-            per_slave[sid][1][ch] = max(-5.0, min(5.0, target))
-        for sid, (modes, targets) in per_slave.items():
-            counter = self.slave_counters[sid]
-            self.slave_counters[sid] = (counter + 1) & 0xFF
-            self._can_send(m.SlaveTargets(mode=tuple(modes), target=tuple(targets), counter=counter), sid)
+        self.can.send_targets(
+            rules.slave_commands(st, self.modes, self.targets, valid=self.targets_valid, estop=self.estop)
+        )
 
     def _check_slaves(self, t: float) -> None:
-        timeout = self.settings.slave_timeout
-        for link in self.slaves.values():
-            ref = link.seen if link.seen is not None else self.boot_t + self.settings.boot_time
-            if t - ref > timeout and not link.lost_reported:
-                link.ok = False
-                link.lost_reported = True
-                self.fault(t, F.SLAVE_LOST, link.slave_id, round((t - ref) * 1000))
-                self.log_line(m.LogLevel.ERROR, f"slave {link.slave_id} silent for {t - ref:.2f} s: motors stopped")
-                if self.targets_valid:
-                    self.stop_all(t)
-
-
-def _beyond(value: float, limit: float) -> bool:
-    """``value`` exceeds ``limit`` by more than float32 rounding of the limit could explain."""
-    return value - limit > _LIMIT_SLACK * max(1.0, abs(limit))
+        self._report(t, self.can.check_lost(t, self.boot_t + self.settings.boot_time))
