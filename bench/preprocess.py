@@ -461,7 +461,7 @@ def _perfect_map_errors(w) -> list[tuple[float, float, float]]:
 
 def _exact_ray_errors(w, look_back: float | None) -> list[tuple[float, float, float]]:
     """:func:`_pile_errors` on the points the Kinect's rays hit from the demo's stops near each pile."""
-    from tunnelbot.hil_mocks.kinect_sim import DEFAULT_DEPTH_INTRINSICS as K
+    from tunnelbot.hil_mocks.kinect_camera import DEFAULT_DEPTH_INTRINSICS as K
     from tunnelbot.hil_mocks.sim_config import SimConfig, transform_from_xyz_rpy
 
     sc = SimConfig()

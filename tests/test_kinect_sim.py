@@ -13,11 +13,8 @@ import numpy as np
 import open3d as o3d
 import pytest
 from tunnelbot.hil_mocks.errors import SimError
-from tunnelbot.hil_mocks.kinect_sim import (
-    DEFAULT_DEPTH_INTRINSICS,
-    KinectNoise,
-    KinectSim,
-)
+from tunnelbot.hil_mocks.kinect_camera import DEFAULT_DEPTH_INTRINSICS
+from tunnelbot.hil_mocks.kinect_sim import KinectNoise, KinectSim
 from tunnelbot.hil_mocks.world import TunnelWorld
 from tunnelbot.hil_mocks.world_config import load_world
 from tunnelbot.hil_mocks.world_raycast import CLASS_NAMES, MeshWorld
@@ -270,7 +267,7 @@ def test_texture_tables_interpolate_what_the_per_pixel_evaluation_gives(tunnel_f
     pts = (T_wd[:3, 3] + d_w * np.where(ok, hits.t, 0.0)[:, None]).astype(np.float32)
     cls = np.where(ok, hits.cls, 0).astype(np.uint8)
     a_tab, c_tab = fast._attrs(hits, pts, cls)
-    direct = fast._smooth_attrs(pts, cls)
+    direct = fast.texture.smooth_attrs(pts, cls)
     wall = ok & ((cls == CLASS_NAMES.index("wall")) | (cls == CLASS_NAMES.index("face")))
     assert wall.mean() > 0.1
     assert np.percentile(np.abs(a_tab - direct[:, 0])[wall], 99) < 0.01  # height above the floor line, m
@@ -286,9 +283,9 @@ def test_texture_tables_interpolate_what_the_per_pixel_evaluation_gives(tunnel_f
 
 def test_value_noise_is_trilinear_on_a_periodic_lattice():
     from scipy.ndimage import map_coordinates
-    from tunnelbot.hil_mocks.kinect_sim import _ValueNoise
+    from tunnelbot.hil_mocks.kinect_texture import ValueNoise
 
-    vn = _ValueNoise(np.random.default_rng(0))
+    vn = ValueNoise(np.random.default_rng(0))
     p = np.random.default_rng(1).uniform(-60, 60, (5000, 3)).astype(np.float32)
     ref = map_coordinates(vn.grid, (p.astype(np.float64) * 6.0).T % vn.n, order=1, mode="grid-wrap")
     assert np.abs(vn(p, 6.0) - ref).max() < 1e-4
