@@ -17,7 +17,7 @@ import numpy as np
 
 from .world_raycast import CLASS_NAMES
 
-__all__ = ["MAX_TABLE_EDGE", "SurfaceTexture", "ValueNoise"]
+__all__ = ["SurfaceTexture", "ValueNoise"]
 
 _WALL, _FLOOR, _SUPPORT, _OBSTACLE, _FACE = (
     CLASS_NAMES.index(n) for n in ("wall", "floor", "support", "obstacle", "face")
@@ -83,9 +83,9 @@ for _c, _col, _a0, _a1 in ((_WALL, _COAL, 0.55, 0.9), (_FACE, _COAL, 0.55, 0.9),
     _CLASS_COLOUR[_c], _CLASS_A0[_c], _CLASS_A1[_c] = _col, _a0, _a1
 
 #: Triangles with a longer edge (m) are textured per pixel, not from the corner tables (walls: ~0.12 m, floor ~0.07 m).
-MAX_TABLE_EDGE = 0.3
+_MAX_TABLE_EDGE = 0.3
 #: Per (world, texture seed): the smooth texture attributes at every triangle corner (see SurfaceTexture.corner_tables).
-TRI_TABLE_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_TRI_TABLE_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 class SurfaceTexture:
@@ -125,7 +125,7 @@ class SurfaceTexture:
         [height / debris term, coarse noise, IR reflectance] the value at corner 0 and its
         steps to corners 1 and 2, each a contiguous column, so that a hit's value is
         ``p[0][row] + u * p[1][row] + v * p[2][row]``, and per triangle whether it is too large
-        for that (an edge over :data:`MAX_TABLE_EDGE`: end faces, long beams, obstacles; their
+        for that (an edge over :data:`_MAX_TABLE_EDGE`: end faces, long beams, obstacles; their
         hits are textured per pixel). Built once per world and texture seed
         from the world's mesh parts; None when the world does not expose them (then everything
         is evaluated per pixel, more slowly).
@@ -135,7 +135,7 @@ class SurfaceTexture:
         if not isinstance(parts, Mapping) or not gclass or any(c not in parts for c in gclass.values()):
             return None
         try:
-            per_world = TRI_TABLE_CACHE.setdefault(self.world, {})
+            per_world = _TRI_TABLE_CACHE.setdefault(self.world, {})
         except TypeError:  # not weak-referenceable: no cache
             per_world = {}
         if self.seed in per_world:
@@ -153,7 +153,7 @@ class SurfaceTexture:
             tri = np.asarray(tri, dtype=np.intp)
             corner_vals.append(per_vertex[:, tri])  # (3, T_g, 3)
             e = np.linalg.norm(v[tri] - v[np.roll(tri, 1, axis=1)], axis=2).max(axis=1)
-            big.append(e > MAX_TABLE_EDGE)
+            big.append(e > _MAX_TABLE_EDGE)
             offs[gid] = off
             off += len(tri)
         cv = np.concatenate(corner_vals, axis=1)
