@@ -48,8 +48,9 @@ from tunnelbot.drivers.realtime import CONTROL_PRIORITY
 from tunnelbot.firmware_protocol import codec, framing
 from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.hil_mocks.faults import Fault
-from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
-from tunnelbot.hil_mocks.world import default_world_config
+from tunnelbot.hil_mocks.sim_config import SimConfig
+from tunnelbot.hil_mocks.simulation import Simulation
+from tunnelbot.hil_mocks.world_config import default_world_config
 from tunnelbot.robot.config import load_config
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -9,8 +9,9 @@ import pytest
 from tunnelbot.drivers.errors import CommandRejectedError, DriverError
 from tunnelbot.drivers.host_board import HostBoard
 from tunnelbot.firmware_protocol import messages as m
-from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
-from tunnelbot.hil_mocks.world import default_world_config
+from tunnelbot.hil_mocks.sim_config import SimConfig
+from tunnelbot.hil_mocks.simulation import Simulation
+from tunnelbot.hil_mocks.world_config import default_world_config
 from tunnelbot.robot.config import load_config
 
 pytestmark = pytest.mark.hil

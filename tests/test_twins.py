@@ -124,7 +124,8 @@ def test_estop_latch_is_cleared_only_by_clear_estop(pc, sim):
 
 @pytest.mark.slow
 def test_range_stop_before_an_obstacle_and_reverse_allowed(make_sim):
-    from tunnelbot.hil_mocks.world import Obstacle, TunnelWorld, default_world_config
+    from tunnelbot.hil_mocks.world import TunnelWorld
+    from tunnelbot.hil_mocks.world_config import Obstacle, default_world_config
 
     world = TunnelWorld(
         default_world_config(length=8.0, support_kind="none", obstacles=(Obstacle(s=3.2, height=0.6, width=1.0),))
@@ -506,7 +507,8 @@ def test_waiting_frames_drains_without_blocking_and_counts_a_receive_error():
 
 
 def test_the_ground_truth_temp_file_is_removed_on_stop_and_a_given_path_kept(tmp_path):
-    from tunnelbot.hil_mocks.simulation import SimConfig, Simulation
+    from tunnelbot.hil_mocks.sim_config import SimConfig
+    from tunnelbot.hil_mocks.simulation import Simulation
 
     own = Simulation(SimConfig(), seed=1, realtime=False)
     own.open()
@@ -527,7 +529,7 @@ def test_the_twins_and_the_shipped_config_are_built_as_the_spec_says():
     import dataclasses
 
     from tunnelbot.hil_mocks.host_board import HostSettings
-    from tunnelbot.hil_mocks.simulation import SimConfig
+    from tunnelbot.hil_mocks.sim_config import SimConfig
     from tunnelbot.robot.config import load_config
 
     spec, cfg = m.SPEC, SimConfig()
