@@ -140,8 +140,8 @@ def _world_truth(path: str) -> dict:
 
 def _scan(args: argparse.Namespace) -> int:
     from ..drivers.camera import open_camera
-    from ..drivers.recording import MIB
-    from .capture import Capture, CaptureOptions, check_recording_path, describe_link, open_writer
+    from ..drivers.recording import MIB, check_recording_path
+    from .capture import Capture, CaptureOptions, describe_link, open_writer
     from .robot import Robot
     from .route import load_route
 

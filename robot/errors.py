@@ -13,3 +13,7 @@ class ConfigError(SchemaError):
 
 class SafetyStopError(RobotError):
     """A motion was refused or ended by the safety supervisor; the message says why."""
+
+
+class CaptureError(RobotError):
+    """Capture could not go on (no frames, robot lost); the recording so far is closed cleanly."""

@@ -17,7 +17,8 @@ import numpy as np
 
 from ..recon.errors import InputDataError
 from ..recon.levelling import LevelStation, Stand, consistent_stands, repeatability, solve_station
-from .odometry import Odometry, Pose
+from .odometry import Odometry
+from .pose import Pose
 from .route import Levelling
 
 __all__ = ["LEVELLING_TURNS", "LevellingOutcome", "level", "stand_from"]

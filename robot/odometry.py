@@ -18,42 +18,8 @@ turning. Roll and pitch are the tilt filter's estimates: their variance and thei
 correlation with the position are carried through the fixed-gain update (see below), so a
 pitch error that persists (lag, an uncompensated acceleration) shows up in the z variance.
 
-Tilt. The tilt sensor is an accelerometer: it measures the specific force, so at a forward
-acceleration ``a_x`` it reads ``pitch_meas = pitch - atan2(a_x, g)`` (REP-103: positive
-pitch is nose down, and accelerating tips the gravity vector back) and in a turn
-``roll_meas = roll + atan2(v*omega, g)`` (centripetal). Uncorrected, a 0.8 m/s^2 ramp reads
-as 0.08 rad of pitch and z drifts by 8 cm per metre driven. The odometry knows the body
-acceleration from the tracks, so :class:`TiltFilter` does what an AHRS without a gyro can:
-
-1. ``a_x`` is the track speed (per sample, from the counts) differentiated and low-passed
-   with ``accel_time_constant`` (the bandwidth of the sensor's own filter); a raw step
-   beyond ``max_accel`` is an encoder/timing artefact (a stale count followed by a double
-   one) and is skipped. ``a_y = v * omega`` from the same speeds.
-2. The reading is compensated ``pitch_c = pitch_meas + atan2(a_x, g)``, ``roll_c =
-   roll_meas - atan2(a_y, g)``; the reading used is the one from when ``a_x`` applies:
-   one telemetry period back (the difference of two per-step speeds is centred there) plus
-   ``encoder_latency`` (the counts reach the host board over CAN after the tilt sample;
-   against the twins the compensated residual is smallest at 10 ms).
-3. A gate rejects readings no chassis can produce: an innovation beyond
-   ``max_rate * (dt + time_constant) + gate_sigma * sigma`` (a wall contact reads as a
-   0.5 rad jump within one sample; ``sigma`` includes the compensation's uncertainty). A rejected run
-   longer than ``reacquire_s`` is a real change (lifted, tipped onto a step): the estimate
-   jumps to the reading and its variance restarts at the reading's.
-4. A first-order low-pass with ``time_constant`` (gain ``alpha = 1 - exp(-dt/tau)``)
-   smooths what the compensation leaves (encoder quantisation, timing). Its variance is
-   propagated exactly for a fixed gain: ``P <- (1-alpha)^2 (P + q) + alpha^2 R`` with
-   ``R = tilt_noise^2 + (compensation_uncertainty * |correction|)^2`` (a large correction
-   is trusted less: track slip makes ``a_x`` wrong) and ``q = terrain_noise^2 * |d|``
-   (how far the true tilt can wander per metre driven), floored at ``tilt_noise^2`` (the
-   sensor's stated accuracy; its bias is not averaged away).
-
-Mount. A tilt sensor reads its own frame's pitch and roll. Mounted off the body's axes
-(``sensors.tilt.mount.rpy``, its misalignment: 5 mrad of it reads every slope 5 mrad wrong),
-each reading is taken back to the body: the up direction it implies, ``(-sin p, sin r cos p,
-cos r cos p)`` in the sensor frame, is rotated by ``R_base_sensor`` and the body's pitch and
-roll read off it, before the acceleration compensation. ``reconstruct`` estimates what is
-left of that misalignment from the spots the run stood on facing both ways
-(``recon.priors.estimate_tilt_bias``) and says what to add to the mount.
+Tilt. Pitch and roll are the tilt sensor's readings less the acceleration the tracks measure,
+gated and low-passed, taken back to the body through the sensor's mount: see :mod:`.tilt_filter`.
 
 Robustness. Encoder counts are i32 and wrap at 2^31: deltas are taken modulo 2^32. A board
 reset (the link reports a fresh HELLO, or ``board_time`` jumps backwards by more than
@@ -87,31 +53,21 @@ import numpy as np
 from .config import rpy_xyz_to_matrix
 from .errors import RobotError
 from .kinematics import TrackKinematics
+from .pose import Pose, PoseUnavailableError, extrapolate_pose, interpolate_pose
+from .tilt_filter import TiltEstimator, TiltFilter, tilt_in_base
 
 __all__ = [
     "BoardClock",
-    "G",
     "Odometry",
     "OdometryNoise",
     "OdometryStats",
-    "Pose",
-    "PoseUnavailableError",
-    "TiltFilter",
-    "matrix_to_quat",
-    "quat_to_matrix",
     "rpy_to_matrix",
-    "slerp",
     "wrap_i32_delta",
 ]
 
 _TWO32 = 1 << 32
 _TWO31 = 1 << 31
-G = 9.80665  # m/s^2, standard gravity (what an accelerometer tilt sensor is calibrated against)
 _PITCH, _ROLL = 4, 3  # their rows in the covariance
-
-
-class PoseUnavailableError(RobotError):
-    """No pose can be given at the requested time (before the first sample, or too far ahead)."""
 
 
 def wrap_i32_delta(new: int, old: int) -> int:
@@ -124,64 +80,6 @@ def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
     return np.ascontiguousarray(rpy_xyz_to_matrix((0.0, 0.0, 0.0), (roll, pitch, yaw))[:3, :3])
 
 
-def tilt_in_base(pitch: float, roll: float, R_base_sensor: np.ndarray) -> tuple[float, float]:
-    """The body's (pitch, roll) from a tilt sensor's reading of its own, mounted ``R_base_sensor``."""
-    sp, cp, sr, cr = math.sin(pitch), math.cos(pitch), math.sin(roll), math.cos(roll)
-    R = R_base_sensor
-    u = (-sp, sr * cp, cr * cp)  # up, in the sensor frame
-    ux = R[0, 0] * u[0] + R[0, 1] * u[1] + R[0, 2] * u[2]
-    uy = R[1, 0] * u[0] + R[1, 1] * u[1] + R[1, 2] * u[2]
-    uz = R[2, 0] * u[0] + R[2, 1] * u[1] + R[2, 2] * u[2]
-    return math.atan2(-ux, math.hypot(uy, uz)), math.atan2(uy, uz)
-
-
-def matrix_to_quat(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (x, y, z, w) of a rotation matrix (w >= 0)."""
-    m = np.asarray(R, dtype=float)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        q = np.array([(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s])
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-        q = np.array([0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s])
-    elif m[1, 1] > m[2, 2]:
-        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-        q = np.array([(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s])
-    else:
-        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-        q = np.array([(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s])
-    q /= np.linalg.norm(q)
-    return -q if q[3] < 0 else q
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """3x3 rotation of a quaternion (x, y, z, w)."""
-    x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def slerp(q0: np.ndarray, q1: np.ndarray, u: float) -> np.ndarray:
-    """Spherical linear interpolation between unit quaternions (shortest path)."""
-    q0 = np.asarray(q0, dtype=float)
-    q1 = np.asarray(q1, dtype=float)
-    dot = float(np.dot(q0, q1))
-    if dot < 0:
-        q1, dot = -q1, -dot
-    if dot > 0.9995:
-        q = q0 + u * (q1 - q0)
-        return q / np.linalg.norm(q)
-    theta = math.acos(min(1.0, dot))
-    s = math.sin(theta)
-    return (math.sin((1 - u) * theta) / s) * q0 + (math.sin(u * theta) / s) * q1
-
-
 @dataclass(frozen=True, kw_only=True)
 class OdometryNoise:
     """Growth of the odometry covariance (see the module docstring for the model)."""
@@ -191,31 +89,6 @@ class OdometryNoise:
     heading_drift: float = 0.01  # rad/sqrt(m): heading error from unequal slip driving straight
     tilt_noise: float = 0.002  # rad: tilt sensor noise (std)
     reset_position_var: float = 0.01  # m^2 added at a board reset (motion during the reset is unseen)
-
-
-@dataclass(frozen=True, kw_only=True)
-class TiltFilter:
-    """How the tilt readings become pitch and roll (see "Tilt" in the module docstring).
-
-    The defaults suit an accelerometer inclinometer on a tracked chassis at up to ~1 m/s;
-    :meth:`raw` takes the readings as they are (a sensor that compensates itself).
-    """
-
-    compensate: bool = True  # subtract the acceleration the tracks measure
-    time_constant: float = 0.05  # s, low-pass of the compensated reading (0: none); lag vs smoothing
-    accel_time_constant: float = 0.02  # s, low-pass of the differentiated track speed
-    encoder_latency: float = 0.01  # s, the counts reach the host board this much after the tilt sample
-    max_accel: float = 9.80665  # m/s^2: beyond 1 g a raw acceleration step is an artefact
-    max_rate: float | None = 1.0  # rad/s: fastest real body tilt change (None: no gate)
-    gate_sigma: float = 4.0  # the gate's allowance for noise, in standard deviations
-    reacquire_s: float = 0.3  # s of consecutive rejections after which the reading is believed
-    compensation_uncertainty: float = 0.25  # relative error of the correction (slip, timing)
-    terrain_noise: float = 0.05  # rad/sqrt(m): true tilt random walk while driving
-
-    @classmethod
-    def raw(cls) -> TiltFilter:
-        """Readings taken straight (no compensation, no filter, no gate): the previous behaviour."""
-        return cls(compensate=False, time_constant=0.0, encoder_latency=0.0, max_rate=None)
 
 
 @dataclass
@@ -230,38 +103,6 @@ class OdometryStats:
     wraps: int = 0
     tilt_rejected: int = 0  # tilt readings refused by the plausibility gate (wall contact, bump)
     tilt_reacquired: int = 0  # times a long rejected run was accepted as a real tilt change
-
-
-@dataclass(frozen=True, kw_only=True)
-class Pose:
-    """One odometry pose; ``t_ns`` is host monotonic ns (see :class:`BoardClock`)."""
-
-    t_ns: int
-    T_world_base: np.ndarray
-    covariance: np.ndarray  # 6x6 over (x, y, z, roll, pitch, yaw)
-    distance: float = 0.0  # m travelled along the path so far
-    board_time_us: int | None = None
-    v: float = 0.0  # m/s, forward
-    omega: float = 0.0  # rad/s, body yaw rate
-    extrapolated: bool = False
-
-    @property
-    def position(self) -> np.ndarray:
-        return self.T_world_base[:3, 3]
-
-    @property
-    def yaw(self) -> float:
-        R = self.T_world_base
-        return math.atan2(R[1, 0], R[0, 0])
-
-    @property
-    def pitch(self) -> float:
-        return -math.asin(max(-1.0, min(1.0, self.T_world_base[2, 0])))
-
-    @property
-    def roll(self) -> float:
-        R = self.T_world_base
-        return math.atan2(R[2, 1], R[2, 2])
 
 
 class BoardClock:
@@ -311,57 +152,6 @@ class _State:
     distance: float = 0.0
 
 
-class _TiltEstimator:
-    """State of the tilt compensation and filter (the covariance lives in the odometry's P)."""
-
-    def __init__(self, cfg: TiltFilter) -> None:
-        self.cfg = cfg
-        self.value = [0.0, 0.0]  # pitch, roll
-        self.known = [False, False]
-        self.rejected_since: list[int | None] = [None, None]  # board us a run of rejections began
-        self.readings: deque[tuple[int, float | None, float | None]] = deque(maxlen=64)
-        self.reset_motion()
-
-    def reset_motion(self) -> None:
-        """The counts were re-baselined: the speed history is gone."""
-        self._prev: tuple[float, float] | None = None  # (v, dt) of the last step
-        self.v = self.omega = 0.0
-        self.a_x = 0.0
-
-    def motion(self, v: float, omega: float, dt: float) -> None:
-        """One step of the track-derived forward speed (m/s) and yaw rate (rad/s) over ``dt`` s."""
-        tc = self.cfg.accel_time_constant
-        k = 1.0 if tc <= 0 else 1.0 - math.exp(-dt / tc)
-        if self._prev is not None:
-            v0, dt0 = self._prev
-            a_raw = (v - v0) / (0.5 * (dt + dt0))
-            if abs(a_raw) <= self.cfg.max_accel:  # beyond: a stale count then a double one, not motion
-                self.a_x += k * (a_raw - self.a_x)
-        self._prev = (v, dt)
-        self.v += k * (v - self.v)
-        self.omega += k * (omega - self.omega)
-
-    def corrections(self) -> tuple[float, float]:
-        """(pitch, roll) to add to a reading to remove the acceleration the tracks measure."""
-        if not self.cfg.compensate:
-            return 0.0, 0.0
-        return math.atan2(self.a_x, G), -math.atan2(self.v * self.omega, G)
-
-    def reading(self, board_us: int, pitch: float | None, roll: float | None) -> tuple[float | None, float | None]:
-        """The reading taken when the acceleration estimate applies: ``encoder_latency`` + one step before."""
-        q = self.readings
-        q.append((board_us, pitch, roll))
-        if not all(self.known) or not self.cfg.compensate:  # seed the estimate / nothing to align with
-            return pitch, roll
-        # a_x from two speed steps describes one step period ago, the counts encoder_latency before that
-        lag = self.cfg.encoder_latency + (self._prev[1] if self._prev is not None else 0.0)
-        target = board_us - lag * 1e6
-        best = min(range(len(q)), key=lambda j: abs(q[j][0] - target))
-        for _ in range(best):
-            q.popleft()
-        return q[0][1], q[0][2]
-
-
 class Odometry:
     """Integrates telemetry into poses; thread-safe (fed by a reader thread, read by others)."""
 
@@ -389,7 +179,7 @@ class Odometry:
         self.clock = clock or BoardClock()
         self.stats = OdometryStats()
         self.tilt = tilt or TiltFilter()
-        self._tilt = _TiltEstimator(self.tilt)
+        self._tilt = TiltEstimator(self.tilt)
         R = None if tilt_mount is None else np.array(tilt_mount, dtype=float)
         if R is not None and (
             R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) <= 0
@@ -681,11 +471,11 @@ class Odometry:
                     )
                 if ahead == 0:
                     return last
-                return _extrapolate(last, ahead, t_ns)
+                return extrapolate_pose(last, ahead, t_ns)
             i = bisect.bisect_right(times, t_ns)  # times[i-1] <= t < times[i]
             a, b = _unpack(self._poses[i - 1]), _unpack(self._poses[i])
         u = (t_ns - a.t_ns) / (b.t_ns - a.t_ns)
-        return _interpolate(a, b, u, t_ns)
+        return interpolate_pose(a, b, u, t_ns)
 
 
 _POSE_FIELDS = tuple(f.name for f in fields(Pose))
@@ -698,42 +488,3 @@ def _pack(p: Pose) -> tuple:
 
 def _unpack(t: tuple) -> Pose:
     return Pose(**dict(zip(_POSE_FIELDS, t, strict=True)))
-
-
-def _interpolate(a: Pose, b: Pose, u: float, t_ns: int) -> Pose:
-    T = np.eye(4)
-    q = slerp(matrix_to_quat(a.T_world_base[:3, :3]), matrix_to_quat(b.T_world_base[:3, :3]), u)
-    T[:3, :3] = quat_to_matrix(q)
-    T[:3, 3] = (1 - u) * a.T_world_base[:3, 3] + u * b.T_world_base[:3, 3]
-    bt = None
-    if a.board_time_us is not None and b.board_time_us is not None:
-        bt = round(a.board_time_us + u * (b.board_time_us - a.board_time_us))
-    return Pose(
-        t_ns=t_ns,
-        T_world_base=T,
-        covariance=(1 - u) * a.covariance + u * b.covariance,
-        distance=(1 - u) * a.distance + u * b.distance,
-        board_time_us=bt,
-        v=(1 - u) * a.v + u * b.v,
-        omega=(1 - u) * a.omega + u * b.omega,
-    )
-
-
-def _extrapolate(last: Pose, dt: float, t_ns: int) -> Pose:
-    R = last.T_world_base[:3, :3]
-    dyaw = last.omega * dt
-    c, s = math.cos(dyaw), math.sin(dyaw)
-    Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-    T = np.eye(4)
-    T[:3, :3] = R @ Rz
-    T[:3, 3] = last.T_world_base[:3, 3] + R[:, 0] * last.v * dt
-    return Pose(
-        t_ns=t_ns,
-        T_world_base=T,
-        covariance=last.covariance,
-        distance=last.distance + abs(last.v) * dt,
-        board_time_us=None if last.board_time_us is None else last.board_time_us + round(dt * 1e6),
-        v=last.v,
-        omega=last.omega,
-        extrapolated=True,
-    )

@@ -37,7 +37,9 @@ from .config import MOTOR_NAMES
 from .drive import DriveCommand, DriveController, RouteFollower
 from .errors import RobotError, SafetyStopError
 from .kinematics import TrackKinematics
-from .odometry import Odometry, OdometryNoise, Pose
+from .mission import Mission, MissionState
+from .odometry import Odometry, OdometryNoise
+from .pose import Pose
 from .robot_options import add_robot_options, config_from_args
 from .safety import SafetyEvent, SafetyInput, StopReason, Supervisor
 
@@ -389,34 +391,19 @@ class Robot:
             lookahead=lookahead,
             tolerance=tolerance,
         )
-        period = 1.0 / self.control_rate
-        start = time.monotonic()
-        blocked_since: float | None = None
+        mission = Mission(self, route_length=follower.length)  # no stations, levelling or recording
         try:
-            while True:
-                pose = self.wait_for_telemetry()
-                x, y, _ = pose.position
-                v, w, done = follower.command(x, y, pose.yaw)
-                if done:
-                    self.controller.stop()
-                    return pose
-                self.controller.request(v, w)
-                if on_step is not None:
-                    on_step(pose, follower)
-                now = time.monotonic()
-                if not self.supervisor.ok:
-                    blocked_since = blocked_since or now
-                    if now - blocked_since > stop_timeout:
-                        raise SafetyStopError(f"route stopped by the safety supervisor: {self.supervisor.describe()}")
-                else:
-                    blocked_since = None
-                if now - start > timeout:
-                    raise RobotError(
-                        f"route not finished within {timeout:g} s ({follower.progress:.1f} of {follower.length:.1f} m)"
-                    )
-                time.sleep(period)
+            end = mission.follow(follower, timeout=timeout, stop_timeout=stop_timeout, on_step=on_step)
+            mission.enter(MissionState.DONE)
         finally:
             self.controller.stop()
+        if end.completed and end.pose is not None:
+            return end.pose
+        if end.ended_by == "timeout":
+            raise RobotError(
+                f"route not finished within {timeout:g} s ({end.progress_m:.1f} of {follower.length:.1f} m)"
+            )
+        raise SafetyStopError(f"route stopped by the safety supervisor: {end.safety}")
 
     def drive_to(self, x: float, y: float, **kw: Any) -> Pose:
         """Drive to one point (odometry frame); see :meth:`follow_route` for the options."""

@@ -33,12 +33,12 @@ from ..recon.pipeline import RGBDFrame, Sensor
 from ..recon.pointcloud import CameraIntrinsics, ray_table
 from ..recon.trajectory import Trajectory
 from ..typed_yaml import from_mapping
-from .capture import slow_on_the_same_arc
 from .config import load_config
 from .demo import FLIPPERS_RAISED, demo_world
 from .drive import DriveController, RouteFollower, wrap_angle
 from .kinematics import TrackKinematics
 from .levelling import level
+from .mission import slow_on_the_same_arc
 from .odometry import Odometry, OdometryNoise
 from .route import Levelling, route_from_centreline
 

@@ -10,19 +10,13 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from tunnelbot.drivers.camera import KinectFrame, open_camera
-from tunnelbot.drivers.recording import RecordingError, RecordingFullError, RecordingReader
-from tunnelbot.robot.capture import (
-    Capture,
-    CaptureOptions,
-    FrameClock,
-    check_recording_path,
-    describe_link,
-    open_writer,
-    slow_on_the_same_arc,
-)
+from tunnelbot.drivers.recording import RecordingError, RecordingFullError, RecordingReader, check_recording_path
+from tunnelbot.robot.capture import Capture, CaptureOptions, describe_link, open_writer
 from tunnelbot.robot.config import load_config
 from tunnelbot.robot.demo import GroundTruthTail, Twins, demo_world
 from tunnelbot.robot.errors import RobotError
+from tunnelbot.robot.mission import slow_on_the_same_arc
+from tunnelbot.robot.recorder import FrameClock, PoseTrack
 from tunnelbot.robot.robot import Robot
 from tunnelbot.robot.route import Route
 from tunnelbot.typed_yaml import from_mapping
@@ -132,21 +126,21 @@ def test_output_is_checked_before_any_device(tmp_path):
 
 
 def test_pose_at_interpolates_between_received_poses():
-    r = from_mapping(Route, {"waypoints": [[0, 0], [1, 0]]})
-    cap = Capture(None, None, None, r)
+    track = PoseTrack()
     A, B = np.eye(4), np.eye(4)
     B[:3, 3] = (1.0, 0.0, 0.0)
     c, s = math.cos(0.2), math.sin(0.2)
     B[:2, :2] = [[c, -s], [s, c]]
-    cap._track.extend([(1_000, A, np.eye(6)), (3_000, B, 3 * np.eye(6))])
-    T, cov = cap.pose_at(2_000)
+    track.append(1_000, A, np.eye(6))
+    track.append(3_000, B, 3 * np.eye(6))
+    T, cov = track.pose_at(2_000)
     assert T[0, 3] == pytest.approx(0.5) and math.atan2(T[1, 0], T[0, 0]) == pytest.approx(0.1)
     assert cov[0, 0] == pytest.approx(2.0)
-    assert np.allclose(cap.pose_at(3_000 + 50_000_000)[0], B)  # just past the newest: the newest
+    assert np.allclose(track.pose_at(3_000 + 50_000_000)[0], B)  # just past the newest: the newest
     with pytest.raises(RobotError, match="stalled"):
-        cap.pose_at(3_000 + 500_000_000)
+        track.pose_at(3_000 + 500_000_000)
     with pytest.raises(RobotError, match="before the oldest"):
-        cap.pose_at(10)
+        track.pose_at(10)
 
 
 # ------------------------------------------------------------------------------------ with twins

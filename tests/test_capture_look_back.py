@@ -20,9 +20,9 @@ from tunnelbot.robot.demo import FLIPPERS_RAISED, Twins, demo_world, recon_confi
 @pytest.mark.slow
 def test_look_back_pivots_scans_behind_and_drives_on_facing_the_route(tmp_path, monkeypatch):
     """Look-back frames face back along the roadway; the pivot back restores the heading; none near the start."""
-    import tunnelbot.robot.capture as capture_mod
+    import tunnelbot.robot.mission as mission_mod
 
-    monkeypatch.setattr(capture_mod, "LOOK_BACK_MIN", 2.0)  # (6 m in a roadway; shorter here to keep the test quick)
+    monkeypatch.setattr(mission_mod, "LOOK_BACK_MIN", 2.0)  # (6 m in a roadway; shorter here to keep the test quick)
     with Twins(demo_world(12.0, seed=3), seed=3, workdir=tmp_path, color=False) as tw:  # tilt bias -10, -9 mrad
         yaw = math.atan2(tw.T_world_base0[1, 0], tw.T_world_base0[0, 0])
         # look back every 0.7 m, but not at 0.7 and 1.4 (within LOOK_BACK_MIN): at 2.1, then 2.8; the
@@ -83,9 +83,9 @@ def test_look_back_pivots_scans_behind_and_drives_on_facing_the_route(tmp_path, 
 @pytest.mark.slow
 def test_a_stop_during_a_look_back_pivot_ends_the_route_and_keeps_the_recording(tmp_path, monkeypatch):
     """An e-stop while pivoting: the pivot is held, the route ends (ended_by "turn"), the frames so far are kept."""
-    import tunnelbot.robot.capture as capture_mod
+    import tunnelbot.robot.mission as mission_mod
 
-    monkeypatch.setattr(capture_mod, "LOOK_BACK_MIN", 0.0)  # look back at the first station past the start
+    monkeypatch.setattr(mission_mod, "LOOK_BACK_MIN", 0.0)  # look back at the first station past the start
     with Twins(demo_world(12.0, seed=6), seed=6, workdir=tmp_path, color=False) as tw:
         route = _straight_route(tw, 2.0, capture="stop-and-scan", scan_spacing=1.0, look_back_every=1.0)
         rec = tmp_path / "rec"

@@ -10,18 +10,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
 from tunnelbot.robot.kinematics import TrackKinematics
-from tunnelbot.robot.odometry import (
-    BoardClock,
-    G,
-    Odometry,
-    PoseUnavailableError,
-    matrix_to_quat,
-    quat_to_matrix,
-    rpy_to_matrix,
-    slerp,
-    wrap_i32_delta,
-)
+from tunnelbot.robot.odometry import BoardClock, Odometry, rpy_to_matrix, wrap_i32_delta
+from tunnelbot.robot.pose import PoseUnavailableError, interpolate_rotation
+from tunnelbot.robot.tilt_filter import G
 
 MPT = 1e-4  # metres per tick, easy numbers
 KIN = TrackKinematics(track_gauge=0.5, steering_efficiency=0.8)
@@ -204,12 +197,11 @@ def test_pose_at_interpolates_and_refuses_out_of_range():
 @given(
     roll=st.floats(-3, 3), pitch=st.floats(-1.5, 1.5), yaw=st.floats(-3, 3), u=st.floats(0, 1), dyaw=st.floats(-1, 1)
 )
-def test_quaternion_helpers(roll, pitch, yaw, u, dyaw):
+def test_rotation_interpolation(roll, pitch, yaw, u, dyaw):
     R = rpy_to_matrix(roll, pitch, yaw)
-    np.testing.assert_allclose(quat_to_matrix(matrix_to_quat(R)), R, atol=1e-9)
-    q0 = matrix_to_quat(rpy_to_matrix(0, 0, yaw))
-    q1 = matrix_to_quat(rpy_to_matrix(0, 0, yaw + dyaw))
-    Ru = quat_to_matrix(slerp(q0, q1, u))
+    np.testing.assert_allclose(Rotation.from_quat(Rotation.from_matrix(R).as_quat()).as_matrix(), R, atol=1e-9)
+    np.testing.assert_allclose(interpolate_rotation(R, R, u), R, atol=1e-9)
+    Ru = interpolate_rotation(rpy_to_matrix(0, 0, yaw), rpy_to_matrix(0, 0, yaw + dyaw), u)
     np.testing.assert_allclose(Ru, rpy_to_matrix(0, 0, yaw + u * dyaw), atol=1e-6)
 
 

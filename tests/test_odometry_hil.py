@@ -17,8 +17,9 @@ import pytest
 from tunnelbot.hil_mocks.world import default_world_config
 from tunnelbot.robot.config import load_config
 from tunnelbot.robot.kinematics import TrackKinematics
-from tunnelbot.robot.odometry import Odometry, OdometryNoise, TiltFilter
+from tunnelbot.robot.odometry import Odometry, OdometryNoise
 from tunnelbot.robot.robot import Robot
+from tunnelbot.robot.tilt_filter import TiltFilter
 
 pytestmark = pytest.mark.hil
 

@@ -16,7 +16,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from tunnelbot.robot.kinematics import TrackKinematics
-from tunnelbot.robot.odometry import G, Odometry, OdometryNoise, TiltFilter
+from tunnelbot.robot.odometry import Odometry, OdometryNoise
+from tunnelbot.robot.tilt_filter import G, TiltFilter
 
 MPT = 1e-5  # m per tick (the robot's is 9.3e-6)
 KIN = TrackKinematics(track_gauge=0.5, steering_efficiency=0.8)
@@ -222,7 +223,8 @@ def test_a_mounted_sensors_reading_goes_back_to_the_body(body, mount, yaw):
     """What a sensor mounted ``R_base_sensor`` reads of its own frame, taken back through the
     mount, is the body's pitch and roll, whatever the heading and the mount's yaw."""
     from scipy.spatial.transform import Rotation
-    from tunnelbot.robot.odometry import rpy_to_matrix, tilt_in_base
+    from tunnelbot.robot.odometry import rpy_to_matrix
+    from tunnelbot.robot.tilt_filter import tilt_in_base
 
     pitch, roll = body
     R_bs = rpy_to_matrix(*mount)

@@ -151,7 +151,7 @@ def test_sigkill_mid_capture_then_reconstruct_up_to_the_last_complete_frame(twin
     assert not s["closed_cleanly"] and s["recovered_now"] and "recovered" in s["recovered"]["describe"]
     assert s["frames"] >= shown and s["recovered"]["partial_frames_dropped"] <= 1
     # ... and reconstruct reads all of them, seeded by the wheel odometry recorded before the kill. The last frame
-    # may lie past the last odometry sample (capture waits at most capture.ODOMETRY_WAIT for the odometry after a frame
+    # may lie past the last odometry sample (capture waits at most recorder.ODOMETRY_WAIT for the odometry after a frame
     # and the kill can land in between): reconstruct leaves such a frame out rather than extrapolate, and counts it
     out = tmp_path / "recon"
     res = run_cli("-q", "reconstruct", str(rec), "--out", str(out), "--prior", "odometry", "--no-fusion", timeout=120)

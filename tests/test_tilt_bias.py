@@ -269,7 +269,8 @@ def test_a_removed_estimate_says_what_to_add_to_the_sensors_mount():
         s = tilt_mount_suggestion(info)
         return None if s is None else word(s)
 
-    from tunnelbot.robot.odometry import rpy_to_matrix, tilt_in_base
+    from tunnelbot.robot.odometry import rpy_to_matrix
+    from tunnelbot.robot.tilt_filter import tilt_in_base
 
     info = {"status": "removed", "pitch_rad": -0.0098, "roll_rad": -0.0090, "spots": 8, "spread_rad": 0.001}
     hint = tilt_mount_hint(info)
