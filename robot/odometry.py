@@ -15,7 +15,7 @@ m, angles in rad). Per step the track distance gets a random-walk variance
 ``distance_noise^2 * |d|`` and the heading ``turn_noise^2 * |d_psi| + heading_drift^2 *
 |d|``, propagated through the motion Jacobian; so it grows with distance and faster with
 turning. Roll and pitch are the tilt filter's estimates: their variance and their
-correlation with the position are carried through the fixed-gain update (see below), so a
+correlation with the position are carried through the fixed-gain update (:mod:`.tilt_filter`), so a
 pitch error that persists (lag, an uncompensated acceleration) shows up in the z variance.
 
 Tilt. Pitch and roll are the tilt sensor's readings less the acceleration the tracks measure,
@@ -37,7 +37,8 @@ clock capture stamps camera frames with. A sample's board time (µs) is mapped t
 minimum of ``(host receive time - board_time*1000)`` over a sliding window (the sample
 with the least transport delay bounds the offset best; the window follows crystal drift).
 The mapping restarts at a board reset. :meth:`Odometry.pose_at` interpolates (slerp for
-rotation, linear for translation and covariance) at any host time within the history.
+rotation, :func:`~robot.pose.interpolate_rotation`; linear for translation and covariance) at
+any host time within the history.
 """
 
 from __future__ import annotations
