@@ -8,13 +8,14 @@ side in through three callables (``event``, ``scan``, ``check``); ``follow_route
 The state is explicit (:class:`MissionState`, whose values are the phases progress displays
 show) and moves only along :data:`TRANSITIONS`, the ones the loop below takes::
 
-    starting ─┬─> settling ─┬─> levelling ─> settling/turning (the spin's stands and pivots) ─┐
-              │             ├─> scanning ─┬─> driving                                        │
-              │             │             ├─> turning (look back) ─> settling ─> scanning    │
-              │             │             └─> settling (a levelling spin after the scan)     │
-              └─> driving <─┴───────────────────────────────────────────────────────────────┘
-                  driving <─> blocked (held by the safety supervisor) ─> settling (last scan)
-    any ─> done (route completed or ended: obstacle, safety, turn, timeout), any ─> aborted (an error)
+    starting  -> settling (a levelling spin or a scan first), driving
+    driving   -> settling (a station, a levelling spin), blocked
+    blocked   -> driving (the hold ended), settling (a station reached, the obstacle's last scan)
+    settling  -> levelling, scanning, turning (a spin's next pivot), driving (a spin done)
+    levelling -> settling, turning
+    turning   -> settling, driving (a spin's pivot failed: the route ends)
+    scanning  -> driving, turning (a look-back), settling (a levelling spin)
+    any state -> done (completed, or ended: obstacle, safety, turn, timeout), aborted (an error)
 
 A transition the table does not hold is a bug (:class:`MissionStateError`). One state is kept
 as the loop always had it: after a board fault is cleared (``fault_retries``) the state stays
