@@ -146,3 +146,22 @@ def test_a_second_sigterm_does_not_cut_the_clean_up_short(twins, tmp_path):
     assert proc.returncode == 128 + signal.SIGTERM, err
     with RecordingReader(rec, repair=False) as r:
         assert r.summary()["closed_cleanly"]
+
+
+def test_sigterm_stops_the_sim_as_ctrl_c_does_and_leaves_nothing_behind():
+    """systemd or docker stopping ``tunnelbot sim``: the same clean stop as Ctrl-C (exit 0), the pty
+    link and the ground-truth temp file it made removed."""
+    import os
+
+    from conftest import start_sim
+
+    proc, info = start_sim("--seed", "2")
+    try:
+        assert os.path.exists(info["serial"]) and os.path.exists(info["ground_truth"])
+        proc.send_signal(signal.SIGTERM)
+        _out, err = proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    assert "stopped after" in err.splitlines()[-1] and "Traceback" not in err
+    assert not os.path.exists(info["serial"]) and not os.path.exists(info["ground_truth"])
