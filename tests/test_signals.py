@@ -165,3 +165,36 @@ def test_sigterm_stops_the_sim_as_ctrl_c_does_and_leaves_nothing_behind():
     assert proc.returncode == 0, err
     assert "stopped after" in err.splitlines()[-1] and "Traceback" not in err
     assert not os.path.exists(info["serial"]) and not os.path.exists(info["ground_truth"])
+
+
+@pytest.mark.slow
+def test_sigterm_during_the_demo_closes_its_recording_and_its_twins(tmp_path):
+    import os
+
+    out = tmp_path / "demo"
+    proc = subprocess.Popen([sys.executable, "-m", "tunnelbot.robot.cli", "demo", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:  # into the scan: twins up, recording open
+            line = proc.stdout.readline()
+            if not line or line.startswith("scan:"):
+                break
+        proc.send_signal(signal.SIGTERM)
+        text, _ = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 128 + signal.SIGTERM, text
+    assert "terminated (SIGTERM)" in text.splitlines()[-1] and "Traceback" not in text
+    with RecordingReader(out / "recording", repair=False) as r:
+        assert r.summary()["closed_cleanly"]
+    leftovers = [p for p in os.listdir("/proc") if p.isdigit() and _cmdline(p).count(str(out))]
+    assert not leftovers, "processes of the demo outlived it"
+
+
+def _cmdline(pid: str) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read().decode(errors="replace")
+    except OSError:
+        return ""
