@@ -1,7 +1,7 @@
 """Survey accuracy on the demo worlds, as a surveyor reads it: tied at the start station.
 
 For each seed, a stop-and-scan survey of ``demo_world(length, seed)`` is simulated faster than
-real time (``bench/survey_sim.py``: the twins' vehicle physics, the robot's own odometry,
+real time (``robot/survey_sim.py``: the twins' vehicle physics, the robot's own odometry,
 controller, braking and levelling spin, the simulated Kinect), reconstructed with the library
 call ``recon.pipeline.reconstruct`` at the demo's settings, and compared with the truth. Printed
 per seed: the levelling spin's bias against the twin's, and for the fused trajectory, the
@@ -27,11 +27,11 @@ import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from survey_sim import simulate_survey
 from tunnelbot.recon.metrics import survey_errors
 from tunnelbot.recon.pipeline import ReconConfig, reconstruct
 from tunnelbot.robot.demo import recon_config
 from tunnelbot.robot.route import Levelling
+from tunnelbot.robot.survey_sim import simulate_survey
 from tunnelbot.typed_yaml import from_mapping
 
 
