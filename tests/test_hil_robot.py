@@ -28,6 +28,7 @@ from tunnelbot.hil_mocks.world_config import Obstacle, default_world_config
 from tunnelbot.robot.config import load_config
 from tunnelbot.robot.robot import Robot
 from tunnelbot.robot.safety import StopReason
+from waiting import run_for, wait_for
 
 pytestmark = pytest.mark.hil
 
@@ -55,15 +56,6 @@ def make_hil_sim():
     yield make
     for s in sims:
         s.stop()
-
-
-def wait_for(pred, timeout=5.0, step=0.01):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(step)
-    return False
 
 
 def relative_truth(tr0: dict, tr: dict) -> tuple[float, float, float]:
@@ -109,8 +101,8 @@ def test_closed_route_odometry_within_slip_bound(make_hil_sim):
                 leg["first"] = (pose.position.copy(), relative_truth(tr0, sim.truth()))
 
         robot.follow_route(route, max_v=0.5, max_omega=0.6, lookahead=1.0, timeout=240, on_step=on_step)
-        assert wait_for(lambda: abs(sim.truth()["v"]) < 0.02, 5.0)
-        time.sleep(0.1)
+        wait_for(lambda: abs(sim.truth()["v"]) < 0.02, 5.0, "the robot to stand still", clock=sim)
+        run_for(sim, 0.1, "the odometry takes the last telemetry")
         pose = robot.pose()
         x, y, yaw = relative_truth(tr0, sim.truth())
         err = math.hypot(pose.position[0] - x, pose.position[1] - y)
@@ -141,24 +133,34 @@ def test_unplug_replug_and_board_reset_recover(make_hil_sim):
         events = []
         robot.link.add_state_listener(events.append)
         robot.drive(0.2, 0.0)
-        assert wait_for(lambda: sim.truth()["v"] > 0.1)
+        wait_for(lambda: sim.truth()["v"] > 0.1, 5.0, "the robot to drive forward", clock=sim)
         sim.inject(Fault(kind="pty_hangup", duration=0.5))
-        assert wait_for(lambda: any(e.kind == "lost" for e in events))
-        assert wait_for(lambda: StopReason.LINK_LOST in robot.supervisor.active, 2.0)
+        wait_for(lambda: any(e.kind == "lost" for e in events), 5.0, "the link to report the hang-up", clock=sim)
+        wait_for(
+            lambda: StopReason.LINK_LOST in robot.supervisor.active,
+            2.0,
+            "the supervisor to stop for LINK_LOST",
+            clock=sim,
+        )
         # the board's watchdog stops the motors while the cable is out
-        assert wait_for(lambda: abs(sim.truth()["v"]) < 0.02, 3.0)
-        assert wait_for(lambda: robot.link.connected, 8.0)
-        assert wait_for(lambda: robot.supervisor.ok, 3.0), robot.supervisor.describe()
+        wait_for(lambda: abs(sim.truth()["v"]) < 0.02, 3.0, "the robot to stand still", clock=sim)
+        wait_for(lambda: robot.link.connected, 8.0, "the link to reconnect", clock=sim)
+        wait_for(
+            lambda: robot.supervisor.ok,
+            3.0,
+            lambda: f"the supervisor to clear: {robot.supervisor.describe()}",
+            clock=sim,
+        )
         assert robot.link.stats().reconnects == 1
         # the board kept sending while the cable was out (~0.5 s at 100 Hz): those frames are counted lost
         assert robot.link.stats().lost_frames >= 25, robot.link.stats()
         assert robot.controller.requested == (0.0, 0.0)  # no drive-off by itself after the stop
         before = robot.pose()
         sim.inject(Fault(kind="board_reset", duration=0.2))
-        assert wait_for(lambda: any(e.kind == "reset" for e in events), 5.0)
-        assert wait_for(lambda: robot.odometry.stats.resets == 1, 3.0)
+        wait_for(lambda: any(e.kind == "reset" for e in events), 5.0, "the link to report the board reset", clock=sim)
+        wait_for(lambda: robot.odometry.stats.resets == 1, 3.0, "the odometry to take the reset", clock=sim)
         robot.drive(0.2, 0.0)  # same program, same Robot: drives again
-        assert wait_for(lambda: sim.truth()["v"] > 0.1, 5.0)
+        wait_for(lambda: sim.truth()["v"] > 0.1, 5.0, "the robot to drive forward", clock=sim)
         robot.stop()
         after = robot.pose()
         assert after.distance >= before.distance
@@ -171,16 +173,26 @@ def test_lost_heartbeat_stops_motors_and_says_why(make_hil_sim):
     sim = make_hil_sim()
     with Robot.open(CFG, sim.serial_port) as robot:
         robot.drive(0.3, 0.0)
-        assert wait_for(lambda: sim.truth()["v"] > 0.2)
+        wait_for(lambda: sim.truth()["v"] > 0.2, 5.0, "the robot to drive forward at 0.2 m/s", clock=sim)
         robot.link.heartbeats_enabled = False  # the PC "hangs": targets still flow, heartbeats do not
-        assert wait_for(lambda: StopReason.HEARTBEAT_LOST in robot.supervisor.active, 2.0)
-        assert wait_for(lambda: abs(sim.truth()["v"]) < 0.02, 3.0)
+        wait_for(
+            lambda: StopReason.HEARTBEAT_LOST in robot.supervisor.active,
+            2.0,
+            "the supervisor to stop for HEARTBEAT_LOST",
+            clock=sim,
+        )
+        wait_for(lambda: abs(sim.truth()["v"]) < 0.02, 3.0, "the robot to stand still", clock=sim)
         ev = next(e for e in robot.supervisor.events if e.reason is StopReason.HEARTBEAT_LOST)
         assert "no PC heartbeat" in ev.message
         assert robot.board.latest.watchdog_stop
         robot.link.heartbeats_enabled = True
-        assert wait_for(lambda: robot.supervisor.ok, 3.0), robot.supervisor.describe()
-        time.sleep(0.3)
+        wait_for(
+            lambda: robot.supervisor.ok,
+            3.0,
+            lambda: f"the supervisor to clear: {robot.supervisor.describe()}",
+            clock=sim,
+        )
+        run_for(sim, 0.3, "a quiet window: nothing may drive it")
         assert abs(sim.truth()["v"]) < 0.02  # stays stopped until commanded again
 
 
@@ -191,9 +203,14 @@ def test_a_board_left_in_its_watchdog_stop_is_released_at_start_and_not_replayed
     sim = make_hil_sim()
     dead = Robot.open(CFG, sim.serial_port)
     dead.drive(0.2, 0.0)
-    assert wait_for(lambda: sim.truth()["v"] > 0.1)
+    wait_for(lambda: sim.truth()["v"] > 0.1, 5.0, "the robot to drive forward", clock=sim)
     dead.link.heartbeats_enabled = False
-    assert wait_for(lambda: dead.board.latest is not None and dead.board.latest.watchdog_stop, 3.0)
+    wait_for(
+        lambda: dead.board.latest is not None and dead.board.latest.watchdog_stop,
+        3.0,
+        "the board to report its watchdog stop",
+        clock=sim,
+    )
     dead.control = False  # it dies: no final stop on close
     dead.close()
     with Robot.open(CFG, sim.serial_port) as robot:
@@ -204,7 +221,7 @@ def test_a_board_left_in_its_watchdog_stop_is_released_at_start_and_not_replayed
         robot.on_safety(replayed.append, replay_from=robot.safety_recorded)
         assert replayed == []
         robot.drive(0.2, 0.0)
-        assert wait_for(lambda: sim.truth()["v"] > 0.1)
+        wait_for(lambda: sim.truth()["v"] > 0.1, 5.0, "the robot to drive forward", clock=sim)
 
 
 def test_a_stop_in_force_when_the_robot_has_started_is_replayed_with_its_clear(make_hil_sim):
@@ -217,7 +234,9 @@ def test_a_stop_in_force_when_the_robot_has_started_is_replayed_with_its_clear(m
         robot.on_safety(replayed.append, replay_from=robot.safety_recorded)
         assert [(e.reason, e.active) for e in replayed] == [(StopReason.OBSTACLE, True)]
         robot.drive(-0.2, 0.0)  # backing away is allowed, and clears it
-        assert wait_for(lambda: StopReason.OBSTACLE not in robot.supervisor.active, 10.0)
+        wait_for(
+            lambda: StopReason.OBSTACLE not in robot.supervisor.active, 10.0, "the obstacle stop to clear", clock=sim
+        )
         assert (replayed[-1].reason, replayed[-1].active) == (StopReason.OBSTACLE, False)
 
 
@@ -226,9 +245,14 @@ def test_obstacle_ahead_stops_before_range_limit(make_hil_sim):
     sim = make_hil_sim(world=world)
     with Robot.open(CFG, sim.serial_port) as robot:
         robot.drive(0.6, 0.0)
-        assert wait_for(lambda: StopReason.OBSTACLE in robot.supervisor.active, 15.0)
-        assert wait_for(lambda: abs(sim.truth()["v"]) < 0.02, 5.0)
-        time.sleep(0.3)
+        wait_for(
+            lambda: StopReason.OBSTACLE in robot.supervisor.active,
+            15.0,
+            "the supervisor to stop for the obstacle",
+            clock=sim,
+        )
+        wait_for(lambda: abs(sim.truth()["v"]) < 0.02, 5.0, "the robot to stand still", clock=sim)
+        run_for(sim, 0.3, "the odometry settles")
         t = robot.board.latest
         lim = CFG.limits
         ev = next(e for e in robot.supervisor.events if e.reason is StopReason.OBSTACLE)
@@ -239,7 +263,7 @@ def test_obstacle_ahead_stops_before_range_limit(make_hil_sim):
         assert not sim.truth()["blocked"]
         # backing away is allowed
         robot.drive(-0.2, 0.0)
-        assert wait_for(lambda: sim.truth()["v"] < -0.1, 5.0)
+        wait_for(lambda: sim.truth()["v"] < -0.1, 5.0, "the robot to back away", clock=sim)
 
 
 def test_spec_mismatch_refused_with_clear_error(make_hil_sim):
@@ -261,7 +285,7 @@ def test_can_sniffing_and_slave_params(make_hil_sim):
         kp = can.get_param(1, "track_kp")
         assert kp == pytest.approx(SimConfig().track_kp)
         assert can.set_param(1, "track_kp", kp * 1.1) == pytest.approx(kp * 1.1, rel=1e-6)
-        time.sleep(0.3)
+        run_for(sim, 0.3, "the CAN counters gather")
         s = can.stats()
         # udp_multicast is UDP: on a loaded machine a socket buffer can overflow; the counters must see it
         assert s["undecodable"] == 0 and s["lost"] <= 0.05 * s["decoded"]
@@ -283,7 +307,7 @@ def test_a_full_garbage_collection_does_not_stall_the_heartbeats_past_the_watchd
         with Robot.open(CFG, info["serial"], native_heartbeat=False) as robot:
             assert gc.get_freeze_count() >= len(ballast)
             robot.drive(0.2, 0.0)
-            assert wait_for(lambda: (p := robot.pose()) is not None and p.v > 0.1, 5.0)
+            wait_for(lambda: (p := robot.pose()) is not None and p.v > 0.1, 5.0, "the odometry to see the robot drive")
             gc.collect()
             time.sleep(0.3)
             assert robot.supervisor.ok, robot.supervisor.describe()
@@ -293,7 +317,11 @@ def test_a_full_garbage_collection_does_not_stall_the_heartbeats_past_the_watchd
             gc.collect()
             took = time.perf_counter() - t0
             if took > 1.5 * CFG.limits.watchdog_timeout:
-                assert wait_for(lambda: any(e.reason is StopReason.HEARTBEAT_LOST for e in robot.supervisor.events))
+                wait_for(
+                    lambda: any(e.reason is StopReason.HEARTBEAT_LOST for e in robot.supervisor.events),
+                    5.0,
+                    "a HEARTBEAT_LOST stop after the unfrozen collection",
+                )
         assert gc.get_freeze_count() == 0  # the last robot to close lets the heap go
     finally:
         gc.unfreeze()

@@ -19,6 +19,7 @@ from tunnelbot.firmware_protocol import codec
 from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.firmware_protocol.errors import SpecMismatchError
 from tunnelbot.hil_mocks.pty_port import PtyPort
+from waiting import wait_for
 
 
 class Peer:
@@ -133,15 +134,6 @@ def targets():
     )
 
 
-def wait_for(pred, timeout=3.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return False
-
-
 def test_handshake_ack_heartbeat_and_telemetry():
     with Peer() as peer, SerialLink(peer.path) as link:
         got = []
@@ -149,8 +141,8 @@ def test_handshake_ack_heartbeat_and_telemetry():
         assert link.hello.firmware_version == "peer-1.0"
         ack = link.command(targets())
         assert ack.NAME == "ACK" and ack.acked_id == m.MotorTargets.MSG_ID
-        assert wait_for(lambda: len([g for g in got if g[0].NAME == "TELEMETRY"]) >= 20)
-        assert wait_for(lambda: link.stats().rtt_median is not None)
+        wait_for(lambda: len([g for g in got if g[0].NAME == "TELEMETRY"]) >= 20, 3.0, "20 TELEMETRY frames")
+        wait_for(lambda: link.stats().rtt_median is not None, 3.0, "a heartbeat round-trip time")
         s = link.stats()
         assert s.acks >= 1 and s.ack_median is not None and s.ack_median < 1.0
         assert s.crc_errors == 0 and s.lost_frames == 0 and s.connected
@@ -226,13 +218,13 @@ def test_unplug_replug_and_board_reset_recover():
         link.add_state_listener(events.append)
         link.command(targets())
         peer.port.hangup(duration=0.4)
-        assert wait_for(lambda: any(e.kind == "lost" for e in events))
+        wait_for(lambda: any(e.kind == "lost" for e in events), 3.0, "the link to report the hang-up")
         assert not link.connected
-        assert wait_for(lambda: link.connected, timeout=5.0)
+        wait_for(lambda: link.connected, 5.0, "the link to reconnect after the replug")
         assert link.stats().reconnects == 1
         link.command(targets())  # works again, same object
         peer.reset()
-        assert wait_for(lambda: any(e.kind == "reset" for e in events))
+        wait_for(lambda: any(e.kind == "reset" for e in events), 3.0, "the link to report the board reset")
         assert link.stats().board_resets == 1
         link.command(targets())
         kinds = [e.kind for e in events]
@@ -248,23 +240,27 @@ def test_the_pc_says_hello_again_to_a_board_that_rebooted_or_asks_for_one():
         assert pc_hellos and all(h.board_kind == m.BoardKind.PC for h in pc_hellos)
         n = len(pc_hellos)
         peer.reset()  # a boot HELLO, seq 0
-        assert wait_for(lambda: sum(1 for x in peer.received if x.NAME == "HELLO") == n + 1)
+        wait_for(
+            lambda: sum(1 for x in peer.received if x.NAME == "HELLO") == n + 1, 3.0, "a PC HELLO after the boot HELLO"
+        )
         peer.nack_next = m.NackCode.NO_HELLO
         with pytest.raises(CommandRejectedError, match="no_hello"):
             link.command(targets())
-        assert wait_for(lambda: sum(1 for x in peer.received if x.NAME == "HELLO") == n + 2)
-        time.sleep(0.2)
+        wait_for(
+            lambda: sum(1 for x in peer.received if x.NAME == "HELLO") == n + 2, 3.0, "a PC HELLO after NACK no_hello"
+        )
+        time.sleep(0.2)  # a quiet window, not a wait: nothing may happen in it
         assert sum(1 for x in peer.received if x.NAME == "HELLO") == n + 2  # the answers start nothing
         link.command(targets())
 
 
 def test_heartbeats_can_be_paused():
     with Peer() as peer, SerialLink(peer.path, heartbeat_period=0.01) as link:
-        assert wait_for(lambda: peer.last_pc_hb != 0)
+        wait_for(lambda: peer.last_pc_hb != 0, 3.0, "the first PC heartbeat")
         link.heartbeats_enabled = False
-        time.sleep(0.1)
+        time.sleep(0.1)  # a beat already written reaches the peer
         n = sum(1 for x in peer.received if x.NAME == "HEARTBEAT")
-        time.sleep(0.15)
+        time.sleep(0.15)  # a quiet window, not a wait: no beat may come in it
         assert sum(1 for x in peer.received if x.NAME == "HEARTBEAT") == n
 
 
@@ -272,15 +268,18 @@ def test_a_stalled_heartbeat_is_measured_and_a_pause_is_not():
     """The board stops the robot when heartbeats stop; the link says how long the PC itself went quiet.
     (The Python heartbeat thread, the fallback; tests/test_heartbeat_native.py has the native one's.)"""
     with Peer() as peer, SerialLink(peer.path, heartbeat_period=0.01, native_heartbeat=False) as link:
-        assert wait_for(lambda: peer.last_pc_hb != 0)
+        wait_for(lambda: peer.last_pc_hb != 0, 3.0, "the first PC heartbeat")
         link.heartbeats_enabled = False  # paused on purpose (the watchdog tests do this): not a stall
         time.sleep(0.3)
         link.heartbeats_enabled = True
-        time.sleep(0.1)
+        n = sum(1 for x in peer.received if x.NAME == "HEARTBEAT")
+        wait_for(lambda: sum(1 for x in peer.received if x.NAME == "HEARTBEAT") >= n + 3, 3.0, "heartbeats to resume")
         s = link.stats()
         assert s.heartbeat_gap_max is not None and s.heartbeat_gap_max < 0.25
         with link._write_lock:  # the heartbeat thread cannot write: what a busy PC does to it
             time.sleep(0.3)
-        assert wait_for(lambda: (link.stats().heartbeat_gap_max or 0) >= 0.3)
+        wait_for(
+            lambda: (link.stats().heartbeat_gap_max or 0) >= 0.3, 3.0, "the link to measure the 0.3 s heartbeat gap"
+        )
         s = link.stats()
         assert s.heartbeats_late >= 1 and "heartbeat gap max" in s.summary()

@@ -15,8 +15,7 @@ from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.hil_mocks import can_bus
 from tunnelbot.hil_mocks.faults import Fault
 from tunnelbot.hil_mocks.pytest_plugin import ProtocolClient
-
-pytestmark = pytest.mark.hil
+from waiting import run_for, wait_for
 
 S = m.Status
 P = m.ParamId
@@ -51,7 +50,7 @@ def test_pc_with_another_spec_hash_is_answered_but_ignored(sim):
         # a frame CRC-seeded with the other hash never reaches the firmware
         before = sim.host.decoder.stats.crc_errors
         client._ser.write(codec.encode_frame(m.GetParam(param=P.TELEMETRY_RATE), 7, spec_hash=other))
-        time.sleep(0.1)
+        wait_for(lambda: sim.host.decoder.stats.crc_errors > before, 2.0, "the twin to count the CRC error", clock=sim)
         assert sim.host.decoder.stats.crc_errors == before + 1
 
 
@@ -61,48 +60,82 @@ def test_motors_need_a_live_heartbeat(sim):
         reply = client.drive(0.3, 0.3)
         assert isinstance(reply, m.Nack) and reply.code == m.NackCode.NOT_READY
         client.heartbeats(True)
-        time.sleep(0.05)
+        run_for(sim, 0.05, "the board hears the heartbeats")
         assert isinstance(client.drive(0.3, 0.3), m.Ack)
 
 
-def test_watchdog_stops_within_the_timeout_and_needs_fresh_targets(pc, sim):
+@pytest.mark.hil
+def test_watchdog_stops_in_real_time(pc, sim):
+    """The real-time path: heartbeats stop on the wall clock, the board stops about a timeout later.
+
+    Bounds for a loaded machine (both cores busy): the stop cannot come early, since the twin's
+    clock never runs ahead of the wall clock; it may come late by what the twin slipped
+    meanwhile and by the pty and this process's reader being scheduled late. The exact timing is
+    test_watchdog_stops_a_timeout_after_the_last_heartbeat, on the simulation clock.
+    """
     timeout = sim.config.watchdog_timeout
     assert isinstance(pc.drive(0.4, 0.4), m.Ack)
-    time.sleep(0.4)
-    tel = pc.telemetry()
-    assert tel.status & S.MOTORS_ENABLED and not tel.status & S.WATCHDOG_STOP
-    assert sim.truth()["v"] > 0.2
+    run_for(sim, 0.2, "the robot gets going")
     mark = pc.mark()
-    last = pc.heartbeats(False)
-    t_stop, tel = pc.wait_for(lambda x: isinstance(x, m.Telemetry) and x.status & S.WATCHDOG_STOP, since=mark)
-    assert not tel.status & S.MOTORS_ENABLED
-    elapsed = t_stop - last
-    # the firmware tick is 1 ms and the pty adds ~1 ms; allow for a busy machine's scheduling
-    assert timeout * 0.8 <= elapsed <= timeout + 0.04, f"watchdog stop {elapsed * 1000:.1f} ms after the last heartbeat"
-    _, fault = pc.wait_for(m.Fault, since=mark)
-    assert fault.code == m.FaultCode.WATCHDOG_STOP
-    # heartbeats back: still stopped until a fresh MOTOR_TARGETS
-    pc.heartbeats(True)
-    time.sleep(0.6)
-    tel = pc.telemetry()
-    assert tel.status & S.WATCHDOG_STOP and not tel.status & S.MOTORS_ENABLED
-    assert abs(sim.truth()["v"]) < 0.02
-    assert isinstance(pc.drive(0.4, 0.4), m.Ack)
-    tel = pc.telemetry()
-    assert tel.status & S.MOTORS_ENABLED and not tel.status & S.WATCHDOG_STOP
-
-
-def test_watchdog_timeout_is_a_parameter(pc):
-    mark = pc.mark()
-    assert isinstance(pc.command(m.SetParam(param=P.WATCHDOG_TIMEOUT, value=0.3)), m.Ack)
-    _, value = pc.wait_for(m.ParamValue, since=mark)
-    assert value.param == P.WATCHDOG_TIMEOUT and value.value == pytest.approx(0.3)
-    assert isinstance(pc.drive(0.2, 0.2), m.Ack)
-    time.sleep(0.1)
-    mark = pc.mark()
+    slipped0 = sim.slipped
     last = pc.heartbeats(False)
     t_stop, _ = pc.wait_for(lambda x: isinstance(x, m.Telemetry) and x.status & S.WATCHDOG_STOP, since=mark)
-    assert 0.25 <= t_stop - last <= 0.34
+    elapsed = t_stop - last
+    late = sim.slipped - slipped0 + 0.3  # 0.3 s: scheduling latency on a busy 2-core machine
+    assert timeout - 0.02 <= elapsed <= timeout + late, (
+        f"watchdog stop {elapsed * 1000:.1f} ms after the last heartbeat"
+    )
+
+
+def _stepped_watchdog(make_sim, timeout: float | None) -> None:
+    """Drive a hand-stepped twin, stop the heartbeats and time the stop on the board's clock."""
+    s = make_sim(start=False)
+    modes = {"track_mode": (m.ControlMode.VELOCITY,) * 2, "flipper_mode": (m.ControlMode.POSITION,) * 4}
+    go = m.MotorTargets(track_velocity=(0.4, 0.4), flipper_target=(0.0,) * 4, **modes)
+    with ProtocolClient(s.serial_port) as pc:
+        _run_for(s, pc, 0.2)  # boot
+        _send_landed(s, pc, PC_HELLO)
+        if timeout is not None:
+            mark = pc.mark()
+            _send_landed(s, pc, m.SetParam(param=P.WATCHDOG_TIMEOUT, value=timeout))
+            _run_for(s, pc, 0.02)
+            _, value = pc.wait_for(m.ParamValue, since=mark)
+            assert value.param == P.WATCHDOG_TIMEOUT and value.value == pytest.approx(timeout)
+        timeout = s.host.params[P.WATCHDOG_TIMEOUT]
+        _send_landed(s, pc, go)
+        _run_for(s, pc, 0.4)
+        tel = _latest_telemetry(s, pc)
+        assert tel.status & S.MOTORS_ENABLED and not tel.status & S.WATCHDOG_STOP
+        assert s.truth()["v"] > 0.2
+        mark = pc.mark()
+        _send_landed(s, pc, m.Heartbeat(sender_time=1, echo_time=0))
+        t_last = s.time  # the next tick reads it: its arrival on the board's clock
+        for _ in range(round(2 * timeout / 0.01) + 5):
+            s.tick()
+        _, fault = pc.wait_for(m.Fault, since=mark)
+        assert fault.code == m.FaultCode.WATCHDOG_STOP
+        t_stop = s.host.boot_t + fault.board_time * 1e-6
+        assert timeout < t_stop - t_last <= timeout + 0.002  # the firmware's 1 ms step
+        _, tel = pc.wait_for(lambda x: isinstance(x, m.Telemetry) and x.status & S.WATCHDOG_STOP, since=mark)
+        assert not tel.status & S.MOTORS_ENABLED
+        # heartbeats back: still stopped until a fresh MOTOR_TARGETS
+        _run_for(s, pc, 0.6)
+        tel = _latest_telemetry(s, pc)
+        assert tel.status & S.WATCHDOG_STOP and not tel.status & S.MOTORS_ENABLED
+        assert abs(s.truth()["v"]) < 0.02
+        _send_landed(s, pc, go)
+        _run_for(s, pc, 0.05)
+        tel = _latest_telemetry(s, pc)
+        assert tel.status & S.MOTORS_ENABLED and not tel.status & S.WATCHDOG_STOP
+
+
+def test_watchdog_stops_a_timeout_after_the_last_heartbeat_and_needs_fresh_targets(make_sim):
+    """On the simulation clock (stepped by hand): exact to the firmware's step however busy the machine."""
+    _stepped_watchdog(make_sim, None)
+
+
+def test_watchdog_timeout_is_a_parameter(make_sim):
+    _stepped_watchdog(make_sim, 0.3)  # SET_PARAM, then the board times 0.3 s
 
 
 def test_estop_latch_is_cleared_only_by_clear_estop(pc, sim):
@@ -112,7 +145,7 @@ def test_estop_latch_is_cleared_only_by_clear_estop(pc, sim):
     assert tel.status & S.ESTOP and not tel.status & S.MOTORS_ENABLED
     reply = pc.drive(0.3, 0.3)
     assert isinstance(reply, m.Nack) and reply.code == m.NackCode.ESTOPPED
-    time.sleep(0.8)  # heartbeats keep flowing; the latch holds
+    run_for(sim, 0.8, "heartbeats keep flowing; the latch holds")
     assert pc.telemetry().status & S.ESTOP
     assert abs(sim.truth()["v"]) < 0.02
     assert isinstance(pc.command(m.ClearEstop()), m.Ack)
@@ -140,7 +173,7 @@ def test_range_stop_before_an_obstacle_and_reverse_allowed(make_sim):
         assert isinstance(client.drive(0.5, 0.5), m.Ack)
         _, fault = client.wait_for(m.Fault, since=mark, timeout=8.0)
         assert fault.code == m.FaultCode.RANGE_STOP and fault.detail < 800
-        time.sleep(0.8)
+        run_for(s, 0.8, "the robot stops")
         tel = client.telemetry()
         assert tel.status & S.RANGE_STOP
         truth = s.truth()
@@ -148,10 +181,10 @@ def test_range_stop_before_an_obstacle_and_reverse_allowed(make_sim):
         assert 0.5 < tel.range < 0.8
         # forward again is held, reverse drives away
         client.drive(0.3, 0.3)
-        time.sleep(0.3)
+        run_for(s, 0.3, "forward is held")
         assert abs(s.truth()["v"]) < 0.02
         assert isinstance(client.drive(-0.3, -0.3), m.Ack)
-        time.sleep(0.6)
+        run_for(s, 0.6, "reversing")
         assert s.truth()["v"] < -0.2
         assert not client.telemetry().status & S.RANGE_STOP
 
@@ -170,23 +203,22 @@ def test_reset_sends_hello_again_and_loses_state(pc, sim):
     assert value.value == pytest.approx(sim.config.telemetry_rate)  # the parameter reverted
 
 
-def test_telemetry_rate_default_and_set(pc):
-    def periods(n: int) -> list[float]:
+def test_telemetry_rate_default_and_set(pc, sim):
+    def board_times(n: int) -> list[float]:
         mark = pc.mark()
-        deadline = time.monotonic() + 5
-        while len(pc.messages(m.Telemetry, since=mark)) < n and time.monotonic() < deadline:
-            time.sleep(0.02)
-        stamps = [msg.board_time for _, msg in pc.messages(m.Telemetry, since=mark)]
-        return [(b - a) * 1e-6 for a, b in itertools.pairwise(stamps)]
+        wait_for(lambda: len(pc.messages(m.Telemetry, since=mark)) >= n, n * 0.04 + 2.0, f"{n} TELEMETRY", clock=sim)
+        return [msg.board_time * 1e-6 for _, msg in pc.messages(m.Telemetry, since=mark)]
+
+    def periods(n: int) -> list[float]:
+        return [b - a for a, b in itertools.pairwise(board_times(n))]
 
     assert statistics.median(periods(40)) == pytest.approx(0.01, abs=1e-4)
-    mark = pc.mark()
-    t0 = time.monotonic()
-    time.sleep(1.0)
-    n = len(pc.messages(m.Telemetry, since=mark))
-    assert 70 <= n / (time.monotonic() - t0) <= 130
+    # 100 Hz on the board's clock: a second of it holds 100 frames (the PC's wall clock does not enter)
+    stamps = board_times(130)
+    in_first_second = [t for t in stamps if stamps[0] <= t < stamps[0] + 1.0]
+    assert 99 <= len(in_first_second) <= 101
     assert isinstance(pc.command(m.SetParam(param=P.TELEMETRY_RATE, value=25.0)), m.Ack)
-    time.sleep(0.1)
+    run_for(sim, 0.1, "the new rate takes over")
     assert statistics.median(periods(15)) == pytest.approx(0.04, abs=1e-3)
 
 
@@ -213,8 +245,9 @@ def test_slave_reports_seen_by_an_independent_listener(sim):
         seen: dict[tuple[str, int], int] = {}
         status: dict[int, m.SlaveStatus] = {}
         gaps: dict[int, int] = {}
-        t_end = time.monotonic() + 1.0
-        while time.monotonic() < t_end:
+        t_end = sim.time + 1.0  # a second of the boards' clock, however busy the machine is
+        backstop = time.monotonic() + 15.0
+        while sim.time < t_end and time.monotonic() < backstop:
             msg = bus.recv(0.05)
             if msg is None:
                 continue
@@ -266,12 +299,22 @@ def test_a_user_can_query_a_slave_directly_on_can(sim, pc):
 PC_HELLO = m.Hello(board_kind=m.BoardKind.PC, board_id=0, firmware_version="test-pc", uptime=0.0)
 
 
+def _send_landed(s, client: ProtocolClient, msg) -> None:
+    """Send a frame to a hand-stepped twin and wait until its pty has taken it: the next tick reads it."""
+    before = s.port.stats.rx_bytes
+    client.send(msg)
+    wait_for(
+        lambda: s.port.stats.rx_bytes > before and not s.port.rx_pending(),
+        2.0,
+        f"the twin's pty to take {type(msg).__name__}",
+    )
+
+
 def _run_for(s, client: ProtocolClient, seconds: float) -> None:
     """Step the simulation clock by hand (10 ms ticks), keeping the PC's heartbeat alive."""
     for i in range(round(seconds / 0.01)):
         if i % 5 == 0:
-            client.send(m.Heartbeat(sender_time=1, echo_time=0))
-            time.sleep(0.001)  # let the bytes cross the pty before the tick reads them
+            _send_landed(s, client, m.Heartbeat(sender_time=1, echo_time=0))
         s.tick()
 
 
@@ -279,13 +322,8 @@ def _latest_telemetry(s, client: ProtocolClient) -> m.Telemetry:
     mark = client.mark()
     for _ in range(3):
         s.tick()
-    deadline = time.monotonic() + 2.0
-    while time.monotonic() < deadline:
-        got = client.messages(m.Telemetry, since=mark)
-        if got:
-            return got[-1][1]
-        time.sleep(0.005)
-    raise AssertionError("no telemetry after stepping the simulation")
+    wait_for(lambda: client.messages(m.Telemetry, since=mark), 2.0, "telemetry after stepping the simulation")
+    return client.messages(m.Telemetry, since=mark)[-1][1]
 
 
 @pytest.mark.slow
@@ -347,17 +385,18 @@ def test_physics_is_deterministic_for_a_seed(make_sim):
         with ProtocolClient(s.serial_port) as client:
             for _ in range(10):
                 s.tick()
-            client.send(PC_HELLO)
-            client.send(m.Heartbeat(sender_time=1, echo_time=0))
-            client.send(
+            _send_landed(s, client, PC_HELLO)
+            _send_landed(s, client, m.Heartbeat(sender_time=1, echo_time=0))
+            _send_landed(
+                s,
+                client,
                 m.MotorTargets(
                     track_mode=(m.ControlMode.VELOCITY,) * 2,
                     track_velocity=(0.4, 0.2),
                     flipper_mode=(m.ControlMode.POSITION,) * 4,
                     flipper_target=(0.3,) * 4,
-                )
-            )
-            time.sleep(0.2)  # the bytes wait in the pty; the clock only moves when we tick
+                ),
+            )  # the bytes wait in the pty; the clock only moves when we tick
             for _ in range(150):
                 s.tick()
                 time.sleep(0)  # host -> slave frames are on the loopback bus before the next tick
@@ -390,14 +429,15 @@ def test_commands_are_answered_as_they_arrive_not_on_the_next_tick(make_sim):
         assert s.host.targets[:2] == [0.3, 0.3]  # in force; the slaves hear of it on the next step
         s.host.stop_serving()
         mark = client.mark()
-        client.send(m.GetParam(param=P.WATCHDOG_TIMEOUT))
-        time.sleep(0.1)
+        _send_landed(s, client, m.GetParam(param=P.WATCHDOG_TIMEOUT))
+        time.sleep(0.1)  # a quiet window, not a wait: no answer may come without a tick
         assert not client.messages(m.ParamValue, since=mark)  # polled again: waits for a tick
         s.tick()
         _, value = client.wait_for(m.ParamValue, since=mark, timeout=2.0)
         assert value.value == pytest.approx(s.config.watchdog_timeout)
 
 
+@pytest.mark.hil
 def test_a_stalled_twin_slips_instead_of_bursting_and_keeps_the_watchdog_quiet(make_sim):
     # A PC that keeps beating must not see watchdog stops because the twin's own thread stalled.
     s = make_sim(watchdog_timeout=0.1)
