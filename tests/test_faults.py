@@ -15,8 +15,8 @@ from tunnelbot.hil_mocks import can_bus
 from tunnelbot.hil_mocks.faults import Fault, FaultPlan, FaultSchedule, load_faults
 from tunnelbot.hil_mocks.pytest_plugin import ProtocolClient
 from tunnelbot.typed_yaml import SchemaError
+from waiting import run_for, run_until, wait_for
 
-pytestmark = pytest.mark.hil
 S = m.Status
 
 
@@ -25,6 +25,16 @@ def _client(s) -> ProtocolClient:
     c.hello(timeout=3.0)
     c.heartbeats(True)
     return c
+
+
+def _heard_until(c: ProtocolClient, s, t: float) -> None:
+    """Wait until the PC has every frame the board sent up to board time ``t`` (the line keeps order)."""
+    wait_for(
+        lambda: any(msg.board_time * 1e-6 >= t for _, msg in c.messages(m.Telemetry)),
+        2.0,
+        f"telemetry stamped {t:g} s or later",
+        clock=s,
+    )
 
 
 def test_fault_file_round_trip_and_errors(tmp_path):
@@ -60,10 +70,10 @@ def test_corrupted_bytes_to_the_pc_cost_frames_not_the_link(make_sim, kind):
     s = make_sim(faults=[Fault(kind=kind, probability=0.004)])
     c = _client(s)
     try:
-        time.sleep(1.0)
+        run_for(s, 1.0, "about 100 telemetry frames go out")
+        wait_for(lambda: c.decoder.stats.frames > 50, 2.0, "more than 50 frames through the faults", clock=s)
         st = c.decoder.stats
         assert st.dropped > 0 or st.lost_frames > 0
-        assert st.frames > 50  # most frames still arrive
         if kind == "serial_drop":
             assert st.lost_frames > 0
     finally:
@@ -75,18 +85,24 @@ def test_corrupted_bytes_to_the_board_are_counted_by_the_firmware(make_sim):
     c = ProtocolClient(s.serial_port).open()
     try:
         c.heartbeats(True)
-        time.sleep(0.6)
-        assert s.host.decoder.stats.crc_errors + s.host.decoder.stats.cobs_errors > 0
+        wait_for(
+            lambda: s.host.decoder.stats.crc_errors + s.host.decoder.stats.cobs_errors > 0,
+            2.0,
+            "the firmware to count a corrupted heartbeat",
+            clock=s,
+        )
     finally:
         c.close()
 
 
+@pytest.mark.hil
 def test_latency_spike_delays_frames(make_sim):
+    """Wall clock: the spike delays frames on the line (arrival minus board time), the real-time path."""
     s = make_sim(faults=[Fault(kind="latency_spike", start=1.0, duration=0.4, probability=1.0, latency=0.15)])
     c = _client(s)
     try:
-        s.wait_until(2.0, timeout=10)
-        time.sleep(0.2)
+        run_until(s, 2.0)
+        _heard_until(c, s, 2.0)
         tel = c.messages(m.Telemetry)
         # arrival time minus board time: constant without spikes, 150 ms more for frames sent in the window
         offsets = [(t - msg.board_time * 1e-6, msg.board_time * 1e-6) for t, msg in tel]
@@ -104,10 +120,7 @@ def test_pty_hangup_and_reappearance(make_sim):
     try:
         assert isinstance(c.drive(0.2, 0.2), m.Ack)
         s.inject(Fault(kind="pty_hangup", start=0.1, duration=0.6))
-        deadline = time.monotonic() + 3
-        while c.connected and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert not c.connected  # the read failed like a pulled USB cable
+        wait_for(lambda: not c.connected, 3.0, "the PC's read to fail like a pulled USB cable", clock=s)
         assert not os.path.exists(s.serial_port) or s.serial_device is None
         c.reopen(timeout=5.0)  # waits for the device to come back behind the same path
         assert os.path.exists(s.serial_port)
@@ -125,10 +138,10 @@ def test_stuck_encoder_freezes_the_count_and_raises_a_fault(make_sim):
     c = _client(s)
     try:
         assert isinstance(c.drive(0.3, 0.3), m.Ack)
-        s.wait_until(1.0, timeout=5)
+        run_until(s, 1.0)
         mark = c.mark()
         a = c.telemetry().encoder
-        time.sleep(0.3)
+        run_for(s, 0.3, "the right track counts on")
         b = c.telemetry().encoder
         assert a[0] == b[0] and a[1] != b[1]  # left frozen, right counting
         _, fault = c.wait_for(lambda x: isinstance(x, m.Fault) and x.code == m.FaultCode.ENCODER_FAULT, since=0)
@@ -143,7 +156,7 @@ def test_noisy_encoder_jitters(make_sim):
     c = _client(s)
     try:
         assert isinstance(c.drive(0.0, 0.0), m.Ack)  # flippers held at 0 rad by their position loops
-        time.sleep(0.5)
+        run_for(s, 0.5, "the noise starts at 0.3 s")
         vals = [c.telemetry().encoder for _ in range(30)]
 
         def jitter(i: int) -> float:
@@ -155,12 +168,13 @@ def test_noisy_encoder_jitters(make_sim):
         c.close()
 
 
-def _frames_by_slave(channel: str, seconds: float) -> dict[int, int]:
-    bus = can.Bus(**can_bus.bus_kwargs(channel))
+def _frames_by_slave(s, seconds: float) -> dict[int, int]:
+    """Slave frames an independent listener hears in ``seconds`` of the simulation's clock."""
+    bus = can.Bus(**can_bus.bus_kwargs(s.can_channel))
     counts = {1: 0, 2: 0, 3: 0}
     try:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
+        end, backstop = s.time + seconds, time.monotonic() + 10 * seconds + 10
+        while s.time < end and time.monotonic() < backstop:
             msg = bus.recv(0.02)
             if msg is not None and msg.arbitration_id >= m.SlaveEncoders.BASE_ID:
                 sid, _ = codec.can_decode(msg.arbitration_id, bytes(msg.data))
@@ -175,13 +189,13 @@ def test_silent_slave_is_reported_lost_then_back(make_sim):
     s = make_sim(faults=[Fault(kind="slave_silent", slave=2, start=0.5, duration=1.0)])
     c = _client(s)
     try:
-        s.wait_until(0.6, timeout=5)
-        counts = _frames_by_slave(s.can_channel, 0.5)
+        run_until(s, 0.6)
+        counts = _frames_by_slave(s, 0.5)
         assert counts[2] == 0 and counts[1] > 20 and counts[3] > 20
         _, fault = c.wait_for(lambda x: isinstance(x, m.Fault) and x.code == m.FaultCode.SLAVE_LOST, since=0)
         assert fault.source == 2
         assert not c.telemetry().status & S.SLAVE2_OK
-        s.wait_until(1.6, timeout=5)
+        run_until(s, 1.6)
         mark = c.mark()
         _, tel = c.wait_for(lambda x: isinstance(x, m.Telemetry) and x.status & S.SLAVE2_OK, since=mark, timeout=3)
         assert tel.status & S.SLAVE1_OK
@@ -193,8 +207,8 @@ def test_bus_off_slave_goes_quiet_then_reports_why(make_sim):
     s = make_sim(faults=[Fault(kind="slave_bus_off", slave=3, start=0.5, duration=0.4)])
     c = _client(s)
     try:
-        s.wait_until(1.5, timeout=5)
-        time.sleep(0.1)
+        run_until(s, 1.5)
+        _heard_until(c, s, 1.5)
         codes = [(msg.code, msg.source) for _, msg in c.messages(m.Fault)]
         assert (m.FaultCode.SLAVE_LOST, 3) in codes
         assert (m.FaultCode.CAN_BUS_OFF, 3) in codes
@@ -208,8 +222,8 @@ def test_sensor_dropout_clears_the_valid_bit(make_sim):
     s = make_sim(faults=[Fault(kind="sensor_dropout", sensor="tilt", probability=1.0, start=0.5, duration=0.5)])
     c = _client(s)
     try:
-        s.wait_until(1.3, timeout=5)
-        time.sleep(0.05)
+        run_until(s, 1.3)
+        _heard_until(c, s, 1.3)
         tel = [msg for _, msg in c.messages(m.Telemetry)]
         during = [x for x in tel if 0.55 < x.board_time * 1e-6 < 0.95]
         after = [x for x in tel if x.board_time * 1e-6 > 1.05]

@@ -15,7 +15,7 @@ from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.hil_mocks import can_bus
 from tunnelbot.hil_mocks.faults import Fault
 from tunnelbot.hil_mocks.pytest_plugin import ProtocolClient
-from waiting import run_for, wait_for
+from waiting import run_for, run_until, wait_for
 
 S = m.Status
 P = m.ParamId
@@ -36,7 +36,7 @@ def test_boot_hello_carries_the_spec_hash(make_sim):
 
 
 def test_pc_with_another_spec_hash_is_answered_but_ignored(sim):
-    sim.wait_until(0.2, timeout=5)  # booted
+    run_until(sim, 0.2, "booted")
     with ProtocolClient(sim.serial_port) as client:
         mark = client.mark()
         other = (m.SPEC_HASH ^ 0x1234) & 0xFFFFFFFF

@@ -80,13 +80,17 @@ def run_for(sim: SimClock, seconds: float, what: str = "") -> float:
 
     The wait a test means by "drive for 0.4 s": simulation seconds, however busy the machine is.
     """
-    target = sim.time + seconds
+    return run_until(sim, sim.time + seconds, what)
+
+
+def run_until(sim: SimClock, sim_time: float, what: str = "") -> float:
+    """Wait until a running simulation's clock reaches ``sim_time``; fail if it stops or stalls."""
     purpose = f" ({what})" if what else ""
-    backstop = time.monotonic() + BACKSTOP_FACTOR * seconds + BACKSTOP_S
-    while sim.time < target:
+    backstop = time.monotonic() + BACKSTOP_FACTOR * max(0.0, sim_time - sim.time) + BACKSTOP_S
+    while sim.time < sim_time:
         if not sim.running:
-            raise WaitTimeout(f"the simulation stopped before its clock reached {target:.3f} s{purpose}")
+            raise WaitTimeout(f"the simulation stopped before its clock reached {sim_time:.3f} s{purpose}")
         if time.monotonic() > backstop:
-            raise WaitTimeout(f"the simulation clock did not reach {target:.3f} s (at {sim.time:.3f} s){purpose}")
+            raise WaitTimeout(f"the simulation clock did not reach {sim_time:.3f} s (at {sim.time:.3f} s){purpose}")
         time.sleep(0.002)
     return sim.time
