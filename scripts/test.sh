@@ -1,13 +1,23 @@
 #!/usr/bin/env bash
 # Run the whole test suite (and the linter) in the virtual environment scripts/install.sh made.
-# Extra arguments go to pytest, e.g.  bash scripts/test.sh -k protocol -x
+#   bash scripts/test.sh              everything (about 8 min on 2 cores)
+#   bash scripts/test.sh --fast       -m "not slow and not hil": the behaviour tests, which run on the
+#                                     simulation clock (about 2 min); the slow set and the small
+#                                     wall-clock hil set (the real-time path, bounds for a loaded
+#                                     machine) are left out
+# Extra arguments go to pytest, e.g.  bash scripts/test.sh --fast -k protocol -x
 set -uo pipefail
 cd "$(dirname "$0")/.."
+marks=()
+if [ "${1:-}" = "--fast" ]; then
+    shift
+    marks=(-m "not slow and not hil")
+fi
 if [ ! -x .venv/bin/python ]; then
     echo "test: no .venv here; run: bash scripts/install.sh" >&2; exit 1
 fi
 .venv/bin/ruff check . || { echo "test: ruff found lint errors" >&2; exit 1; }
-.venv/bin/python -m pytest "$@"
+.venv/bin/python -m pytest "${marks[@]}" "$@"
 status=$?
 if [ "$status" -eq 5 ]; then
     echo "test: pytest collected no tests; that is a failure, not a pass" >&2

@@ -24,12 +24,11 @@ from typing import Any
 
 import pytest
 import serial
+from waiting import run_for, run_until, wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "firmware_protocol" / "generated" / "protocol.md"
 VECTORS = ROOT / "firmware_protocol" / "generated" / "test_vectors.json"
-
-pytestmark = pytest.mark.hil
 
 
 # ============================================================================ the document, as data
@@ -473,6 +472,13 @@ def f32(x: float) -> float:
     return struct.unpack("<f", struct.pack("<f", x))[0]
 
 
+def heartbeat_heard(client: Client) -> None:
+    """Beat, and wait until the board's HEARTBEAT echoes one of ours: it has heard one (section: heartbeat)."""
+    mark, since = client.mark(), time.monotonic_ns() // 1000
+    client.beating.set()
+    client.wait(lambda r: r.name == "HEARTBEAT" and r.v["echo_time"] >= since, mark, 2.0)
+
+
 @pytest.fixture(scope="module")
 def twin():
     from tunnelbot.hil_mocks.sim_config import SimConfig
@@ -486,7 +492,7 @@ def twin():
 
 @pytest.fixture
 def client(twin):
-    twin.wait_until(0.2, timeout=10)  # booted
+    run_until(twin, 0.2, "booted")
     c = Client(twin.serial_port)
     yield c
     c.close()
@@ -559,14 +565,18 @@ def test_boot_hello_is_seq_0_and_telemetry_flows_before_any_hello(make_sim) -> N
         twin.run()
         boot = c.wait(lambda r: r.name == "HELLO", 0, 3.0)
         assert boot.seq == 0 and boot.v["spec_hash"] == D.spec_hash and boot.v["protocol_version"] == D.version
-        time.sleep(0.3)
+        wait_for(
+            lambda: len(c.frames("TELEMETRY")) >= 5 and c.frames("HEARTBEAT"),
+            3.0,
+            "5 TELEMETRY and a HEARTBEAT before any HELLO",
+            clock=twin,
+        )
         tel = c.frames("TELEMETRY")
         assert len(tel) >= 5 and c.frames("HEARTBEAT")  # no HELLO, no heartbeat from us: it talks anyway
         seqs = [r.seq for r in c.rx]
         assert seqs == list(range(len(seqs)))  # one counter for every frame the board sends, from 0
         # motion before a HELLO is refused with the reason, not dropped
-        c.beating.set()
-        time.sleep(0.05)
+        heartbeat_heard(c)
         assert nack_code(c.command("MOTOR_TARGETS", **targets(0.2, 0.2))) == "no_hello"
         assert nack_code(c.command("SET_PARAM", param=PARAM["telemetry_rate"], value=50.0)) == "no_hello"
         assert c.command("GET_PARAM", param=PARAM["telemetry_rate"]).name == "ACK"  # served regardless
@@ -580,13 +590,12 @@ def test_boot_hello_is_seq_0_and_telemetry_flows_before_any_hello(make_sim) -> N
 def test_handshake_heartbeat_drive_with_the_documented_signs(client, twin) -> None:
     client.hello()
     assert nack_code(client.command("MOTOR_TARGETS", **targets(0.3, 0.3))) == "not_ready"  # no heartbeat yet
-    client.beating.set()
-    time.sleep(3 * D.pc_heartbeat_period)
+    heartbeat_heard(client)
     start = client.frames("TELEMETRY")[-1]
     ack = client.command("MOTOR_TARGETS", **targets(0.3, 0.3))
     assert ack.name == "ACK" and ack_flags(ack) == set()
-    time.sleep(0.6)
-    now = client.frames("TELEMETRY")[-1]
+    run_for(twin, 0.6, "driving")
+    now = client.wait(lambda r: r.name == "TELEMETRY", client.mark())
     assert "motors_enabled" in status_bits(now)
     moved = [b - a for a, b in zip(start.v["encoder"], now.v["encoder"], strict=True)]
     for i, (name, kind, _, _, inverted) in enumerate(D.motors):
@@ -599,8 +608,7 @@ def test_handshake_heartbeat_drive_with_the_documented_signs(client, twin) -> No
 
 def test_frames_with_a_good_crc_the_board_cannot_act_on_are_nacked_with_the_documented_code(client) -> None:
     client.hello()
-    client.beating.set()
-    time.sleep(3 * D.pc_heartbeat_period)
+    heartbeat_heard(client)
     mt = D.serial["MOTOR_TARGETS"]
     good = pack_payload(mt, targets(0.1, 0.1))
     six = bytearray(good)
@@ -682,12 +690,11 @@ def test_parameters_as_the_table_says(client) -> None:
 
 def test_the_ack_says_what_the_board_clamped_and_to_what(client, twin) -> None:
     client.hello()
-    client.beating.set()
-    time.sleep(3 * D.pc_heartbeat_period)
+    heartbeat_heard(client)
     assert client.command("SET_PARAM", param=PARAM["max_track_speed"], value=1.0).name == "ACK"
     fast = client.command("MOTOR_TARGETS", **targets(3.0, 3.0))
     assert ack_flags(fast) == {"track_speed_limited"}
-    time.sleep(1.5)
+    run_for(twin, 1.5, "up to speed")
     assert max(twin.truth()["track_speed"]) < 1.05  # driven at max_track_speed, not 3 m/s
     hi = D.params["flipper_max_angle"][2]
     high = client.command("MOTOR_TARGETS", **targets(0.0, 0.0, flippers=(hi + 0.5, 0.0, 0.0, 0.0)))
@@ -700,8 +707,7 @@ def test_the_ack_says_what_the_board_clamped_and_to_what(client, twin) -> None:
 
 def test_estop_latches_even_from_a_malformed_frame_and_needs_fresh_targets(client) -> None:
     client.hello()
-    client.beating.set()
-    time.sleep(3 * D.pc_heartbeat_period)
+    heartbeat_heard(client)
     assert client.command("MOTOR_TARGETS", **targets(0.2, 0.2)).name == "ACK"
     mark = client.mark()
     reply = client.raw_command(lambda s: frame(D.serial["ESTOP"].key, s, b"\x09"))  # no such estop_source
@@ -719,8 +725,7 @@ def test_estop_latches_even_from_a_malformed_frame_and_needs_fresh_targets(clien
 def test_the_watchdog_stops_without_heartbeats_and_fresh_targets_restart(client) -> None:
     client.hello()
     assert client.command("SET_PARAM", param=PARAM["watchdog_timeout"], value=D.watchdog_timeout).name == "ACK"
-    client.beating.set()
-    time.sleep(3 * D.pc_heartbeat_period)
+    heartbeat_heard(client)
     assert client.command("MOTOR_TARGETS", **targets(0.2, 0.2)).name == "ACK"
     mark = client.mark()
     client.beating.clear()
@@ -729,9 +734,9 @@ def test_the_watchdog_stops_without_heartbeats_and_fresh_targets_restart(client)
     assert fault.v["detail"] == round(D.watchdog_timeout * 1000)
     tel = client.wait(lambda r: r.name == "TELEMETRY" and "watchdog_stop" in status_bits(r), mark)
     assert "motors_enabled" not in status_bits(tel)
-    client.beating.set()
-    time.sleep(0.2)
-    assert "watchdog_stop" in status_bits(client.frames("TELEMETRY")[-1])  # heartbeats alone do not restart
+    heartbeat_heard(client)
+    tel = client.wait(lambda r: r.name == "TELEMETRY", client.mark())
+    assert "watchdog_stop" in status_bits(tel)  # heartbeats alone do not restart
     assert client.command("MOTOR_TARGETS", **targets(0.0, 0.0)).name == "ACK"
     tel = client.wait(lambda r: r.name == "TELEMETRY", client.mark())
     assert "watchdog_stop" not in status_bits(tel)
@@ -750,5 +755,5 @@ def test_a_board_reset_forgets_the_hello_and_says_so(client, twin) -> None:
     assert fault.v["code"] == D.enums["fault_code"]["board_reset"]
     assert nack_code(client.command("MOTOR_TARGETS", **targets(0.0, 0.0))) == "no_hello"
     client.hello()
-    time.sleep(3 * D.pc_heartbeat_period)  # the document: a HEARTBEAT must precede the first MOTOR_TARGETS
+    heartbeat_heard(client)  # the document: a HEARTBEAT must precede the first MOTOR_TARGETS
     assert client.command("MOTOR_TARGETS", **targets(0.0, 0.0)).name == "ACK"
