@@ -34,7 +34,7 @@ from conftest import start_sim
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_host_board import board_for
-from test_serial_link import Peer, targets, wait_for
+from test_serial_link import Peer, targets
 from tunnelbot.drivers import link_heartbeat, serial_link
 from tunnelbot.drivers.errors import DriverError
 from tunnelbot.drivers.host_board import HostBoard
@@ -42,6 +42,7 @@ from tunnelbot.drivers.serial_link import SerialLink
 from tunnelbot.firmware_protocol import codec
 from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.robot.config import load_config
+from waiting import wait_for
 
 native = link_heartbeat._native
 GENERATED = Path(codec.__file__).parent / "generated"
@@ -152,7 +153,9 @@ def test_a_gil_held_for_300_ms_does_not_stop_the_native_heartbeats(twin, use_nat
     try:
         assert board.link.stats().heartbeat_thread == ("native" if use_native else "python")
         board.set_tracks(0.2, 0.2, wait=True)  # the watchdog guards motion: arm it
-        assert wait_for(lambda: board.latest is not None and board.latest.motors_enabled)
+        wait_for(
+            lambda: board.latest is not None and board.latest.motors_enabled, 3.0, "telemetry with the motors enabled"
+        )
         assert board.set_param("watchdog_timeout", 0.05) == pytest.approx(0.05)
         board.set_tracks(0.2, 0.2, wait=True)
         time.sleep(0.1)
@@ -182,17 +185,23 @@ def test_a_program_that_stops_feeding_is_stopped_by_the_boards_watchdog(twin):
     board = open_board(twin["serial"], feed_timeout=0.3)
     try:
         board.set_tracks(0.2, 0.2, wait=True)
-        assert wait_for(lambda: board.latest is not None and board.latest.motors_enabled)
+        wait_for(
+            lambda: board.latest is not None and board.latest.motors_enabled, 3.0, "telemetry with the motors enabled"
+        )
         mark = len(board.faults)
         hold_gil(0.8)
-        assert wait_for(lambda: watchdog_stops(board, mark) == 1)
+        wait_for(lambda: watchdog_stops(board, mark) == 1, 3.0, "the board's watchdog stop")
         s = board.link.stats()
         assert s.heartbeats_starved == 1
         # beats resumed: the gap is known (the hold less the feed timeout), and told apart from the thread's own
-        assert wait_for(lambda: (board.link.stats().heartbeat_gap_max or 0) >= 0.3)
+        wait_for(
+            lambda: (board.link.stats().heartbeat_gap_max or 0) >= 0.3,
+            3.0,
+            "the link to measure the 0.3 s heartbeat gap",
+        )
         assert board.link.heartbeat_diagnostics()["fed_gap_max"] < 0.3
         board.set_tracks(0.0, 0.0, wait=True)  # heartbeats alive again: the board takes targets
-        assert not board.latest.watchdog_stop or wait_for(lambda: not board.latest.watchdog_stop)
+        wait_for(lambda: not board.latest.watchdog_stop, 3.0, "the watchdog stop to clear")
     finally:
         board.close()
 
@@ -205,10 +214,12 @@ def heartbeats(peer: Peer) -> int:
 def test_without_auto_feed_the_owner_must_feed():
     with Peer() as peer, SerialLink(peer.path, heartbeat_period=0.01, feed_timeout=0.2, auto_feed=False) as link:
         assert link.stats().heartbeat_thread == "native"
-        time.sleep(0.4)  # fed once, by open(), 0.2 s of beats and then silence
+        # fed once, by open(), 0.2 s of beats and then silence
+        wait_for(lambda: link.stats().heartbeats_starved == 1, 3.0, "the thread to starve 0.2 s after the feed")
+        time.sleep(0.05)  # the last beat reaches the peer
         n = heartbeats(peer)
         assert 5 <= n
-        time.sleep(0.2)
+        time.sleep(0.2)  # a quiet window, not a wait: no beat may come in it
         assert heartbeats(peer) == n
         assert link.stats().heartbeats_starved == 1
         for _ in range(20):
@@ -225,7 +236,7 @@ def test_close_ends_the_native_thread_and_a_second_open_continues_the_stream():
         for _ in range(2):
             link.open()
             assert native_threads() == before + 1
-            assert wait_for(lambda: heartbeats(peer) > 5)
+            wait_for(lambda: heartbeats(peer) > 5, 3.0, "6 heartbeats at the peer")
             link.command(targets())
             link.close()
             assert native_threads() == before
@@ -257,13 +268,13 @@ def test_the_thread_runs_real_time_where_the_os_grants_it(priority):
 
 def test_a_pulled_cable_detaches_the_thread_and_the_reconnect_beats_natively_again():
     with Peer() as peer, SerialLink(peer.path, heartbeat_period=0.005) as link:
-        assert wait_for(lambda: heartbeats(peer) > 5)
+        wait_for(lambda: heartbeats(peer) > 5, 3.0, "6 heartbeats at the peer")
         peer.port.hangup(duration=0.3)
-        assert wait_for(lambda: not link.connected)
+        wait_for(lambda: not link.connected, 3.0, "the link to see the pulled cable")
         assert link._hb.fd == -1  # detached before the port closed: no write on a reused descriptor
-        assert wait_for(lambda: link.connected, timeout=5.0)
+        wait_for(lambda: link.connected, 5.0, "the link to reconnect")
         n = heartbeats(peer)
-        assert wait_for(lambda: heartbeats(peer) > n + 10)
+        wait_for(lambda: heartbeats(peer) > n + 10, 3.0, "10 more heartbeats after the reconnect")
         s = link.stats()
         assert s.reconnects == 1 and s.heartbeat_thread == "native" and native_threads() == 1
         link.command(targets())
@@ -302,7 +313,7 @@ def test_commands_and_heartbeats_are_one_stream_in_order(use_native):
             t.join()
         assert not errors
         link.heartbeats_enabled = False
-        time.sleep(0.05)  # what was on the line reaches the peer
+        wait_for(lambda: peer.dec.stats.frames >= link.stats().frames_tx, 3.0, "every frame written to reach the peer")
         s = link.stats()
         assert heartbeats(peer) > 20
         assert peer.dec.stats.frames >= 400 + heartbeats(peer)
@@ -313,23 +324,26 @@ def test_commands_and_heartbeats_are_one_stream_in_order(use_native):
 
 def test_native_heartbeats_echo_the_boards_time():
     with Peer() as peer, SerialLink(peer.path, heartbeat_period=0.01) as link:
-        assert wait_for(lambda: link.stats().rtt_median is not None)
+        wait_for(lambda: link.stats().rtt_median is not None, 3.0, "a heartbeat round-trip time")
         assert 0 <= link.stats().rtt_median < 0.5
         # the peer's sender_time, handed over to the native thread by the reader thread
-        assert wait_for(lambda: [x.echo_time for x in list(peer.received) if x.NAME == "HEARTBEAT"][-1] != 0)
+        wait_for(
+            lambda: [x.echo_time for x in list(peer.received) if x.NAME == "HEARTBEAT"][-1] != 0,
+            3.0,
+            "a heartbeat echoing the peer's time",
+        )
 
 
 def test_heartbeats_can_be_paused_at_once():
     with Peer() as peer, SerialLink(peer.path, heartbeat_period=0.005) as link:
-        assert wait_for(lambda: heartbeats(peer) > 3)
+        wait_for(lambda: heartbeats(peer) > 3, 3.0, "4 heartbeats at the peer")
         link.heartbeats_enabled = False
         time.sleep(0.03)
         n = heartbeats(peer)
         time.sleep(0.1)
         assert heartbeats(peer) == n
         link.heartbeats_enabled = True
-        time.sleep(0.1)
-        assert heartbeats(peer) > n + 5
+        wait_for(lambda: heartbeats(peer) > n + 5, 3.0, "heartbeats to resume")
         s = link.stats()
         assert s.heartbeat_gap_max < 0.1 and s.heartbeats_late == 0  # a pause is not a stall
 
@@ -340,7 +354,7 @@ def test_loop_falls_back_to_the_python_thread_with_one_warning(caplog, monkeypat
     caplog.set_level(logging.WARNING, logger=serial_link.__name__)
     for _ in range(2):  # loop:// echoes our HELLO: a board that agrees with us
         with SerialLink("loop://", heartbeat_period=0.01) as link:
-            time.sleep(0.05)
+            wait_for(lambda: link.stats().frames_tx > 3, 3.0, "the Python thread to send heartbeats")
             s = link.stats()
             assert s.heartbeat_thread == "python" and "file descriptor" in link.heartbeat_fallback
             assert s.frames_tx > 3
@@ -368,7 +382,7 @@ def test_a_blocking_descriptor_beats_natively_too():
         assert link.stats().heartbeat_thread == "native"
         for _ in range(20):
             link.command(targets())
-        assert wait_for(lambda: heartbeats(peer) > 10)
+        wait_for(lambda: heartbeats(peer) > 10, 3.0, "11 heartbeats at the peer")
         assert peer.dec.stats.seq_gaps == 0
 
 
@@ -408,10 +422,10 @@ def test_socket_urls_beat_natively():
             assert link.stats().heartbeat_thread == "native"
             for _ in range(50):
                 link.command(targets())
-            assert wait_for(lambda: board.heartbeats > 10)
+            wait_for(lambda: board.heartbeats > 10, 3.0, "11 heartbeats at the board")
             hold_gil(0.1)
             n = board.heartbeats
-            assert wait_for(lambda: board.heartbeats > n)
+            wait_for(lambda: board.heartbeats > n, 3.0, "heartbeats to resume at the board")
         assert board.dec.stats.seq_gaps == 0 and board.dec.stats.crc_errors == 0
     finally:
         board.server.close()
