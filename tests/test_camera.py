@@ -24,6 +24,7 @@ from tunnelbot.drivers.camera import (
 )
 from tunnelbot.drivers.errors import DeviceNotFoundError, DriverError, LinkLostError
 from tunnelbot.hil_mocks.kinect_server import KinectServer
+from waiting import wait_for
 
 DEPTH_K = {"width": 512, "height": 424, "fx": 366.9, "fy": 364.8, "cx": 243.0, "cy": 207.7, "k1": 0.0966}
 COLOR_K = {"width": 1920, "height": 1080, "fx": 1059.9, "fy": 1053.9, "cx": 954.9, "cy": 523.7}
@@ -122,9 +123,7 @@ def test_sim_clock_pacing_gives_30_frames_per_simulated_second():
     with KinectServer(WallRenderer(), lambda: (_pose(clock.t), clock.t), pacing="sim") as srv:
         assert srv.address.startswith("sim://127.0.0.1:")
         with open_camera(srv.address) as cam:
-            deadline = time.monotonic() + 5
-            while srv.clients == 0 and time.monotonic() < deadline:
-                time.sleep(0.01)
+            wait_for(lambda: srv.clients, 5.0, "the camera to connect to the server")
             got = []
             for step in range(200):  # 2 simulated seconds in 10 ms steps, as fast as we can
                 clock.t = step * 0.01
@@ -144,9 +143,7 @@ def test_sim_camera_reports_server_shutdown_and_loss():
     cam = open_camera(srv.address)
     cam.open()
     cam.start()
-    deadline = time.monotonic() + 5
-    while srv.clients == 0 and time.monotonic() < deadline:
-        time.sleep(0.01)
+    wait_for(lambda: srv.clients, 5.0, "the camera to connect to the server")
     srv.request()
     assert cam.read(timeout=5).sequence == 1
     srv.stop()  # a clean BYE: iteration simply ends
@@ -194,9 +191,7 @@ def test_sim_camera_with_the_real_renderer():
         KinectServer(sim, lambda: (T, 0.5), pacing="sim") as srv,
         open_camera(srv.address) as cam,
     ):
-        deadline = time.monotonic() + 10
-        while srv.clients == 0 and time.monotonic() < deadline:
-            time.sleep(0.01)
+        wait_for(lambda: srv.clients, 10.0, "the camera to connect to the server")
         srv.request()
         f = cam.read(timeout=60)
         cal = cam.calibration

@@ -13,6 +13,7 @@ from tunnelbot.drivers.can_driver import CanDriver, parse_can_channel
 from tunnelbot.drivers.errors import DeviceNotFoundError, DeviceTimeoutError, DriverError
 from tunnelbot.firmware_protocol import codec
 from tunnelbot.firmware_protocol import messages as m
+from waiting import wait_for
 
 
 def fresh_channel() -> str:
@@ -96,9 +97,7 @@ def test_counter_gaps_counted_and_unknown_frames_kept(bus_pair):
     peer.bus.send(can.Message(arbitration_id=0x7F0, data=b"\x01\x02", is_extended_id=False))
     f = undecoded.get(timeout=2.0)
     assert "0x7f0" in f.error.lower()
-    deadline = time.monotonic() + 2
-    while drv.stats()["lost"] < 2 and time.monotonic() < deadline:
-        time.sleep(0.01)
+    wait_for(lambda: drv.stats()["lost"] >= 2, 2.0, "the driver to count the two lost frames")
     s = drv.stats()
     assert s["lost"] == 2 and s["undecodable"] >= 1
     last = drv.last("SLAVE_ENCODERS", 2)

@@ -20,6 +20,7 @@ from tunnelbot.robot.recorder import FrameClock, PoseTrack
 from tunnelbot.robot.robot import Robot
 from tunnelbot.robot.route import Route
 from tunnelbot.typed_yaml import from_mapping
+from waiting import wait_for
 
 # ------------------------------------------------------------------------------------------- fast
 
@@ -239,10 +240,7 @@ def test_a_stop_before_the_capture_started_is_in_the_recording(twins, tmp_path):
         robot.supervisor.update(
             SafetyInput(host_time_ns=time.monotonic_ns(), speed=0.0, range_m=0.1, pitch=0.0, roll=0.0)
         )
-        deadline = time.monotonic() + 2.0
-        while not robot.supervisor.ok and time.monotonic() < deadline:
-            time.sleep(0.02)
-        assert robot.supervisor.ok
+        wait_for(lambda: robot.supervisor.ok, 2.0, "the next telemetry to clear the stop")
 
     route = _straight_route(twins, 0.3, capture="stop-and-scan", scan_spacing=0.3, speed=0.3)
     res = _capture(twins, route, tmp_path / "rec", before=obstacle_for_a_moment)

@@ -9,10 +9,8 @@ simulation clock (``realtime=False``, ``tick()`` by hand), so the machine's load
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import numpy as np
-import pytest
 import serial
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
@@ -23,8 +21,7 @@ from tunnelbot.hil_mocks.sim_config import SimConfig
 from tunnelbot.hil_mocks.simulation import Simulation
 from tunnelbot.hil_mocks.world import TunnelWorld
 from tunnelbot.hil_mocks.world_config import default_world_config
-
-pytestmark = pytest.mark.hil
+from waiting import wait_for
 
 _POS, _VEL = m.ControlMode.POSITION, m.ControlMode.VELOCITY
 _FLIPPERS = slice(2, 6)
@@ -44,9 +41,12 @@ class _Pc:
         self.seq = 0
 
     def send(self, msg: object) -> None:
+        port, before = self.sim.port, self.sim.port.stats.rx_bytes
         self.ser.write(codec.encode_frame(msg, self.seq))
         self.seq += 1
-        time.sleep(0.001)  # the bytes cross the pty before the tick reads them
+        wait_for(  # the bytes cross the pty before the tick reads them
+            lambda: port.stats.rx_bytes > before and not port.rx_pending(), 2.0, "the twin's pty to take the frame"
+        )
 
     def ticks(self, n: int, *, beat: bool) -> None:
         for i in range(n):

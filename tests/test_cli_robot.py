@@ -7,7 +7,6 @@ import os
 import pty
 import subprocess
 import sys
-import time
 
 import pytest
 from conftest import ROOT, run_cli
@@ -17,6 +16,7 @@ from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.hil_mocks.sim_config import SimConfig
 from tunnelbot.hil_mocks.simulation import Simulation
 from tunnelbot.hil_mocks.world_config import default_world_config
+from waiting import wait_for
 
 
 @pytest.fixture(scope="module")
@@ -127,16 +127,10 @@ def test_drive_keyboard_through_a_pty(twin):
         for _ in range(3):
             child.send("w")
         child.expect(r"req v \+0\.30")
-        end = time.monotonic() + 10
-        while twin.truth()["v"] < 0.2 and time.monotonic() < end:
-            time.sleep(0.05)
-        assert twin.truth()["v"] > 0.2
+        wait_for(lambda: twin.truth()["v"] > 0.2, 10.0, "the twin to drive at 0.3 m/s", clock=twin)
         child.send(" ")
         child.expect(r"req v \+0\.00 w \+0\.00")
-        end = time.monotonic() + 10
-        while abs(twin.truth()["v"]) > 0.02 and time.monotonic() < end:
-            time.sleep(0.05)
-        assert abs(twin.truth()["v"]) <= 0.02
+        wait_for(lambda: abs(twin.truth()["v"]) <= 0.02, 10.0, "the twin to stop", clock=twin)
         child.send("e")
         child.expect("STOP estop")
         child.send("c")

@@ -20,6 +20,7 @@ import pytest
 from tunnelbot.drivers.camera import COLOR_SHAPE, DEPTH_SHAPE, open_camera
 from tunnelbot.drivers.errors import DeviceNotFoundError, DriverError
 from tunnelbot.drivers.freenect2_backend import PIPELINE_ORDER
+from waiting import wait_for
 
 IR_PARAMS = dict(fx=365.5, fy=365.5, cx=250.0, cy=205.0, k1=0.09, k2=-0.27, k3=0.09, p1=0.001, p2=0.002)
 _POLY = ("x3y0", "x0y3", "x2y1", "x1y2", "x2y0", "x0y2", "x1y1", "x1y0", "x0y1", "x0y0")
@@ -190,7 +191,4 @@ def test_frames_are_unmirrored_with_real_units_and_clocks(monkeypatch):
     assert cal.factory_color.shift_m == 52.0 and cal.mirrored_factory
     assert log["started"] == 1 and log["stopped"] == 1 and log.get("closed")
     assert log["released"] >= 3  # every FrameMap handed back to libfreenect2
-    deadline = time.monotonic() + 3
-    while threading.active_count() > before and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert threading.active_count() <= before  # the reader thread is gone after close
+    wait_for(lambda: threading.active_count() <= before, 3.0, "the reader thread to end after close")

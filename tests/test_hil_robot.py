@@ -30,8 +30,6 @@ from tunnelbot.robot.robot import Robot
 from tunnelbot.robot.safety import StopReason
 from waiting import run_for, wait_for
 
-pytestmark = pytest.mark.hil
-
 CFG = load_config()
 # An empty, wide roadway: the route test measures odometry, not obstacle avoidance.
 OPEN_WORLD = dict(support_kind="none", width=8.0, section="rectangular")
@@ -292,6 +290,7 @@ def test_can_sniffing_and_slave_params(make_hil_sim):
 
 
 @pytest.mark.slow
+@pytest.mark.hil
 def test_a_full_garbage_collection_does_not_stall_the_heartbeats_past_the_watchdog(tmp_path):
     """The twins in a process of their own, as the real boards are; this process holds a heap the
     size of a large application's (3 M empty lists, about 240 MB), made before the robot starts.

@@ -10,7 +10,6 @@ with the ground truth on the same run.
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -20,8 +19,7 @@ from tunnelbot.robot.kinematics import TrackKinematics
 from tunnelbot.robot.odometry import Odometry, OdometryNoise
 from tunnelbot.robot.robot import Robot
 from tunnelbot.robot.tilt_filter import TiltFilter
-
-pytestmark = pytest.mark.hil
+from waiting import run_for
 
 CFG = load_config()
 SLOPE = 0.1  # rad, climbing
@@ -55,11 +53,11 @@ def test_sloped_drive_z_error_shrinks_with_compensation(make_sim):
             rows.append((robot.odometry.latest(), p_raw, sim.truth()))
 
         robot.board.add_telemetry_callback(on_telemetry)  # after the robot's own: its pose is this sample's
-        time.sleep(0.3)
+        run_for(sim, 0.3, "standing")
         robot.drive(0.6, 0.0)
-        time.sleep(2.5)
+        run_for(sim, 2.5, "up the slope")
         robot.stop()
-        time.sleep(1.0)
+        run_for(sim, 1.0, "stopping")
     rows = [r for r in rows if r[0] is not None and r[1] is not None]
     comp, rw, tr = zip(*rows, strict=True)
     c0, r0, t0 = comp[0], rw[0], tr[0]
@@ -115,7 +113,7 @@ def test_the_configured_tilt_mount_takes_the_twins_sensor_bias_out_of_the_live_o
             rows.append((robot.odometry.latest(), p, sim.truth()))
 
         robot.board.add_telemetry_callback(on_telemetry)
-        time.sleep(4.0)  # standing: the tilt filters settle
+        run_for(sim, 4.0, "standing: the tilt filters settle")
     late = [r for r in rows[len(rows) // 2 :] if r[0] is not None and r[1] is not None]
     assert len(late) > 50
     err = {

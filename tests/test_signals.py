@@ -12,10 +12,11 @@ import pytest
 from conftest import ROOT
 from tunnelbot.drivers.recording import RecordingReader
 from tunnelbot.robot.demo import Twins, demo_world
+from waiting import wait_for
 
 ROUTE = "levelling: {enabled: false}\ncapture: continuous\nspeed: 0.2\nwaypoints:\n  - [0.0, 0.0]\n  - [4.0, 0.0]\n"
 
-pytestmark = [pytest.mark.hil, pytest.mark.slow]
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
@@ -51,24 +52,23 @@ def _truth_rows(path) -> list[tuple[float, float]]:
 def _speeds_after(path, t_sim: float, span: float, timeout: float = 60.0) -> list[float]:
     """The true speeds over ``span`` s of simulated time from ``t_sim`` (waits for the twin to write them;
     a loaded machine runs the twins slower than real time, and the file is flushed in blocks)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        rows = _truth_rows(path)
-        if rows and rows[-1][0] >= t_sim + span:
-            return [abs(v) for t, v in rows if t_sim <= t <= t_sim + span]
-        time.sleep(0.2)
-    raise AssertionError(f"no ground truth up to t = {t_sim + span:.1f} s")
+    rows = wait_for(
+        lambda: (rows := _truth_rows(path)) and rows[-1][0] >= t_sim + span and rows,
+        timeout,
+        f"ground truth up to t = {t_sim + span:.1f} s",
+        poll=0.2,
+    )
+    return [abs(v) for t, v in rows if t_sim <= t <= t_sim + span]
 
 
 def _wait_until_driving(path, timeout: float = 90.0) -> None:
     """Until the twin truly moves at more than 0.1 m/s."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        rows = _truth_rows(path)
-        if rows and abs(rows[-1][1]) > 0.1:
-            return
-        time.sleep(0.2)
-    raise AssertionError("the robot did not start driving")
+    wait_for(
+        lambda: (rows := _truth_rows(path)) and abs(rows[-1][1]) > 0.1,
+        timeout,
+        "the twin to drive at more than 0.1 m/s (its ground truth)",
+        poll=0.2,
+    )
 
 
 def _now_sim(path) -> float:

@@ -16,8 +16,6 @@ from tunnelbot.firmware_protocol import codec
 from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.hil_mocks import can_bus
 
-pytestmark = pytest.mark.hil
-
 
 @pytest.mark.slow
 def test_sim_prints_its_ports_serves_them_and_stops_on_sigint(tmp_path):

@@ -26,8 +26,7 @@ from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.hil_mocks import can_bus, rundir
 from tunnelbot.hil_mocks.errors import SimError
 from tunnelbot.hil_mocks.groundtruth import GroundTruthWriter, read_ground_truth
-
-pytestmark = pytest.mark.hil
+from waiting import wait_for
 
 _MARK = 0x7AB  # an id no twin sends
 
@@ -176,8 +175,7 @@ def test_a_killed_sims_stale_path_is_swept_and_fails_as_no_such_port(small_world
 def test_the_temp_ground_truth_goes_with_the_process(sig, small_world):
     proc, info = start_sim("--faster", "--speed", "2", *small_world)
     gt = Path(info["ground_truth"])
-    time.sleep(0.3)
-    assert gt.read_text().startswith("# format: tunnelbot-groundtruth/1")
+    wait_for(lambda: gt.read_text().startswith("# format: tunnelbot-groundtruth/1"), 10.0, "the ground truth's header")
     code, err = _stop(proc, sig)
     assert code == 0, err
     assert not gt.exists() and not gt.parent.exists()

@@ -42,7 +42,7 @@ def wait_for(
     what: str | Callable[[], str],
     *,
     clock: SimClock | None = None,
-    poll: float = 0.005,
+    poll: float = 0.005,  # the longest pause between two looks
 ) -> T:
     """Poll ``predicate`` until it returns something truthy and return that; fail saying ``what``.
 
@@ -57,6 +57,7 @@ def wait_for(
     else:
         deadline = start + BACKSTOP_FACTOR * timeout + BACKSTOP_S
         sim_deadline = clock.time + timeout
+    nap = min(poll, 0.0005)  # short at first: most waits end within a millisecond or two
     while True:
         got = predicate()
         if got:
@@ -72,7 +73,8 @@ def wait_for(
             failed = f"timed out after {now - start:.3g} s{hint}"
         if failed:
             raise WaitTimeout(f"{failed} waiting for {what() if callable(what) else what}")
-        time.sleep(poll)
+        time.sleep(nap)
+        nap = min(poll, 2 * nap)
 
 
 def run_for(sim: SimClock, seconds: float, what: str = "") -> float:
