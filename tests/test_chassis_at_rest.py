@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 import serial
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
@@ -69,6 +70,7 @@ _SLOW = dict(deadline=None, phases=[Phase.explicit, Phase.reuse, Phase.generate]
              suppress_health_check=[HealthCheck.function_scoped_fixture])  # fmt: skip
 
 
+@pytest.mark.slow
 @settings(max_examples=6, **_SLOW)
 @given(
     seed=st.integers(0, 2**16),
@@ -125,6 +127,7 @@ def test_a_chassis_given_no_motion_does_not_move_or_draw_current(
         sim.stop()
 
 
+@pytest.mark.slow
 @settings(max_examples=5, **_SLOW)
 @given(limit=st.floats(2.0, 8.0), target=st.floats(-1.5, -0.9), seed=st.integers(0, 2**16))
 def test_an_arm_stalled_at_its_current_limit_holds_still(tmp_path, limit, target, seed):

@@ -85,6 +85,7 @@ def test_permission_denied_names_port():
         os.close(master)
 
 
+@pytest.mark.slow
 def test_status_text_refreshes_and_json(twin):
     p = run_cli("status", "--robot", twin.serial_port, "--duration", "0.8", "--rate", "5", timeout=60)
     assert p.returncode == 0, p.stderr
@@ -98,6 +99,7 @@ def test_status_text_refreshes_and_json(twin):
     assert len(d["pose"]["T_world_base"]) == 4
 
 
+@pytest.mark.slow
 def test_params_set_list_and_refusals(twin):
     p = run_cli("params", "--robot", twin.serial_port, "set", "range_stop_distance", "0.4", timeout=60)
     assert p.returncode == 0, p.stderr

@@ -415,6 +415,7 @@ def test_hostile_values_anywhere_exit_2_naming_the_key(tmp_path: Path, check, le
     assert err[0].startswith(tuple(f"tunnelbot config: error: {f}: {s}" for s in shown)), (err[0][:300], leaf[1])
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(leaf=st.sampled_from(LEAVES), junk=st.text(max_size=60))
 def test_any_text_anywhere_is_data_or_one_line_never_an_internal_error(tmp_path: Path, check, leaf, junk):

@@ -125,6 +125,7 @@ def test_closed_route_odometry_within_slip_bound(make_hil_sim):
         assert can.stats()["decoded"] > 100
 
 
+@pytest.mark.slow
 def test_unplug_replug_and_board_reset_recover(make_hil_sim):
     sim = make_hil_sim()
     with Robot.open(CFG, sim.serial_port) as robot:
@@ -194,6 +195,7 @@ def test_lost_heartbeat_stops_motors_and_says_why(make_hil_sim):
         assert abs(sim.truth()["v"]) < 0.02  # stays stopped until commanded again
 
 
+@pytest.mark.slow
 def test_a_board_left_in_its_watchdog_stop_is_released_at_start_and_not_replayed(make_hil_sim):
     """A PC session that died (heartbeats gone, no final stop) leaves the board holding its watchdog
     stop until fresh targets arrive. The next start() sends them and waits the stop out: it is that
@@ -222,6 +224,7 @@ def test_a_board_left_in_its_watchdog_stop_is_released_at_start_and_not_replayed
         wait_for(lambda: sim.truth()["v"] > 0.1, 5.0, "the robot to drive forward", clock=sim)
 
 
+@pytest.mark.slow
 def test_a_stop_in_force_when_the_robot_has_started_is_replayed_with_its_clear(make_hil_sim):
     """Started facing a box 0.25 m ahead: the stop is this session's, so a recorder gets it."""
     world = dict(OPEN_WORLD, obstacles=[Obstacle(s=5.85, kind="box", length=0.4, width=1.0, height=0.6)])
@@ -238,6 +241,7 @@ def test_a_stop_in_force_when_the_robot_has_started_is_replayed_with_its_clear(m
         assert (replayed[-1].reason, replayed[-1].active) == (StopReason.OBSTACLE, False)
 
 
+@pytest.mark.slow
 def test_obstacle_ahead_stops_before_range_limit(make_hil_sim):
     world = dict(OPEN_WORLD, obstacles=[Obstacle(s=8.0, kind="box", length=0.4, width=1.0, height=0.6)])
     sim = make_hil_sim(world=world)
@@ -264,6 +268,7 @@ def test_obstacle_ahead_stops_before_range_limit(make_hil_sim):
         wait_for(lambda: sim.truth()["v"] < -0.1, 5.0, "the robot to back away", clock=sim)
 
 
+@pytest.mark.slow
 def test_spec_mismatch_refused_with_clear_error(make_hil_sim):
     sim = make_hil_sim()
     other = m.build_messages(replace_message(m.SPEC, "LOG", description="a PC built from another spec"))
@@ -275,6 +280,7 @@ def test_spec_mismatch_refused_with_clear_error(make_hil_sim):
     assert f"spec mismatch: PC {other.spec_hash:08x}, board {m.SPEC_HASH:08x}" in text
 
 
+@pytest.mark.slow
 def test_can_sniffing_and_slave_params(make_hil_sim):
     sim = make_hil_sim()
     with CanDriver(sim.can_channel) as can:

@@ -65,6 +65,7 @@ def test_cross_section_of_an_arched_tunnel():
     assert abs(m.line.tangent[:, 0]).min() > 0.999
 
 
+@pytest.mark.slow
 def test_volume_of_a_cone_pile_on_the_floor():
     r, h = 0.6, 0.4
     true = math.pi * r * r * h / 3
@@ -124,6 +125,7 @@ def test_measurements_serialise_and_bad_input_is_clear():
         me.fit_floor(arch_tunnel(length=4.0, density=500), up=(1.0, 0.0, 0.0))
 
 
+@pytest.mark.slow
 def test_pile_on_a_bumpy_floor_is_measured_against_the_floor_under_it():
     """The floor's 1 cm bumps continue under the pile; the volume is within 3σ of the truth and σ is reported."""
     r, h = 0.6, 0.3
@@ -170,6 +172,7 @@ def test_a_hole_in_the_slab_is_bridged_not_measured_as_the_beam_in_front_of_it()
     assert abs(min(thin, key=lambda s: abs(s.centre[0] - 5.0)).area_m2 / AREA - 1) > 0.05
 
 
+@pytest.mark.slow
 def test_excavated_and_clear_area_of_a_section_through_a_pile():
     r, h = 0.6, 0.4
     pts = arch_tunnel(cone=(5.0, 0.5, r, h), density=4000, rng=np.random.default_rng(23))
@@ -213,6 +216,7 @@ def test_a_path_of_one_pose_is_refused_clearly():
         me.measure_tunnel(arch_tunnel(length=3.0, density=500), path=np.array([[1.0, 0.0, 0.5]]))
 
 
+@pytest.mark.slow
 def test_the_unseen_back_of_a_pile_is_reported_not_hidden():
     r, h = 0.6, 0.4
     pts = arch_tunnel(cone=(5.0, 0.5, r, h), density=6000, rng=np.random.default_rng(3))
@@ -228,6 +232,7 @@ def test_the_unseen_back_of_a_pile_is_reported_not_hidden():
     assert 0.1 * front_only.volume_m3 < front_only.filled_volume_m3 < 0.7 * front_only.volume_m3
 
 
+@pytest.mark.slow
 def test_pile_grids_are_the_cells_the_volume_sums_and_sit_where_the_pile_is():
     """A bench splits the volume error using these grids: they must be exactly what was integrated."""
     r, h = 0.6, 0.4
@@ -253,6 +258,7 @@ def test_pile_grids_are_the_cells_the_volume_sums_and_sit_where_the_pile_is():
     assert np.hypot(apex[0] - 5.0, apex[1] - 0.5) < 0.08 and apex[2] == pytest.approx(h, abs=0.05)
 
 
+@pytest.mark.slow
 def test_the_same_map_in_another_point_order_measures_the_same():
     """open3d writes a fused map's points in a different order on each run: the numbers must not move."""
     pts = arch_tunnel(length=6.0, cone=(3.0, 0.5, 0.6, 0.3), density=2500, rng=np.random.default_rng(8))

@@ -107,6 +107,7 @@ def test_a_directory_thinned_to_every_other_frame_is_read_with_its_timing(tmp_pa
     assert np.allclose(traj.times, [0, 2 / 30, 4 / 30, 6 / 30])  # frame number over the frame rate
 
 
+@pytest.mark.slow
 def test_a_users_odometry_file_seeds_the_registration_matched_by_time(tmp_path):
     src = write_frames(tmp_path / "in", n=6)
     (src / "timestamps.txt").write_text("".join(f"{k} {10 + 0.2 * k:.3f}\n" for k in range(6)))

@@ -136,6 +136,7 @@ def test_slip_learned_where_the_walls_see_it_corrects_the_odometry_in_the_featur
     assert np.abs(err[blind]).max() < 0.5 * odo_err[blind].min()
 
 
+@pytest.mark.slow
 def test_frames_outside_the_odometry_span_are_left_out_and_counted():
     """A capture's first frame can precede the first recorded odometry sample by a telemetry
     period: it has no prior, so it is left out (and said), and fusion pairs frames by time."""
@@ -156,6 +157,7 @@ def test_frames_outside_the_odometry_span_are_left_out_and_counted():
     assert res.fusion is not None and res.fusion.frames == n - 3
 
 
+@pytest.mark.slow
 def test_a_run_too_short_to_compare_with_the_ground_truth_is_still_a_map():
     """Two stops of stop-and-scan: ATE needs three matched poses; the map is fused and the reason said."""
     rng = np.random.default_rng(2)
@@ -176,6 +178,7 @@ def test_a_run_too_short_to_compare_with_the_ground_truth_is_still_a_map():
     assert len(res.fusion.point_cloud().points) > 1000
 
 
+@pytest.mark.slow
 def test_the_config_says_which_depth_is_filtered_and_the_metrics_say_it_back():
     """Noisy depth of a corridor floor: by default only the frames registered are filtered (the
     map is fused from the depth as it came); ``depth_filter.fusion`` smooths the map's floor too."""
@@ -255,6 +258,7 @@ def test_a_look_back_registers_against_the_forward_map_and_the_run_goes_on_from_
     assert yaw_off(k) > np.radians(2), np.degrees(yaw_off(k))
 
 
+@pytest.mark.slow
 def test_fusion_paints_registered_colour_and_leaves_another_cameras_out_saying_so(caplog):
     """Colour the depth's size is fused; colour of another size (a 1080p frame beside 512x424 depth)
     is another camera's image: those frames are fused without colour and one warning says so."""

@@ -247,6 +247,7 @@ def test_damaged_metadata_is_rewritten_from_the_files(rec: Path, tmp_path: Path,
 # --------------------------------------------------------------------------- the commands
 
 
+@pytest.mark.slow
 def test_replay_reports_each_damaged_chunk_and_exits_1(rec: Path, tmp_path: Path) -> None:
     cis = [chunk_of_frame(rec, i) for i in (2, 5)]
     d = damaged_copy(rec, tmp_path, [(c.chunk_start_offset + c.chunk_length // 2, 0) for c in cis])

@@ -60,6 +60,7 @@ def test_frames_out_reads_back_as_a_dataset(rec: Path, tmp_path: Path) -> None:
     np.testing.assert_allclose(odo[1, 1:4], (pose_of(2) @ T_BASE_KINECT)[:3, 3], atol=1e-8)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("cut", "kept"),
     [

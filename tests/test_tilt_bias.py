@@ -181,6 +181,7 @@ def test_two_pairs_sharing_one_bad_stand_do_not_outvote_a_good_spot():
     assert est.spots == 2 and "disagree" in est.refusal(TiltBiasConfig())
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None)
 @given(
     bp=st.floats(-0.02, 0.02),
