@@ -108,7 +108,9 @@ def test_latency_spike_delays_frames(make_sim):
         offsets = [(t - msg.board_time * 1e-6, msg.board_time * 1e-6) for t, msg in tel]
         calm = statistics.median(o for o, bt in offsets if bt < 0.9)
         spiked = statistics.median(o for o, bt in offsets if 1.1 < bt < 1.3)
-        assert 0.1 < spiked - calm < 0.3
+        # a twin held up by the machine slips its clock behind the wall clock, which only adds to later
+        # offsets: the spike's 150 ms must show, and no more than the slip on top of it
+        assert 0.1 < spiked - calm < 0.3 + s.slipped, (spiked - calm, s.slipped)
     finally:
         c.close()
 
