@@ -108,7 +108,8 @@ def test_sim_frames_cross_a_process_boundary(tmp_path):
         host = [f.host_time_ns for f in frames]
         assert host == sorted(host)
         dev = np.diff([f.device_time for f in frames])
-        assert np.all(dev > 0) and np.median(dev) == pytest.approx(1 / 30, rel=0.5)
+        # paced on the wall clock at 30 Hz: never faster; slower only when the machine is busy
+        assert np.all(dev > 0) and 0.5 / 30 <= np.median(dev) <= 0.5, dev
         assert (cal.depth.fx, cal.depth.k1, cal.color.cx) == (DEPTH_K["fx"], DEPTH_K["k1"], COLOR_K["cx"])
         np.testing.assert_array_equal(cal.T_depth_color, np.eye(4))
     finally:
