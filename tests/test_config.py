@@ -402,6 +402,7 @@ def _config_with(leaf: list, text: str) -> str:
     return yaml.safe_dump(data, sort_keys=False).replace(_MARK, text)
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(leaf=st.sampled_from(LEAVES), hostile=HOSTILE)
 def test_hostile_values_anywhere_exit_2_naming_the_key(tmp_path: Path, check, leaf, hostile):

@@ -185,6 +185,7 @@ def test_excavated_and_clear_area_of_a_section_through_a_pile():
     assert AREA - sec.clear_area_m2 == pytest.approx(cut, rel=0.2)
 
 
+@pytest.mark.slow
 def test_a_floor_bump_is_not_an_object():
     pts = arch_tunnel(cone=(5.0, 0.5, 0.5, 0.04), density=3000, rng=np.random.default_rng(24))
     assert me.measure_tunnel(pts).objects == []

@@ -344,6 +344,7 @@ def test_sigkill_mid_capture_loses_at_most_the_frame_in_flight(tmp_path: Path) -
         assert r.summary()["recovered"]["frames"] == len(frames)
 
 
+@pytest.mark.slow
 def test_truncated_anywhere_recovers_a_prefix(tmp_path: Path) -> None:
     src = tmp_path / "src"
     write_rec(src, 3)

@@ -40,6 +40,7 @@ def test_summary_json(rec: Path) -> None:
     assert s["frames"] == 3 and s["topics"]["/kinect/frame_info"]["count"] == 3 and s["closed_cleanly"]
 
 
+@pytest.mark.slow
 def test_frames_out_reads_back_as_a_dataset(rec: Path, tmp_path: Path) -> None:
     out = tmp_path / "frames"
     p = run_cli("replay", str(rec), "--frames-out", str(out), "--every", "2")

@@ -110,6 +110,7 @@ def test_report_with_only_map_and_trajectory_notes_what_is_missing(tmp_path):
     assert len(figs) >= 3
 
 
+@pytest.mark.slow
 def test_not_a_reconstruction_is_one_line(tmp_path):
     res = run_cli("report", str(tmp_path))
     assert res.returncode == 2
