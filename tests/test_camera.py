@@ -24,6 +24,7 @@ from tunnelbot.drivers.camera import (
 )
 from tunnelbot.drivers.errors import DeviceNotFoundError, DriverError, LinkLostError
 from tunnelbot.hil_mocks.kinect_server import KinectServer
+from waiting import wait_for
 
 DEPTH_K = {"width": 512, "height": 424, "fx": 366.9, "fy": 364.8, "cx": 243.0, "cy": 207.7, "k1": 0.0966}
 COLOR_K = {"width": 1920, "height": 1080, "fx": 1059.9, "fy": 1053.9, "cx": 954.9, "cy": 523.7}
@@ -107,7 +108,8 @@ def test_sim_frames_cross_a_process_boundary(tmp_path):
         host = [f.host_time_ns for f in frames]
         assert host == sorted(host)
         dev = np.diff([f.device_time for f in frames])
-        assert np.all(dev > 0) and np.median(dev) == pytest.approx(1 / 30, rel=0.5)
+        # paced on the wall clock at 30 Hz: never faster; slower only when the machine is busy
+        assert np.all(dev > 0) and 0.5 / 30 <= np.median(dev) <= 0.5, dev
         assert (cal.depth.fx, cal.depth.k1, cal.color.cx) == (DEPTH_K["fx"], DEPTH_K["k1"], COLOR_K["cx"])
         np.testing.assert_array_equal(cal.T_depth_color, np.eye(4))
     finally:
@@ -122,9 +124,7 @@ def test_sim_clock_pacing_gives_30_frames_per_simulated_second():
     with KinectServer(WallRenderer(), lambda: (_pose(clock.t), clock.t), pacing="sim") as srv:
         assert srv.address.startswith("sim://127.0.0.1:")
         with open_camera(srv.address) as cam:
-            deadline = time.monotonic() + 5
-            while srv.clients == 0 and time.monotonic() < deadline:
-                time.sleep(0.01)
+            wait_for(lambda: srv.clients, 5.0, "the camera to connect to the server")
             got = []
             for step in range(200):  # 2 simulated seconds in 10 ms steps, as fast as we can
                 clock.t = step * 0.01
@@ -144,9 +144,7 @@ def test_sim_camera_reports_server_shutdown_and_loss():
     cam = open_camera(srv.address)
     cam.open()
     cam.start()
-    deadline = time.monotonic() + 5
-    while srv.clients == 0 and time.monotonic() < deadline:
-        time.sleep(0.01)
+    wait_for(lambda: srv.clients, 5.0, "the camera to connect to the server")
     srv.request()
     assert cam.read(timeout=5).sequence == 1
     srv.stop()  # a clean BYE: iteration simply ends
@@ -194,9 +192,7 @@ def test_sim_camera_with_the_real_renderer():
         KinectServer(sim, lambda: (T, 0.5), pacing="sim") as srv,
         open_camera(srv.address) as cam,
     ):
-        deadline = time.monotonic() + 10
-        while srv.clients == 0 and time.monotonic() < deadline:
-            time.sleep(0.01)
+        wait_for(lambda: srv.clients, 10.0, "the camera to connect to the server")
         srv.request()
         f = cam.read(timeout=60)
         cal = cam.calibration

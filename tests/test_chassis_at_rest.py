@@ -9,7 +9,6 @@ simulation clock (``realtime=False``, ``tick()`` by hand), so the machine's load
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import numpy as np
 import pytest
@@ -23,8 +22,7 @@ from tunnelbot.hil_mocks.sim_config import SimConfig
 from tunnelbot.hil_mocks.simulation import Simulation
 from tunnelbot.hil_mocks.world import TunnelWorld
 from tunnelbot.hil_mocks.world_config import default_world_config
-
-pytestmark = pytest.mark.hil
+from waiting import wait_for
 
 _POS, _VEL = m.ControlMode.POSITION, m.ControlMode.VELOCITY
 _FLIPPERS = slice(2, 6)
@@ -44,9 +42,12 @@ class _Pc:
         self.seq = 0
 
     def send(self, msg: object) -> None:
+        port, before = self.sim.port, self.sim.port.stats.rx_bytes
         self.ser.write(codec.encode_frame(msg, self.seq))
         self.seq += 1
-        time.sleep(0.001)  # the bytes cross the pty before the tick reads them
+        wait_for(  # the bytes cross the pty before the tick reads them
+            lambda: port.stats.rx_bytes > before and not port.rx_pending(), 2.0, "the twin's pty to take the frame"
+        )
 
     def ticks(self, n: int, *, beat: bool) -> None:
         for i in range(n):
@@ -69,6 +70,7 @@ _SLOW = dict(deadline=None, phases=[Phase.explicit, Phase.reuse, Phase.generate]
              suppress_health_check=[HealthCheck.function_scoped_fixture])  # fmt: skip
 
 
+@pytest.mark.slow
 @settings(max_examples=6, **_SLOW)
 @given(
     seed=st.integers(0, 2**16),
@@ -125,6 +127,7 @@ def test_a_chassis_given_no_motion_does_not_move_or_draw_current(
         sim.stop()
 
 
+@pytest.mark.slow
 @settings(max_examples=5, **_SLOW)
 @given(limit=st.floats(2.0, 8.0), target=st.floats(-1.5, -0.9), seed=st.integers(0, 2**16))
 def test_an_arm_stalled_at_its_current_limit_holds_still(tmp_path, limit, target, seed):

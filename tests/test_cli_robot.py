@@ -7,7 +7,6 @@ import os
 import pty
 import subprocess
 import sys
-import time
 
 import pytest
 from conftest import ROOT, run_cli
@@ -17,6 +16,7 @@ from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.hil_mocks.sim_config import SimConfig
 from tunnelbot.hil_mocks.simulation import Simulation
 from tunnelbot.hil_mocks.world_config import default_world_config
+from waiting import wait_for
 
 
 @pytest.fixture(scope="module")
@@ -85,6 +85,7 @@ def test_permission_denied_names_port():
         os.close(master)
 
 
+@pytest.mark.slow
 def test_status_text_refreshes_and_json(twin):
     p = run_cli("status", "--robot", twin.serial_port, "--duration", "0.8", "--rate", "5", timeout=60)
     assert p.returncode == 0, p.stderr
@@ -98,6 +99,7 @@ def test_status_text_refreshes_and_json(twin):
     assert len(d["pose"]["T_world_base"]) == 4
 
 
+@pytest.mark.slow
 def test_params_set_list_and_refusals(twin):
     p = run_cli("params", "--robot", twin.serial_port, "set", "range_stop_distance", "0.4", timeout=60)
     assert p.returncode == 0, p.stderr
@@ -127,16 +129,10 @@ def test_drive_keyboard_through_a_pty(twin):
         for _ in range(3):
             child.send("w")
         child.expect(r"req v \+0\.30")
-        end = time.monotonic() + 10
-        while twin.truth()["v"] < 0.2 and time.monotonic() < end:
-            time.sleep(0.05)
-        assert twin.truth()["v"] > 0.2
+        wait_for(lambda: twin.truth()["v"] > 0.2, 10.0, "the twin to drive at 0.3 m/s", clock=twin)
         child.send(" ")
         child.expect(r"req v \+0\.00 w \+0\.00")
-        end = time.monotonic() + 10
-        while abs(twin.truth()["v"]) > 0.02 and time.monotonic() < end:
-            time.sleep(0.05)
-        assert abs(twin.truth()["v"]) <= 0.02
+        wait_for(lambda: abs(twin.truth()["v"]) <= 0.02, 10.0, "the twin to stop", clock=twin)
         child.send("e")
         child.expect("STOP estop")
         child.send("c")
