@@ -37,7 +37,9 @@ except ImportError:  # pragma: no cover
 
 from tunnelbot.recon import depth_filter as df  # noqa: E402
 from tunnelbot.recon import enhance as en  # noqa: E402
-from tunnelbot.recon import measure as me  # noqa: E402
+from tunnelbot.recon.debris import PileGrid, debris_piles, match_debris  # noqa: E402
+from tunnelbot.recon.floor import fit_floor  # noqa: E402
+from tunnelbot.recon.measure import MeasureConfig, measure_tunnel  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 KITCHEN = ROOT.parent / "shared" / "data" / "7scenes-kitchen-a"
@@ -246,10 +248,10 @@ def measure_table():
         o3d.utility.random.seed(1)
         P = np.asarray(mesh.sample_points_uniformly(number_of_points=int(mesh.get_surface_area() * 3000)).points)
         path = np.array([w.centerline(float(s))[:3, 3] for s in np.arange(0.5, cfg.length - 0.5, 0.25)])
-        m = me.measure_tunnel(P, path=path)
+        m = measure_tunnel(P, path=path)
         tr = w.truth()
         verr = []
-        plane = me.debris_piles(P, m.floor, floor_method="plane")
+        plane = debris_piles(P, m.floor, floor_method="plane")
         for d in tr["debris"]:
 
             def near(objs, d=d):
@@ -288,7 +290,6 @@ def fused_table(demo_dirs: list[str]) -> None:
 
     import open3d as o3d
     from tunnelbot.recon.report import truth_section
-    from tunnelbot.robot.demo import _match_debris
 
     print("\n## Measurements on the fused map of `tunnelbot demo` runs (odometry-seeded ICP + TSDF)")
     budgets: list[str] = []
@@ -299,7 +300,7 @@ def fused_table(demo_dirs: list[str]) -> None:
         P = np.asarray(o3d.io.read_point_cloud(str(d / "map.ply")).points)
         truth = json.loads((d / "truth.json").read_text())
         path = np.loadtxt(d / "trajectory.tum", ndmin=2)[:, 1:4]
-        m = me.measure_tunnel(P, path=path)
+        m = measure_tunnel(P, path=path)
         rows = {"section area": [], "section clear area": [], "section width": [], "section height": []}
         for sec in m.sections:
             t = truth_section(truth, sec.centre)
@@ -309,10 +310,13 @@ def fused_table(demo_dirs: list[str]) -> None:
             rows["section clear area"].append((t["s"], 100 * (sec.clear_area_m2 / t["clear_area_m2"] - 1), "%"))
             rows["section width"].append((t["s"], 100 * (sec.width_m - t["width_m"]), "cm"))
             rows["section height"].append((t["s"], 100 * (sec.height_m - t["height_m"]), "cm"))
-        found = [o.to_dict() for o in m.objects]
-        matched = _match_debris(found, truth["debris"])
-        rows["debris volume"] = [(r["s_m"], r["error_percent"], "%") for r in matched if r["error_percent"] is not None]
-        rows["debris not found"] = [(0.0, float(sum(r["error_percent"] is None for r in matched)), "")]
+        pairs = match_debris([o.centre for o in m.objects], [t["centre"] for t in truth["debris"]])
+        rows["debris volume"] = [
+            (t.get("s"), 100.0 * (m.objects[p[0]].volume_m3 / t["volume_m3"] - 1.0), "%")
+            for t, p in zip(truth["debris"], pairs, strict=True)
+            if p is not None
+        ]
+        rows["debris not found"] = [(0.0, float(sum(p is None for p in pairs)), "")]
         known = [np.asarray(t["centre"][:2]) for t in truth["debris"] + truth.get("obstacles", [])]
         spurious = [o for o in m.objects if all(np.hypot(*(np.asarray(o.centre[:2]) - c)) > 0.8 for c in known)]
         rows["spurious floor objects"] = [(0.0, float(len(spurious)), "")]
@@ -348,8 +352,8 @@ def _debris_budget(d: Path, P: np.ndarray, m) -> list[str]:
     if not (d / "world.yaml").is_file():
         return []
     w = TunnelWorld(load_world(d / "world.yaml"))
-    grids: list[me.PileGrid] = []
-    objs = me.debris_piles(P, m.floor, line=m.line, cell=me.MeasureConfig().cell, grids=grids)
+    grids: list[PileGrid] = []
+    objs = debris_piles(P, m.floor, line=m.line, cell=MeasureConfig().cell, grids=grids)
     rows = []
     for pile, t in zip(w.piles, w.debris, strict=True):
         dist = [np.hypot(o.centre[0] - pile.cx, o.centre[1] - pile.cy) for o in objs]
@@ -420,13 +424,13 @@ def _pile_errors(
     """(error %, 1σ %, error % against the world's floor) of each of ``w``'s piles on the map ``P``
     (of pile ``only`` alone, when given)."""
     if path is None:
-        floor = me.fit_floor(P, np.array([0.0, 0.0, 1.0]))
+        floor = fit_floor(P, np.array([0.0, 0.0, 1.0]))
         line = None
     else:
-        m = me.measure_tunnel(P, path=path)
+        m = measure_tunnel(P, path=path)
         floor, line = m.floor, m.line
-    grids: list[me.PileGrid] = []
-    objs = me.debris_piles(P, floor, line=line, cell=me.MeasureConfig().cell, grids=grids)
+    grids: list[PileGrid] = []
+    objs = debris_piles(P, floor, line=line, cell=MeasureConfig().cell, grids=grids)
     out = []
     for i, (pile, truth) in enumerate(zip(w.piles, w.debris, strict=True)):
         if only is not None and i != only:

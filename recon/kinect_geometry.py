@@ -25,8 +25,9 @@ the same field names (a driver's calibration, the robot config, an imported file
 this package imports nothing else of ours.
 
 Pixel convention: integer pixel index = pixel centre (OpenCV's). libfreenect2 uses the
-same convention for its maps (``getPointXYZ`` alone adds 0.5; :func:`depth_to_points`
-does not).
+same convention for its maps (``getPointXYZ`` alone adds 0.5). Points of an undistorted
+image come from :func:`recon.pointcloud.depth_to_points` with a pinhole ``ray_table``, the
+project's one back-projection.
 """
 
 from __future__ import annotations
@@ -46,7 +47,6 @@ __all__ = [
     "Registration",
     "RegistrationResult",
     "camera_from",
-    "depth_to_points",
     "distort_normalized",
     "distort_pixels",
     "mirror_camera",
@@ -200,16 +200,6 @@ def undistort_pixels(ud: np.ndarray, vd: np.ndarray, cam: DepthCamera) -> tuple[
     """The ideal pinhole pixel whose distorted position is (ud, vd)."""
     x, y = undistort_normalized((np.asarray(ud) - cam.cx) / cam.fx, (np.asarray(vd) - cam.cy) / cam.fy, cam)
     return cam.fx * x + cam.cx, cam.fy * y + cam.cy
-
-
-def depth_to_points(undistorted_mm: np.ndarray, cam: DepthCamera) -> np.ndarray:
-    """(H, W, 3) points in metres in the depth optical frame; NaN where depth is 0."""
-    z = np.asarray(undistorted_mm, dtype=np.float64) / 1000.0
-    h, w = z.shape
-    u = np.arange(w, dtype=np.float64)[None, :]
-    v = np.arange(h, dtype=np.float64)[:, None]
-    z = np.where(z > 0, z, np.nan)
-    return np.stack(np.broadcast_arrays((u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z), axis=-1)
 
 
 # -- registration ---------------------------------------------------------------------

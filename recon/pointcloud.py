@@ -183,25 +183,29 @@ def depth_to_cloud(
 
 
 def depth_to_points(
-    depth_mm: np.ndarray,
+    depth: np.ndarray,
     rays: np.ndarray,
     config: CloudConfig = CloudConfig(),
     T_base_camera: np.ndarray | None = None,
     *,
     stride: int | None = None,
+    scale: float = 1e-3,
 ) -> np.ndarray:
-    """Points only (no normals) on a strided grid: the cheap path for registration sources.
+    """Points only (no normals) on a strided grid, in the body frame when given: the cheap path
+    for registration sources, and the project's one back-projection of a depth image.
 
     Point-to-plane ICP needs normals on the map side only, so a frame that does not become
-    a keyframe never pays for them.
+    a keyframe never pays for them. ``scale`` is metres per depth unit: 1e-3 for the sensors'
+    millimetres, 1.0 for a depth map in metres. Depths not strictly between the config's
+    ``min_depth`` and ``max_depth`` (0 and NaN among them) are left out.
     """
-    if depth_mm.shape != rays.shape[:2]:
+    if depth.shape != rays.shape[:2]:
         raise InputDataError(
             f"depth image: expected {rays.shape[1]}x{rays.shape[0]} like the intrinsics,"
-            f" found {depth_mm.shape[1] if depth_mm.ndim > 1 else '?'}x{depth_mm.shape[0]}"
+            f" found {depth.shape[1] if depth.ndim > 1 else '?'}x{depth.shape[0]}"
         )
     s = stride or config.pixel_stride
-    z = depth_mm[::s, ::s].astype(np.float32) * np.float32(1e-3)
+    z = depth[::s, ::s].astype(np.float32) * np.float32(scale)
     valid = (z > config.min_depth) & (z < config.max_depth)
     P = (rays[::s, ::s][valid] * z[valid][:, None]).astype(np.float64)
     if T_base_camera is not None:

@@ -20,10 +20,12 @@ import cv2
 import numpy as np
 
 from . import enhance
-from . import measure as me
+from .axis import frame_coords
+from .debris import FloorObject, match_debris
 from .depth_filter import MRFDenoiser, describe_depth_filter
 from .errors import InputDataError, ReconError
 from .levelling import describe_levelling
+from .measure import MeasureConfig, TunnelMeasurements, measure_tunnel
 from .metrics import describe_survey
 from .pivots import describe_pivot_turn
 from .tilt_bias import describe_tilt_bias
@@ -135,7 +137,7 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def _fig_aerial(ins: ReportInputs, m: me.TunnelMeasurements | None, path: Path, cell: float = 0.03) -> Path:
+def _fig_aerial(ins: ReportInputs, m: TunnelMeasurements | None, path: Path, cell: float = 0.03) -> Path:
     """Top view of the map (the primary source's Fig. 8(d)): color from above, height as a shaded inset."""
     plt = _plt()
     p = ins.points
@@ -232,7 +234,7 @@ def truth_section(truth: dict | None, centre, *, max_offset: float = TRUTH_STATI
     return st[k] if dist[k] <= max_offset else None
 
 
-def _fig_sections(ins: ReportInputs, m: me.TunnelMeasurements, path: Path, coords) -> Path:
+def _fig_sections(ins: ReportInputs, m: TunnelMeasurements, path: Path, coords) -> Path:
     plt = _plt()
     secs = m.sections
     pick = [secs[i] for i in np.unique(np.linspace(0, len(secs) - 1, min(6, len(secs))).astype(int))]
@@ -283,7 +285,7 @@ def _fig_sections(ins: ReportInputs, m: me.TunnelMeasurements, path: Path, coord
     return _save(fig, path)
 
 
-def _fig_clearance(m: me.TunnelMeasurements, path: Path) -> Path:
+def _fig_clearance(m: TunnelMeasurements, path: Path) -> Path:
     plt = _plt()
     c = m.clearance
     fig, ax = plt.subplots(figsize=(12, 3.5))
@@ -375,36 +377,30 @@ def _flatten(d: dict, prefix: str = "") -> list[list]:
     return rows
 
 
-def _match_debris(objs: list[me.FloorObject], truth: dict | None) -> list[list]:
+def _debris_rows(objs: list[FloorObject], truth: dict | None) -> list[list]:
+    """The debris table: each found object (with the true pile or obstacle it matched), then what was not found."""
     rows = []
     true = []
     if truth:
         true = [("debris", d) for d in truth.get("debris", [])] + [("obstacle", o) for o in truth.get("obstacles", [])]
-    used = set()
-    for o in objs:
-        best, bd = None, 0.6
-        for i, (_kind, t) in enumerate(true):
-            c = t.get("centre") or t.get("position")
-            if c is None or i in used:
-                continue
-            dist = float(np.hypot(o.centre[0] - c[0], o.centre[1] - c[1]))
-            if dist < bd:
-                best, bd = i, dist
+    pairs = match_debris([o.centre for o in objs], [t.get("centre") or t.get("position") for _, t in true], radius=0.6)
+    truth_of = {p[0]: i for i, p in enumerate(pairs) if p is not None}  # found index -> true index
+    for k, o in enumerate(objs):
+        best = truth_of.get(k)
         filled = 100 * o.filled_volume_m3 / max(o.volume_m3, 1e-12)
         row = [o.index, f"{o.centre[0]:.2f}, {o.centre[1]:.2f}", "" if o.s is None else f"{o.s:.2f}",
                f"{o.footprint_m2:.2f}", f"{o.max_height_m:.2f}", f"{o.volume_m3:.4f}",
                "" if o.volume_sigma_m3 is None else f"{o.volume_sigma_m3:.4f}",
                f"{100 * o.unseen_fraction:.0f} % / {filled:.0f} %"]  # fmt: skip
         if best is not None:
-            used.add(best)
             kind, t = true[best]
             tv = t.get("volume_m3")
             row += [kind, "" if tv is None else f"{tv:.4f}", "" if not tv else f"{100 * (o.volume_m3 / tv - 1):+.1f} %"]
         elif truth:
             row += ["(no match)", "", ""]
         rows.append(row)
-    for i, (kind, t) in enumerate(true):
-        if i not in used:
+    for (kind, t), p in zip(true, pairs, strict=True):
+        if p is None:
             c = t.get("centre") or t.get("position") or [float("nan")] * 2
             rows.append(
                 [
@@ -440,7 +436,7 @@ def build_report(
     recon_dir: str | Path,
     *,
     out_dir: str | Path | None = None,
-    config: me.MeasureConfig | None = None,
+    config: MeasureConfig | None = None,
     max_points: int = 3_000_000,
 ) -> Path:
     """Measure the map, draw the figures and write ``report.html``; returns its path."""
@@ -448,7 +444,7 @@ def build_report(
     out = Path(out_dir) if out_dir is not None else ins.root
     figdir = out / "figures"
     figdir.mkdir(parents=True, exist_ok=True)
-    cfg = config or me.MeasureConfig()
+    cfg = config or MeasureConfig()
     parts: list[str] = []
     kpis: list[tuple[str, str]] = []
     m = None
@@ -464,8 +460,8 @@ def build_report(
                 path_xyz = t[:, 1:4]
                 break
         try:
-            m = me.measure_tunnel(pts, path=path_xyz, config=cfg)
-            coords = me._frame_coords(pts, m.floor, m.line)
+            m = measure_tunnel(pts, path=path_xyz, config=cfg)
+            coords = frame_coords(pts, m.floor, m.line)
             ins.points = pts
         except ReconError as err:
             ins.notes.append(f"measurements not possible on this map: {err}")
@@ -543,7 +539,7 @@ def build_report(
                "±1σ floor (m³)", "unseen area / volume"]  # fmt: skip
         if ins.truth:
             hdr += ["truth", "true volume (m³)", "error"]
-        rows = _match_debris(m.objects, ins.truth)
+        rows = _debris_rows(m.objects, ins.truth)
         parts.append(
             "<h2>Debris and objects on the floor</h2><p>Volume above the fitted floor: Σ height × cell area over "
             f"a {cfg.cell * 100:g} cm height map of the fused map. ±1σ is the uncertainty of the floor hidden under "

@@ -6,8 +6,11 @@ import math
 
 import numpy as np
 import pytest
-from tunnelbot.recon import measure as me
+from tunnelbot.recon.debris import PileGrid, debris_piles, match_debris, volume_from_depth
 from tunnelbot.recon.errors import ReconError
+from tunnelbot.recon.floor import Plane, fit_floor
+from tunnelbot.recon.measure import measure_tunnel
+from tunnelbot.recon.sections import cross_sections
 
 W, WALL_H, RISE = 4.0, 2.0, 1.0  # arch: vertical walls to 2 m, half-elliptic roof of 1 m rise
 AREA = W * WALL_H + math.pi * (W / 2) * RISE / 2
@@ -46,7 +49,7 @@ def arch_tunnel(length=10.0, density=4000, rng=None, cone=None, tilt=0.0):
 
 def test_floor_plane_is_found_not_the_roof():
     pts = arch_tunnel(tilt=0.1)
-    floor = me.fit_floor(pts)
+    floor = fit_floor(pts)
     assert floor.normal @ np.array([-math.sin(0.1), 0, math.cos(0.1)]) > math.cos(np.deg2rad(0.5))
     assert abs(floor.offset) < 0.01
 
@@ -54,7 +57,7 @@ def test_floor_plane_is_found_not_the_roof():
 def test_cross_section_of_an_arched_tunnel():
     pts = arch_tunnel(density=2500, rng=np.random.default_rng(1))
     pts += np.random.default_rng(2).normal(scale=0.005, size=pts.shape)  # 5 mm map noise
-    m = me.measure_tunnel(pts)
+    m = measure_tunnel(pts)
     secs = [s for s in m.sections if 1.0 <= s.s <= m.line.length - 1.0]
     assert len(secs) >= 6
     for s in secs:
@@ -70,7 +73,7 @@ def test_volume_of_a_cone_pile_on_the_floor():
     true = math.pi * r * r * h / 3
     pts = arch_tunnel(cone=(5.0, 0.5, r, h), density=6000, rng=np.random.default_rng(3))
     pts += np.random.default_rng(4).normal(scale=0.003, size=pts.shape)
-    m = me.measure_tunnel(pts)
+    m = measure_tunnel(pts)
     assert len(m.objects) == 1
     obj = m.objects[0]
     assert obj.volume_m3 == pytest.approx(true, rel=0.05)
@@ -92,8 +95,8 @@ def test_per_frame_volume_from_a_depth_map():
         X, Y = (u - cx) / fx * z, (v - cy) / fy * z
         d2 = X**2 + Y**2
         z = 2.0 - np.where(d2 < r * r, h * (1 - d2 / (r * r)), 0.0)
-    floor = me.Plane(normal=np.array([0.0, 0.0, -1.0]), offset=2.0)  # height = 2 - z
-    objs = me.volume_from_depth(z.astype(np.float32), fx, fy, cx, cy, floor)
+    floor = Plane(normal=np.array([0.0, 0.0, -1.0]), offset=2.0)  # height = 2 - z
+    objs = volume_from_depth(z.astype(np.float32), fx, fy, cx, cy, floor)
     assert len(objs) == 1
     assert objs[0].volume_m3 == pytest.approx(true, rel=0.05)
 
@@ -105,7 +108,7 @@ def test_clearance_sees_a_low_beam_and_a_prop():
     prop = np.column_stack(
         [7.0 + 0.05 * np.cos(t := rng.uniform(0, 6.3, 3000)), -1.5 + 0.05 * np.sin(t), rng.uniform(0, 2.2, 3000)]
     )
-    m = me.measure_tunnel(np.vstack([pts, beam, prop]))
+    m = measure_tunnel(np.vstack([pts, beam, prop]))
     summ = m.clearance.summary()
     assert summ["overhead"]["min_m"] == pytest.approx(2.2, abs=0.02)
     assert summ["overhead"]["at_s_m"] == pytest.approx(5.0 - m.line.xyz[0, 0], abs=0.3)
@@ -116,12 +119,12 @@ def test_clearance_sees_a_low_beam_and_a_prop():
 def test_measurements_serialise_and_bad_input_is_clear():
     import json
 
-    m = me.measure_tunnel(arch_tunnel(length=4.0, density=2000))
+    m = measure_tunnel(arch_tunnel(length=4.0, density=2000))
     json.dumps(m.to_dict())
     with pytest.raises(ReconError, match=r"\(N, 3\)"):
-        me.measure_tunnel(np.zeros((10, 2)))
+        measure_tunnel(np.zeros((10, 2)))
     with pytest.raises(ReconError, match="up"):
-        me.fit_floor(arch_tunnel(length=4.0, density=500), up=(1.0, 0.0, 0.0))
+        fit_floor(arch_tunnel(length=4.0, density=500), up=(1.0, 0.0, 0.0))
 
 
 def test_pile_on_a_bumpy_floor_is_measured_against_the_floor_under_it():
@@ -138,11 +141,11 @@ def test_pile_on_a_bumpy_floor_is_measured_against_the_floor_under_it():
     pts = arch_tunnel(cone=(5.0, 0.5, r, h), density=4000, rng=np.random.default_rng(12))
     floor = pts[:, 2] < 0.5  # floor and cone points (walls start at z = 0 too, but bumps there do no harm)
     pts[floor, 2] += bumps(pts[floor, 0], pts[floor, 1])
-    m = me.measure_tunnel(pts)
+    m = measure_tunnel(pts)
     (obj,) = m.objects
     assert obj.volume_sigma_m3 is not None and 0 < obj.volume_sigma_m3 < 0.15 * true
     assert abs(obj.volume_m3 - true) < 3 * obj.volume_sigma_m3
-    plane = me.debris_piles(pts, m.floor, floor_method="plane")[0]
+    plane = debris_piles(pts, m.floor, floor_method="plane")[0]
     assert plane.volume_sigma_m3 is not None and plane.volume_sigma_m3 > obj.volume_sigma_m3  # kriging is tighter
 
 
@@ -157,7 +160,7 @@ def test_a_hole_in_the_slab_is_bridged_not_measured_as_the_beam_in_front_of_it()
     rng = np.random.default_rng(22)
     beam = np.column_stack([rng.uniform(4.9, 5.1, 6000), rng.uniform(-2, 2, 6000), rng.uniform(2.1, 2.3, 6000)])
     pts = np.vstack([pts[~hole], beam])
-    m = me.measure_tunnel(pts)
+    m = measure_tunnel(pts)
     sec = _station_near(m, 5.0)
     assert abs(sec.centre[0] - 5.0) < 0.35
     assert sec.area_m2 == pytest.approx(AREA, rel=0.02)
@@ -166,14 +169,14 @@ def test_a_hole_in_the_slab_is_bridged_not_measured_as_the_beam_in_front_of_it()
     full = [s for s in m.sections if abs(s.centre[0] - 5.0) > 0.8 and 1.0 <= s.s <= m.line.length - 1.0]
     assert min(s.coverage for s in full) > 0.95
     # without the window along the axis the slab alone cannot tell the rock
-    thin = me.cross_sections(pts, m.floor, m.line, thickness=0.05, window=0.025)
+    thin = cross_sections(pts, m.floor, m.line, thickness=0.05, window=0.025)
     assert abs(min(thin, key=lambda s: abs(s.centre[0] - 5.0)).area_m2 / AREA - 1) > 0.05
 
 
 def test_excavated_and_clear_area_of_a_section_through_a_pile():
     r, h = 0.6, 0.4
     pts = arch_tunnel(cone=(5.0, 0.5, r, h), density=4000, rng=np.random.default_rng(23))
-    m = me.measure_tunnel(pts)
+    m = measure_tunnel(pts)
     sec = _station_near(m, 5.0)
     d = abs(sec.centre[0] - 5.0)  # the station's plane misses the apex by d: the cut is a hyperbola
     y = np.linspace(-r, r, 20001)
@@ -184,7 +187,7 @@ def test_excavated_and_clear_area_of_a_section_through_a_pile():
 
 def test_a_floor_bump_is_not_an_object():
     pts = arch_tunnel(cone=(5.0, 0.5, 0.5, 0.04), density=3000, rng=np.random.default_rng(24))
-    assert me.measure_tunnel(pts).objects == []
+    assert measure_tunnel(pts).objects == []
 
 
 @pytest.mark.parametrize("face_x", [6.3, 7.0])
@@ -194,7 +197,7 @@ def test_a_stop_and_scan_path_of_few_poses_is_carried_on_over_the_map_ahead_but_
     yy, zz = np.meshgrid(np.linspace(-W / 2, W / 2, 80), np.linspace(0, WALL_H, 40))
     face = np.column_stack([np.full(yy.size, face_x), yy.ravel(), zz.ravel()])  # the heading's face
     path = np.array([[1.0, 0.0, 0.5], [2.0, 0.0, 0.5], [3.0, 0.0, 0.5]])
-    m = me.measure_tunnel(np.vstack([pts, face]), path=path)
+    m = measure_tunnel(np.vstack([pts, face]), path=path)
     xs = [s.centre[0] for s in m.sections]
     assert m.line.xyz[0][0] == pytest.approx(0.0, abs=0.3) and m.line.xyz[-1][0] == pytest.approx(face_x, abs=0.3)
     assert min(xs) < 1.0 and max(xs) > face_x - 1.5  # sections over all the map, not only where it drove
@@ -210,16 +213,16 @@ def test_a_stop_and_scan_path_of_few_poses_is_carried_on_over_the_map_ahead_but_
 
 def test_a_path_of_one_pose_is_refused_clearly():
     with pytest.raises(ReconError, match="path: expected at least 2 finite points, got 1"):
-        me.measure_tunnel(arch_tunnel(length=3.0, density=500), path=np.array([[1.0, 0.0, 0.5]]))
+        measure_tunnel(arch_tunnel(length=3.0, density=500), path=np.array([[1.0, 0.0, 0.5]]))
 
 
 def test_the_unseen_back_of_a_pile_is_reported_not_hidden():
     r, h = 0.6, 0.4
     pts = arch_tunnel(cone=(5.0, 0.5, r, h), density=6000, rng=np.random.default_rng(3))
-    seen_all = me.measure_tunnel(pts).objects[0]
+    seen_all = measure_tunnel(pts).objects[0]
     # the far side (x > 5.15) of the pile and the floor just behind it, as a forward-looking camera leaves it
     back = (pts[:, 0] > 5.15) & (pts[:, 0] < 5.8) & (np.hypot(pts[:, 0] - 5.0, pts[:, 1] - 0.5) < r + 0.15)
-    front_only = me.measure_tunnel(pts[~back]).objects[0]
+    front_only = measure_tunnel(pts[~back]).objects[0]
     assert seen_all.unseen_fraction < 0.02
     assert 0.15 < front_only.unseen_fraction < 0.6
     assert front_only.to_dict()["unseen_fraction"] == front_only.unseen_fraction
@@ -234,9 +237,9 @@ def test_pile_grids_are_the_cells_the_volume_sums_and_sit_where_the_pile_is():
     pts = arch_tunnel(cone=(5.0, 0.5, r, h), density=6000, rng=np.random.default_rng(3))
     back = (pts[:, 0] > 5.15) & (pts[:, 0] < 5.8) & (np.hypot(pts[:, 0] - 5.0, pts[:, 1] - 0.5) < r + 0.15)
     pts = pts[~back]
-    floor = me.fit_floor(pts, np.array([0.0, 0.0, 1.0]))
-    grids: list[me.PileGrid] = []
-    (obj,) = me.debris_piles(pts, floor, grids=grids)
+    floor = fit_floor(pts, np.array([0.0, 0.0, 1.0]))
+    grids: list[PileGrid] = []
+    (obj,) = debris_piles(pts, floor, grids=grids)
     (g,) = grids
     assert g.index == obj.index
     summed = float(np.sum((g.filled - g.floor)[g.region]) * g.cell**2)
@@ -257,8 +260,17 @@ def test_the_same_map_in_another_point_order_measures_the_same():
     """open3d writes a fused map's points in a different order on each run: the numbers must not move."""
     pts = arch_tunnel(length=6.0, cone=(3.0, 0.5, 0.6, 0.3), density=2500, rng=np.random.default_rng(8))
     pts[:, 2] += np.random.default_rng(9).normal(0, 0.004, len(pts))  # sensor noise: many planes fit nearly as well
-    a = me.measure_tunnel(pts)
-    b = me.measure_tunnel(pts[np.random.default_rng(10).permutation(len(pts))])
+    a = measure_tunnel(pts)
+    b = measure_tunnel(pts[np.random.default_rng(10).permutation(len(pts))])
     assert np.array_equal(a.floor.normal, b.floor.normal) and a.floor.offset == b.floor.offset
     assert [o.volume_m3 for o in a.objects] == pytest.approx([o.volume_m3 for o in b.objects], rel=1e-9)
     assert [s.area_m2 for s in a.sections] == pytest.approx([s.area_m2 for s in b.sections], rel=1e-9)
+
+
+def test_match_debris_gives_each_true_pile_its_nearest_untaken_object():
+    found = [(1.0, 0.0, 0.0), (0.3, 0.0, 0.0), None, (5.0, 5.0, 0.0)]
+    truth = [(0.0, 0.0), (0.9, 0.1), (5.0, 4.0), None]
+    pairs = match_debris(found, truth, radius=0.8)
+    assert pairs[0] == (1, pytest.approx(0.3))  # the nearer of two
+    assert pairs[1] == (0, pytest.approx(math.hypot(0.1, 0.1)))  # the one left
+    assert pairs[2] is None and pairs[3] is None  # 1 m away; no centre
