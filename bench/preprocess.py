@@ -392,7 +392,7 @@ def _debris_budget(d: Path, P: np.ndarray, m) -> list[str]:
 def perfect_map_table(seeds: int) -> None:
     """The debris error on perfect and exact-ray maps of ``seeds`` demo worlds: what no fusion can remove."""
     from tunnelbot.hil_mocks.world import TunnelWorld, WorldConfig
-    from tunnelbot.robot.demo import demo_world
+    from tunnelbot.robot.demo_twins import demo_world
     from tunnelbot.typed_yaml import from_mapping
 
     print(f"\n## Debris volume on perfect and exact-ray maps of the 24 m demo world, seeds 1-{seeds} (% of true)")

@@ -59,7 +59,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from .demo import DemoError, format_summary, run_demo
+    from .demo import run_demo
+    from .demo_summary import format_summary
+    from .errors import DemoError
 
     if 0 < args.look_back < 0.5:
         raise DemoError(f"--look-back: expected 0 (never) or 0.5 to 1000 m between looks, found {args.look_back:g}")

@@ -13,3 +13,7 @@ class ConfigError(SchemaError):
 
 class SafetyStopError(RobotError):
     """A motion was refused or ended by the safety supervisor; the message says why."""
+
+
+class DemoError(RobotError):
+    """The demo could not run (twins did not start, output directory unusable, ...)."""

@@ -3,7 +3,7 @@
 The demo drives the twins in real time through the boards, the CAN bus and the serial link:
 right for proving the stack, too slow to measure accuracy over eight seeds and 100 m roadways.
 This drives the same vehicle physics (``hil_mocks.vehicle``) on the same worlds
-(``robot.demo.demo_world``) with the same pieces the robot uses — the odometry
+(``robot.demo_twins.demo_world``) with the same pieces the robot uses — the odometry
 (``robot.odometry.Odometry`` on 100 Hz encoder counts and tilt readings), the drive controller,
 the route follower, the braking to each station, the levelling spin (``robot.levelling.level``)
 — and renders the Kinect frames at the stations (``hil_mocks.kinect_sim``). What it leaves out is
@@ -35,7 +35,7 @@ from ..recon.trajectory import Trajectory
 from ..typed_yaml import from_mapping
 from .capture import slow_on_the_same_arc
 from .config import load_config
-from .demo import FLIPPERS_RAISED, demo_world
+from .demo_twins import FLIPPERS_RAISED, demo_world
 from .drive import DriveController, RouteFollower, wrap_angle
 from .kinematics import TrackKinematics
 from .levelling import level

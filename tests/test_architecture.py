@@ -21,7 +21,7 @@ ALLOWED = {
 }
 # robot may use the twins only to start them (`sim`, `demo`); the command line also names
 # their exception family so a simulator error prints as one line like any other
-HIL_USERS_IN_ROBOT = {"commands_sim.py", "commands_demo.py", "demo.py", "cli.py", "survey_sim.py"}
+HIL_USERS_IN_ROBOT = {"commands_sim.py", "commands_demo.py", "demo_twins.py", "cli.py", "survey_sim.py"}
 
 
 def _imported_rooms(path: Path, room: str, package: tuple[str, ...] | None = None) -> set[tuple[str, int]]:

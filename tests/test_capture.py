@@ -21,7 +21,7 @@ from tunnelbot.robot.capture import (
     slow_on_the_same_arc,
 )
 from tunnelbot.robot.config import load_config
-from tunnelbot.robot.demo import GroundTruthTail, Twins, demo_world
+from tunnelbot.robot.demo_twins import GroundTruthTail, Twins, demo_world
 from tunnelbot.robot.errors import RobotError
 from tunnelbot.robot.robot import Robot
 from tunnelbot.robot.route import Route

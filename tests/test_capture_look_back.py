@@ -14,7 +14,8 @@ from tunnelbot.recon.pivots import pivot_turn_ratio
 from tunnelbot.recon.tilt_bias import TiltBiasConfig, estimate_tilt_bias
 from tunnelbot.recon.trajectory import Trajectory
 from tunnelbot.robot.cli import main
-from tunnelbot.robot.demo import FLIPPERS_RAISED, Twins, demo_world, recon_config
+from tunnelbot.robot.demo import recon_config
+from tunnelbot.robot.demo_twins import FLIPPERS_RAISED, Twins, demo_world
 
 
 @pytest.mark.slow

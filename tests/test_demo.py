@@ -7,7 +7,8 @@ import json
 import numpy as np
 import pytest
 from conftest import run_cli
-from tunnelbot.robot.demo import DemoError, demo_world
+from tunnelbot.robot.demo_twins import demo_world
+from tunnelbot.robot.errors import DemoError
 
 
 def test_demo_world_has_every_feature_and_validates():

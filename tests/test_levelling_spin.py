@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from tunnelbot.hil_mocks.world import TunnelWorld, WorldConfig
 from tunnelbot.robot.config import load_config
-from tunnelbot.robot.demo import demo_world
+from tunnelbot.robot.demo_twins import demo_world
 from tunnelbot.robot.levelling import LEVELLING_TURNS, level, stand_from
 from tunnelbot.robot.route import Levelling
 from tunnelbot.robot.survey_sim import _Sim

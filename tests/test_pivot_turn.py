@@ -105,7 +105,7 @@ def test_the_hint_says_what_to_set_and_only_when_the_evidence_says_so():
 
 
 def test_the_demo_summary_puts_the_twins_ratio_beside_the_measured_one(tmp_path):
-    from tunnelbot.robot.demo import format_summary
+    from tunnelbot.robot.demo_summary import format_summary
 
     summary = {
         "mission": {"distance_driven_m": 19.8, "route_length_m": 22.0, "frames": 96, "stops": 41, "look_backs": 7,

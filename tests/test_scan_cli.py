@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from conftest import ROOT, run_cli
 from tunnelbot.drivers.recording import RecordingReader
-from tunnelbot.robot.demo import Twins, demo_world
+from tunnelbot.robot.demo_twins import Twins, demo_world
 
 ROUTE = (  # not levelled: the spin has tests of its own (test_levelling_spin.py, test_demo.py)
     "levelling: {{enabled: false}}\ncapture: {mode}\nscan_spacing: 0.4\nspeed: {speed}\n"

@@ -11,7 +11,7 @@ import time
 import pytest
 from conftest import ROOT
 from tunnelbot.drivers.recording import RecordingReader
-from tunnelbot.robot.demo import Twins, demo_world
+from tunnelbot.robot.demo_twins import Twins, demo_world
 
 ROUTE = "levelling: {enabled: false}\ncapture: continuous\nspeed: 0.2\nwaypoints:\n  - [0.0, 0.0]\n  - [4.0, 0.0]\n"
 
