@@ -17,3 +17,7 @@ class SafetyStopError(RobotError):
 
 class CaptureError(RobotError):
     """Capture could not go on (no frames, robot lost); the recording so far is closed cleanly."""
+
+
+class DemoError(RobotError):
+    """The demo could not run (twins did not start, output directory unusable, ...)."""

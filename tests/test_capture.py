@@ -13,7 +13,7 @@ from tunnelbot.drivers.camera import KinectFrame, open_camera
 from tunnelbot.drivers.recording import RecordingError, RecordingFullError, RecordingReader, check_recording_path
 from tunnelbot.robot.capture import Capture, CaptureOptions, describe_link, open_writer
 from tunnelbot.robot.config import load_config
-from tunnelbot.robot.demo import GroundTruthTail, Twins, demo_world
+from tunnelbot.robot.demo_twins import GroundTruthTail, Twins, demo_world
 from tunnelbot.robot.errors import RobotError
 from tunnelbot.robot.mission import slow_on_the_same_arc
 from tunnelbot.robot.recorder import FrameClock, PoseTrack

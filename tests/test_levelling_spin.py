@@ -10,7 +10,7 @@ import pytest
 from tunnelbot.hil_mocks.world import TunnelWorld
 from tunnelbot.hil_mocks.world_config import WorldConfig
 from tunnelbot.robot.config import load_config
-from tunnelbot.robot.demo import demo_world
+from tunnelbot.robot.demo_twins import demo_world
 from tunnelbot.robot.levelling import LEVELLING_TURNS, level, stand_from
 from tunnelbot.robot.route import Levelling
 from tunnelbot.robot.survey_sim import _Sim
