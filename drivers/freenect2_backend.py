@@ -1,29 +1,39 @@
 """``freenect2://[SERIAL][?pipeline=cpu|opengl|opencl|cuda]`` — the real Kinect v2.
 
-Reads the sensor through pylibfreenect2 (the optional extra ``tunnelbot[freenect2]``; it
-needs libfreenect2 built from source first). What the binding does not protect us from:
+Reads the sensor through our own binding to libfreenect2, ``drivers/_freenect2*.so``, built
+with libfreenect2 by ``scripts/install-kinect.sh`` (source: ``drivers/_freenect2_src/``).
+pylibfreenect2 is no longer used, not even as a fallback: its failed open hands back a null
+device that segfaults on first use, it takes the serial as bytes, its ``start()`` result is
+lost, and its last release does not build any more; a fallback would keep those crashes
+reachable. What the binding guarantees instead (see the C++ file's header): a failed open is
+an exception naming the serial and the reason, start/stop return their results, waits have
+a real timeout (libfreenect2 built with ``-DENABLE_CXX11=ON``), and libfreenect2's log lines
+come here through :func:`pump_log` into :mod:`logging` (never to stdout).
 
-* With no device, ``enumerateDevices()`` returns 0 and ``openDevice`` still returns an
-  object wrapping a null pointer whose first method call kills the process. We count
-  devices first and never touch a handle unless the count says one exists.
-* Packet pipelines other than the CPU one exist in the binding only when libfreenect2
-  was built with them (importing the class raises ImportError otherwise). A requested
-  pipeline falls back along :data:`PIPELINE_ORDER` (cuda → opencl → opengl → cpu), starting
-  at the requested one, with a warning naming what was used.
+* The pipeline is the one named (``cpu`` when none is): no silent substitution. One that
+  libfreenect2 was built without, or ``opengl`` with no display (libfreenect2 would call
+  ``exit(-1)``), is one :class:`DriverError` line.
 * Depth frames are float32 millimetres; IR float32 amplitude; color BGRX uint8.
   Timestamps count 0.125 ms. All images come out mirrored: we flip them, and report
   intrinsics for the flipped images (cx → W-1-cx, p2 → -p2). The factory color
   registration parameters stay as the device gives them (for the raw, mirrored
   images; ``recon.kinect_geometry`` un-mirrors around them).
+* ``replay=`` (a :class:`Freenect2ReplaySource`) opens libfreenect2's ``Freenect2Replay``
+  device instead of a USB one, through the same listener, reader and conversion: how the
+  tests drive this path with frames the simulated Kinect rendered.
 """
 
 from __future__ import annotations
 
-import contextlib
+import importlib
 import logging
+import os
 import queue
+import re
 import threading
 import time
+from collections.abc import Mapping
+from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
 
@@ -31,6 +41,7 @@ import numpy as np
 
 from .addresses import FREENECT2_PIPELINES, check_freenect2_query
 from .camera import (
+    DEPTH_SHAPE,
     FREENECT2_TICK,
     Camera,
     CameraCalibration,
@@ -41,42 +52,95 @@ from .camera import (
 )
 from .errors import DeviceNotFoundError, DeviceTimeoutError, DriverError
 
-__all__ = ["PIPELINE_ORDER", "Freenect2Camera", "import_binding"]
+__all__ = [
+    "DEFAULT_PIPELINE",
+    "LIBFREENECT2_VERSION",
+    "PIPELINE_ORDER",
+    "Freenect2Camera",
+    "Freenect2ReplaySource",
+    "import_binding",
+    "pump_log",
+    "replay_frame_name",
+]
 
 log = logging.getLogger(__name__)
+#: libfreenect2's own log lines, one level lower than it rates them (its errors repeat in ours)
+lib_log = logging.getLogger("tunnelbot.drivers.libfreenect2")
 
-#: Fastest first; a requested pipeline falls back to the ones after it.
+#: The pipelines libfreenect2 may offer, fastest first.
 PIPELINE_ORDER = FREENECT2_PIPELINES
-_PIPELINE_CLASS = {
-    "cuda": "CudaPacketPipeline",
-    "opencl": "OpenCLPacketPipeline",
-    "opengl": "OpenGLPacketPipeline",
-    "cpu": "CpuPacketPipeline",
-}
-INSTALL_HINT = (
-    "the Kinect v2 backend needs pylibfreenect2: build and install libfreenect2 from source, then"
-    " `pip install 'tunnelbot[freenect2]'` (README, 'Real Kinect v2')"
-)
-_COLOR_FIELDS = [f for f in Freenect2ColorParams.__dataclass_fields__]
+DEFAULT_PIPELINE = "cpu"
+#: The libfreenect2 release the binding is written for (the pinned commit fd64c5d reports 0.2.0).
+LIBFREENECT2_VERSION = "0.2.0"
+INSTALL_HINT = "run `bash scripts/install-kinect.sh` (README, 'Real Kinect v2')"
+_COLOR_FIELDS = list(Freenect2ColorParams.__dataclass_fields__)
+_LEVELS = {1: logging.WARNING, 2: logging.INFO, 3: logging.DEBUG, 4: logging.DEBUG}
 
 
 def import_binding() -> ModuleType:
-    """pylibfreenect2, or one DriverError line saying what to install."""
+    """Our ``_freenect2`` module, or one DriverError line saying what is wrong and what to run."""
     try:
-        import pylibfreenect2
+        fn2 = importlib.import_module(f"{__package__}._freenect2")
     except ModuleNotFoundError as err:
-        if err.name != "pylibfreenect2":
-            raise DriverError(f"freenect2://: pylibfreenect2 is installed but incomplete ({err})") from None
-        raise DriverError(f"freenect2://: {INSTALL_HINT}") from None
-    except (ImportError, OSError) as err:
+        if err.name and not err.name.endswith("_freenect2"):
+            raise DriverError(f"freenect2://: the Kinect v2 binding is incomplete ({err}); {INSTALL_HINT}") from None
+        raise DriverError(f"freenect2://: the Kinect v2 binding is not built; {INSTALL_HINT}") from None
+    except ImportError as err:  # the .so is there but cannot load its libfreenect2
+        text = str(err).splitlines()[0] if str(err) else type(err).__name__
+        if "undefined symbol" in text:
+            why = f"the libfreenect2 it loads is not the one it was built against ({text})"
+        else:
+            why = f"cannot load libfreenect2 ({text})"
+        raise DriverError(f"freenect2://: {why}; {INSTALL_HINT}") from None
+    if getattr(fn2, "LIBFREENECT2_VERSION", None) != LIBFREENECT2_VERSION:
         raise DriverError(
-            f"freenect2://: pylibfreenect2 cannot load libfreenect2 ({err}); set LD_LIBRARY_PATH to its lib directory"
-        ) from None
-    return pylibfreenect2
+            f"freenect2://: the binding was built against libfreenect2 {getattr(fn2, 'LIBFREENECT2_VERSION', '?')},"
+            f" tunnelbot needs {LIBFREENECT2_VERSION}; {INSTALL_HINT}"
+        )
+    return fn2
 
 
-def _text(serial: Any) -> str:
-    return serial.decode("ascii", "replace") if isinstance(serial, (bytes, bytearray)) else str(serial)
+def pump_log(fn2: ModuleType, *, level: int | None = None) -> None:
+    """Forward libfreenect2's queued log lines into :data:`lib_log` (``level`` overrides theirs)."""
+    for lib_level, text in fn2.drain_log():
+        lib_log.log(level or _LEVELS.get(int(lib_level), logging.DEBUG), "%s", text)
+
+
+_NAME = re.compile(r"^(\d+)_.*_(\d+)\.(depth|jpe?g)$")
+
+
+def replay_frame_name(timestamp: int, sequence: int, kind: str = "jpg") -> str:
+    """A frame file name libfreenect2's replay parses: ``<timestamp>_<anything>_<sequence>.<kind>``."""
+    return f"{int(timestamp)}_frame_{int(sequence)}.{kind}"
+
+
+@dataclass(frozen=True)
+class Freenect2ReplaySource:
+    """Stored frames for libfreenect2's replay device, and the camera parameters to give it.
+
+    ``files``: ``.depth`` raw packets and ``.jpg`` color frames named as
+    :func:`replay_frame_name` writes them. libfreenect2 (at the pinned commit) replays only
+    the ``.depth`` ones; the binding feeds the ``.jpg`` ones, one per ``interval`` seconds,
+    into the same JPEG processor a USB device's stream feeds. ``ir_params``/``color_params``
+    are libfreenect2's ``IrCameraParams``/``ColorCameraParams`` fields.
+    """
+
+    files: tuple[str, ...]
+    ir_params: Mapping[str, float]
+    color_params: Mapping[str, float]
+    interval: float = 1 / 30
+
+    def split(self) -> tuple[list[str], list[tuple[str, int, int]]]:
+        depth, jpegs = [], []
+        for f in self.files:
+            m = _NAME.match(os.path.basename(f))
+            if m is None:
+                raise DriverError(f"freenect2 replay: {f}: expected <timestamp>_<name>_<sequence>.depth|.jpg")
+            if m.group(3) == "depth":
+                depth.append(f)
+            else:
+                jpegs.append((str(f), int(m.group(1)), int(m.group(2))))
+        return depth, jpegs
 
 
 class Freenect2Camera(Camera):
@@ -89,18 +153,19 @@ class Freenect2Camera(Camera):
         rest: str,
         query: dict[str, str] | None = None,
         queue_size: int = 4,
-        wait_ms: int = 1000,
+        wait_ms: int = 200,
+        replay: Freenect2ReplaySource | None = None,
     ) -> None:
         self.address = address
         self.serial = rest.strip("/") or None
         check_freenect2_query(address, query or {})
         self.requested_pipeline = (query or {}).get("pipeline")
         self.pipeline: str | None = None  # the one actually used
-        self.wait_ms = wait_ms
+        self.wait_ms = int(wait_ms)  # how long the reader waits in libfreenect2 before checking for stop
+        self.replay = replay
         self._fn2: ModuleType | None = None
-        self._ctx: Any = None
         self._device: Any = None
-        self._listener: Any = None
+        self._streams: tuple[bool, bool] = (True, True)  # color, depth
         self._calibration: CameraCalibration | None = None
         self._frames = FrameQueue(queue_size)
         self._thread: threading.Thread | None = None
@@ -108,59 +173,61 @@ class Freenect2Camera(Camera):
         self._started = False
 
     # -- lifecycle --------------------------------------------------------------------
-    def _make_pipeline(self, fn2: ModuleType) -> tuple[Any, str]:
-        order = PIPELINE_ORDER[PIPELINE_ORDER.index(self.requested_pipeline or PIPELINE_ORDER[0]) :]
-        missing = []
-        for name in order:
-            cls = getattr(fn2, _PIPELINE_CLASS[name], None)  # absent unless libfreenect2 was built with it
-            if cls is None:
-                missing.append(name)
-                continue
-            if missing and self.requested_pipeline is not None:
-                log.warning(
-                    "%s: libfreenect2 was built without the %s pipeline; using %s",
-                    self.address,
-                    "/".join(missing),
-                    name,
-                )
-            return cls(), name
-        raise DriverError(f"{self.address}: pylibfreenect2 offers no packet pipeline (tried {', '.join(order)})")
-
     def open(self) -> None:
         if self._device is not None:
             return
         fn2 = import_binding()
-        ctx = fn2.Freenect2()
-        count = int(ctx.enumerateDevices())
-        if count <= 0:
-            # never call openDevice here: it returns a null handle that crashes on first use
+        name = self.requested_pipeline or DEFAULT_PIPELINE
+        try:
+            fn2.check_pipeline(name)  # before the device: a wrong address fails the same with or without one
+            device = self._open_replay(fn2, name) if self.replay is not None else self._open_usb(fn2, name)
+        except fn2.PipelineError as err:
+            pump_log(fn2)
+            raise DriverError(f"{self.address}: {err}") from None
+        except fn2.OpenError as err:
+            pump_log(fn2, level=logging.DEBUG)  # the reason is in the message
+            raise DeviceNotFoundError(f"{self.address}: {err}") from None
+        pump_log(fn2)
+        self._fn2, self._device = fn2, device
+        self.serial, self.pipeline = device.serial, device.pipeline
+        log.info("%s: opened Kinect v2 %s with the %s pipeline", self.address, self.serial, self.pipeline)
+
+    def _open_usb(self, fn2: ModuleType, pipeline: str) -> Any:
+        ctx = fn2.Context()
+        serials = list(ctx.enumerate())
+        if not serials:
+            pump_log(fn2, level=logging.DEBUG)
             raise DeviceNotFoundError(
                 f"{self.address}: no Kinect v2 found (libfreenect2 enumerated 0 devices); check the USB 3"
                 " port, the sensor's power supply and libfreenect2's udev rules"
             )
-        serials = [_text(ctx.getDeviceSerialNumber(i)) for i in range(count)]
         serial = self.serial or serials[0]
         if serial not in serials:
+            pump_log(fn2, level=logging.DEBUG)
             raise DeviceNotFoundError(f"{self.address}: no Kinect v2 with serial {serial}; found {', '.join(serials)}")
-        pipeline, name = self._make_pipeline(fn2)
-        device = ctx.openDevice(serial, pipeline=pipeline)
-        if device is None:
-            raise DeviceNotFoundError(f"{self.address}: libfreenect2 could not open Kinect v2 {serial}")
-        types = fn2.FrameType.Color | fn2.FrameType.Ir | fn2.FrameType.Depth
-        listener = fn2.SyncMultiFrameListener(types)
-        device.setColorFrameListener(listener)
-        device.setIrAndDepthFrameListener(listener)
-        self._fn2, self._ctx, self._device, self._listener = fn2, ctx, device, listener
-        self.serial, self.pipeline = serial, name
-        log.info("%s: opened Kinect v2 %s with the %s pipeline", self.address, serial, name)
+        return fn2.open_device(ctx, serial, pipeline)
+
+    def _open_replay(self, fn2: ModuleType, pipeline: str) -> Any:
+        src = self.replay
+        assert src is not None
+        depth, jpegs = src.split()
+        if jpegs and not fn2.REPLAY_COLOR:
+            raise DriverError(f"{self.address}: this binding was built without JPEG replay; {INSTALL_HINT}")
+        device = fn2.open_replay(depth, jpegs, pipeline, float(src.interval))
+        device.set_ir_params(dict(src.ir_params))
+        device.set_color_params(dict(src.color_params))
+        self._streams = (bool(jpegs), bool(depth))
+        return device
 
     def start(self) -> None:
         self.open()
         if self._started:
             return
-        ok = self._device.start()
-        if ok is False:
-            raise DriverError(f"{self.address}: libfreenect2 could not start streaming from {self.serial}")
+        color, depth = self._streams
+        ok = self._device.start(color=color, depth=depth)
+        pump_log(self._fn2)
+        if not ok:
+            raise DriverError(f"{self.address}: libfreenect2 could not start streaming from Kinect v2 {self.serial}")
         self._started = True
         # the device reports its parameters only once it streams
         self._calibration = self._read_calibration()
@@ -172,63 +239,67 @@ class Freenect2Camera(Camera):
         if not self._started:
             return
         self._running.clear()
-        self._device.stop()
-        self._started = False
-        if self._thread is not None:
-            self._thread.join(timeout=self.wait_ms / 1000 + 1.0)
+        if self._thread is not None:  # it leaves its wait within wait_ms: no second reader after a restart
+            self._thread.join(timeout=self.wait_ms / 1000 + 5.0)
             if self._thread.is_alive():
                 log.warning("%s: reader thread still waiting in libfreenect2 after stop", self.address)
             self._thread = None
+        ok = self._device.stop()
+        self._started = False
+        pump_log(self._fn2)
+        if not ok:
+            log.warning("%s: libfreenect2 reported a failed stop of Kinect v2 %s", self.address, self.serial)
 
     def close(self) -> None:
         if self._device is None:
             return
-        self.stop()
-        with contextlib.suppress(Exception):
-            self._device.close()
-        self._device = self._listener = self._ctx = None
+        try:
+            self.stop()
+        finally:
+            ok = self._device.close()
+            self._device = None
+            pump_log(self._fn2)
+        if not ok:
+            log.warning("%s: libfreenect2 reported a failed close of Kinect v2 %s", self.address, self.serial)
 
     # -- frames -----------------------------------------------------------------------
-    def _wait(self) -> Any:
-        """Next FrameMap; the timed overload when the binding has it, else the blocking one."""
-        try:
-            return self._listener.waitForNewFrame(milliseconds=self.wait_ms)
-        except TypeError:
-            return self._listener.waitForNewFrame()
-
     def _reader(self) -> None:
+        fn2, device = self._fn2, self._device
         while self._running.is_set():
             try:
-                frames = self._wait()
+                frames = device.wait(self.wait_ms)  # returns None after wait_ms without a frame
             except Exception as err:
                 if self._running.is_set():
                     self._frames.put(DriverError(f"{self.address}: libfreenect2 frame wait failed: {err}"))
                 return
-            if frames is None or not self._running.is_set():
-                continue
-            try:
-                frame = self.convert(frames)
             finally:
-                self._listener.release(frames)
-            self._frames.put(frame)
+                pump_log(fn2)
+            if frames is not None and self._running.is_set():
+                self._frames.put(self.convert(frames))
 
     @staticmethod
-    def convert(frames: Any) -> KinectFrame:
-        """A libfreenect2 FrameMap as a KinectFrame: copied out, un-mirrored, BGRX → BGR."""
+    def convert(frames: Mapping[str, tuple]) -> KinectFrame:
+        """The binding's frames ({name: (array, timestamp, sequence, status)}) as a KinectFrame:
+        un-mirrored, BGRX → BGR. Clocks from the depth frame when there is one, else the color's."""
         host_ns = time.monotonic_ns()
-        depth_f = frames["depth"]
-        depth = np.ascontiguousarray(np.asarray(depth_f.asarray(np.float32), dtype=np.float32)[:, ::-1])
-        ir = np.ascontiguousarray(np.asarray(frames["ir"].asarray(np.float32), dtype=np.float32)[:, ::-1])
+        depth_t, ir_t, color_t = frames.get("depth"), frames.get("ir"), frames.get("color")
+        if depth_t is not None:
+            depth = np.ascontiguousarray(np.asarray(depth_t[0], dtype=np.float32)[:, ::-1])
+        else:  # a color-only replay: no depth measured (0 = invalid)
+            depth = np.zeros(DEPTH_SHAPE, np.float32)
+        ir = None if ir_t is None else np.ascontiguousarray(np.asarray(ir_t[0], dtype=np.float32)[:, ::-1])
         color = None
-        with contextlib.suppress(KeyError):
-            bgrx = np.asarray(frames["color"].asarray(), dtype=np.uint8)
+        if color_t is not None:
+            bgrx = np.asarray(color_t[0], dtype=np.uint8)
             color = np.ascontiguousarray(bgrx.reshape(bgrx.shape[0], bgrx.shape[1], -1)[:, ::-1, :3])
+        clock = depth_t if depth_t is not None else color_t
+        assert clock is not None, "libfreenect2 returned an empty frame set"
         return KinectFrame(
             depth=depth,
             ir=ir,
             color=color,
-            device_timestamp=int(depth_f.timestamp),
-            sequence=int(depth_f.sequence),
+            device_timestamp=int(clock[1]),
+            sequence=int(clock[2]),
             host_time_ns=host_ns,
             timestamp_unit=FREENECT2_TICK,
         )
@@ -250,31 +321,33 @@ class Freenect2Camera(Camera):
 
     # -- calibration ------------------------------------------------------------------
     def _read_calibration(self) -> CameraCalibration:
-        ir = self._device.getIrCameraParams()
-        col = self._device.getColorCameraParams()
+        ir = self._device.ir_params()
+        col = self._device.color_params()
         depth = CameraModel(
             width=512,
             height=424,
-            fx=float(ir.fx),
-            fy=float(ir.fy),
-            cx=511.0 - float(ir.cx),
-            cy=float(ir.cy),
-            k1=float(ir.k1),
-            k2=float(ir.k2),
-            p1=float(ir.p1),
-            p2=-float(ir.p2),
-            k3=float(ir.k3),
+            fx=float(ir["fx"]),
+            fy=float(ir["fy"]),
+            cx=511.0 - float(ir["cx"]),
+            cy=float(ir["cy"]),
+            k1=float(ir["k1"]),
+            k2=float(ir["k2"]),
+            p1=float(ir["p1"]),
+            p2=-float(ir["p2"]),
+            k3=float(ir["k3"]),
         )
         color = CameraModel(
-            width=1920, height=1080, fx=float(col.fx), fy=float(col.fy), cx=1919.0 - float(col.cx), cy=float(col.cy)
+            width=1920,
+            height=1080,
+            fx=float(col["fx"]),
+            fy=float(col["fy"]),
+            cx=1919.0 - float(col["cx"]),
+            cy=float(col["cy"]),
         )
-        factory = None
-        with contextlib.suppress(AttributeError):  # older bindings wrap only fx fy cx cy
-            factory = Freenect2ColorParams(**{k: float(getattr(col, k)) for k in _COLOR_FIELDS})
         return CameraCalibration(
             depth=depth,
             color=color,
-            factory_color=factory,
+            factory_color=Freenect2ColorParams(**{k: float(col[k]) for k in _COLOR_FIELDS}),
             mirrored_factory=True,
             source=f"Kinect v2 {self.serial} factory parameters (libfreenect2)",
         )

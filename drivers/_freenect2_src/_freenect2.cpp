@@ -120,23 +120,28 @@ bool has_display() {
   return (d && *d) || (w && *w);
 }
 
-fn2::PacketPipeline *make_pipeline(const std::string &name) {
-  if (name == "cpu") return new fn2::CpuPacketPipeline();
+// Throws PipelineError unless `name` can be made here; constructs nothing.
+void check_pipeline(const std::string &name) {
+  std::string have;
   bool built = false;
-  for (const auto &p : available_pipelines()) built = built || p == name;
+  for (const auto &p : available_pipelines()) {
+    built = built || p == name;
+    have += (have.empty() ? "" : ", ") + p;
+  }
   if (!built) {
-    std::string have;
-    for (const auto &p : available_pipelines()) have += (have.empty() ? "" : ", ") + p;
     if (name == "cuda" || name == "opencl" || name == "opengl")
       throw PipelineError("libfreenect2 was built without the " + name + " pipeline (built: " + have + ")");
     throw PipelineError("unknown pipeline " + name + " (built: " + have + ")");
   }
+  if (name == "opengl" && !has_display())  // libfreenect2 would call exit(-1)
+    throw PipelineError("the opengl pipeline needs a display (DISPLAY is not set); use pipeline=cpu");
+}
+
+fn2::PacketPipeline *make_pipeline(const std::string &name) {
+  check_pipeline(name);
+  if (name == "cpu") return new fn2::CpuPacketPipeline();
 #ifdef LIBFREENECT2_WITH_OPENGL_SUPPORT
-  if (name == "opengl") {
-    if (!has_display())
-      throw PipelineError("the opengl pipeline needs a display (DISPLAY is not set); use pipeline=cpu");
-    return new fn2::OpenGLPacketPipeline();
-  }
+  if (name == "opengl") return new fn2::OpenGLPacketPipeline();
 #endif
 #ifdef LIBFREENECT2_WITH_OPENCL_SUPPORT
   if (name == "opencl") return new fn2::OpenCLPacketPipeline();
@@ -585,6 +590,8 @@ PYBIND11_MODULE(_freenect2, m) {
   });
 
   m.def("available_pipelines", &available_pipelines, "The packet pipelines this libfreenect2 was built with.");
+  m.def("check_pipeline", &check_pipeline, py::arg("name"),
+        "Raise PipelineError unless this build can make the named pipeline here (constructs nothing).");
   m.def("drain_log", [] { return the_logger()->drain(); }, "libfreenect2 log lines since the last call: [(level, text)].");
   m.def("set_log_level", [](int level) { the_logger()->set_level(level); }, "0 none .. 4 debug.");
 
