@@ -216,7 +216,7 @@ class Freenect2Camera(Camera):
         device = fn2.open_replay(depth, jpegs, pipeline, float(src.interval))
         device.set_ir_params(dict(src.ir_params))
         device.set_color_params(dict(src.color_params))
-        self._streams = (bool(jpegs), bool(depth))
+        self._streams = (bool(jpegs) or not depth, bool(depth))  # an empty replay: a silent color stream
         return device
 
     def start(self) -> None:
