@@ -303,7 +303,7 @@ class Camera(abc.ABC):
 def open_camera(address: str, **kw) -> Camera:
     """The camera behind ``address`` (not yet opened; use ``with`` or call ``open``/``start``).
 
-    ``freenect2://[SERIAL][?pipeline=...]`` the real sensor through pylibfreenect2;
+    ``freenect2://[SERIAL][?pipeline=...]`` the real sensor through our libfreenect2 binding;
     ``sim://HOST:PORT`` / ``sim:///path.sock`` the simulated Kinect of ``tunnelbot sim``;
     ``replay://PATH`` a recording or a ``frame-N`` RGB-D directory. Extra keyword
     arguments go to the backend.
