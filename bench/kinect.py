@@ -14,6 +14,11 @@ the real iai_kinect2 calibration numbers: undistortion only, registration withou
 with the ±2-column occlusion filter, with the bigdepth z-buffer, and the libfreenect2
 factory model.
 
+Part 3, beside ours: libfreenect2's own C++ ``Registration`` (through our binding, when
+``scripts/install-kinect.sh`` has built it) on the same frame and factory parameters, and
+color decoding — libfreenect2's TurboJPEG processor fed through its replay device (the
+path a USB device's JPEGs take, listener copy and our flip included) against ``cv2.imdecode``.
+
     .venv/bin/python bench/kinect.py [--frames 60] [--repeat 15]
 """
 
@@ -159,6 +164,75 @@ def geometry_rows(repeat: int) -> list[tuple[str, float]]:
     ]
 
 
+def libfreenect2_rows(repeat: int) -> list[tuple[str, float]] | str:
+    """libfreenect2's Registration and JPEG decoding beside ours, or why they cannot run here."""
+    import cv2
+    from tunnelbot.drivers.errors import DriverError
+    from tunnelbot.drivers.freenect2_backend import Freenect2ReplaySource, import_binding, replay_frame_name
+
+    try:
+        fn2 = import_binding()
+    except DriverError as err:
+        return str(err)
+    rng = np.random.default_rng(1)
+    v, u = np.mgrid[0:424, 0:512]
+    depth = (1500.0 + 800.0 * np.sin(u / 40.0) * np.cos(v / 55.0) + rng.normal(0, 2, u.shape)).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.03] = 0
+    poly = {f"{a}_{b}": 0.0 for a in ("mx", "my") for b in ("x3y0", "x0y3", "x2y1", "x1y2", "x2y0", "x0y2", "x1y1")}
+    fac = dict(fx=1081.37, fy=1081.37, cx=959.5, cy=539.5, shift_d=863.0, shift_m=52.0, mx_x1y0=0.6515,
+               mx_x0y1=0.005, mx_x0y0=0.1433, my_x1y0=-0.0055, my_x0y1=0.6418, my_x0y0=0.018, **poly)  # fmt: skip
+    ir = {k: getattr(IR, k) for k in ("fx", "fy", "cx", "cy", "k1", "k2", "k3", "p1", "p2")}
+    # a smooth, lit-looking color image (a Kinect JPEG is ~0.2-0.5 MB, not noise)
+    cv_, cu = np.mgrid[0:1080, 0:1920]
+    base = 90 + 60 * np.sin(cu / 150.0) * np.cos(cv_ / 90.0)
+    color = np.clip(np.stack([base, base * 0.9, base * 0.8], axis=2) + rng.normal(0, 4, (1080, 1920, 3)), 0, 255)
+    color = color.astype(np.uint8)
+    bgrx = np.ascontiguousarray(np.concatenate([color, np.full((1080, 1920, 1), 255, np.uint8)], axis=2))
+
+    def timed(fn) -> float:
+        fn()
+        ts = []
+        for _ in range(repeat):
+            t = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t)
+        return 1000 * statistics.median(ts)
+
+    t0 = time.perf_counter()
+    reg = fn2.Registration(ir, fac)
+    init_ms = 1000 * (time.perf_counter() - t0)
+    ours = Registration(IR, factory=FactoryColorParams(**fac), factory_mirrored=False)
+    ok, jpg = cv2.imencode(".jpg", color, [cv2.IMWRITE_JPEG_QUALITY, 90])
+    assert ok
+    rows = [
+        ("libfreenect2 Registration() set-up", init_ms),
+        ("libfreenect2 undistortDepth", timed(lambda: reg.undistort(depth))),
+        ("ours: undistort (same frame)", timed(lambda: ours.undistort(depth))),
+        ("libfreenect2 apply, factory model + filter", timed(lambda: reg.apply(bgrx, depth, True))),
+        ("ours: factory model + filter (same frame)", timed(lambda: ours.apply(depth, color))),
+        (f"cv2.imdecode, {len(jpg) / 1e6:.2f} MB JPEG", timed(lambda: cv2.imdecode(jpg, cv2.IMREAD_COLOR))),
+    ]
+    with tempfile.TemporaryDirectory() as tmp:
+        n = max(10, repeat)
+        files = []
+        for i in range(n):
+            p = Path(tmp) / replay_frame_name(1000 + 267 * i, i + 1)
+            p.write_bytes(jpg.tobytes())
+            files.append(str(p))
+        src = Freenect2ReplaySource(files=tuple(files), ir_params=ir, color_params=fac, interval=0.0)
+        stamps = []
+        with open_camera("freenect2://", replay=src, queue_size=n) as cam:
+            with contextlib.suppress(Exception):  # the end: a read that times out
+                while len(stamps) < n:
+                    cam.read(timeout=1.0)
+                    stamps.append(time.perf_counter())
+        got = len(stamps)
+        # fed back to back: a frame decoded while the last was still unread replaces it (counted as lost)
+        per = 1000 * (stamps[-1] - stamps[0]) / max(1, got - 1) if got > 1 else float("nan")
+    rows.append((f"libfreenect2 JPEG -> backend frame, back to back ({got}/{n} read)", per))
+    return rows
+
+
 def mirror_ir() -> DepthCamera:
     from tunnelbot.recon.kinect_geometry import mirror_camera
 
@@ -206,6 +280,16 @@ def main() -> None:
     print("-" * 70)
     for name, ms in g:
         print(f"{name:<52} {ms:>8.1f} {1000 / ms:>8.1f}")
+
+    print(f"\nlibfreenect2 (C++, through our binding) beside ours (median of {args.repeat})")
+    lib = libfreenect2_rows(args.repeat)
+    if isinstance(lib, str):
+        print(f"(not measured: {lib})")
+    else:
+        print(f"{'step':<52} {'ms':>8} {'fps':>8}")
+        print("-" * 70)
+        for name, ms in lib:
+            print(f"{name:<52} {ms:>8.1f} {1000 / ms:>8.1f}")
 
 
 if __name__ == "__main__":
