@@ -234,3 +234,30 @@ def test_binding_loads_without_ld_library_path():
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env)
     assert res.returncode == 0 and res.stdout == "0.2.0\n", res.stderr
     assert Path(fn2.__file__).parent == ROOT / "drivers"
+
+
+def test_misuse_is_an_exception_never_a_crash():
+    # in a child process, so that a segfault would show as its exit status
+    res = _python(
+        "import threading, numpy as np\n"
+        "from tunnelbot.drivers import _freenect2 as m\n"
+        "d = m.open_replay([], [], 'cpu', 0.0)\n"
+        "assert d.start(color=True, depth=False)\n"
+        "out = []\n"
+        "t = threading.Thread(target=lambda: out.append(d.wait(400)))\n"
+        "t.start()\n"
+        "import time; time.sleep(0.05)\n"
+        "assert d.close()\n"  # while the other thread waits
+        "t.join()\n"
+        "print('waited', out)\n"
+        "r = m.Registration({'fx': 1.0}, {})\n"
+    )
+    assert res.stdout == "waited [None]\n", (res.returncode, res.stderr)
+    assert res.returncode == 1 and "KeyError" in res.stderr and "lack" in res.stderr
+    reg = fn2.Registration(IR_RAW, factory_params())
+    with pytest.raises(ValueError, match="424x512"):
+        reg.undistort(np.zeros((10, 10), np.float32))
+    with pytest.raises(ValueError, match="1080x1920x4"):
+        reg.apply(np.zeros((1080, 1920, 3), np.uint8), np.zeros((424, 512), np.float32), True)
+    with pytest.raises(IndexError):
+        reg.map_points([600], [0], [1000.0])

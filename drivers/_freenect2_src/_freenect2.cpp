@@ -39,6 +39,7 @@
 #include <fstream>
 #include <memory>
 #include <mutex>
+#include <set>
 #include <string>
 #include <thread>
 #include <tuple>
@@ -61,7 +62,7 @@ class QueueLogger : public fn2::Logger {
       ++dropped_;
     }
     queue_.emplace_back(static_cast<int>(level), message);
-    if (level == fn2::Logger::Error) last_error_ = message;
+    if (level == fn2::Logger::Error || level == fn2::Logger::Warning) last_error_ = message;
   }
   void set_level(int level) { level_ = static_cast<Level>(level); }
   std::vector<std::pair<int, std::string>> drain() {
@@ -230,9 +231,13 @@ class Context {
     return out;
   }
   fn2::Freenect2 &get() { return *ctx_; }
+  // libfreenect2 hands back the same device when one context opens a serial twice: we refuse instead
+  bool claim(const std::string &serial) { return open_.insert(serial).second; }
+  void release(const std::string &serial) { open_.erase(serial); }
 
  private:
   std::unique_ptr<fn2::Freenect2> ctx_;
+  std::set<std::string> open_;
 };
 
 class Replay {
@@ -274,7 +279,7 @@ class Device {
     unsigned types = (color ? fn2::Frame::Color : 0) | (depth ? fn2::Frame::Ir | fn2::Frame::Depth : 0);
     if (!listener_ || types != types_) {
       if (started_) throw std::runtime_error("start: already streaming other frame types; stop first");
-      listener_ = std::make_unique<fn2::SyncMultiFrameListener>(types);
+      listener_ = std::make_shared<fn2::SyncMultiFrameListener>(types);
       types_ = types;
     }
     py::gil_scoped_release r;
@@ -298,17 +303,19 @@ class Device {
 
   bool close() {
     if (!dev_) return true;
+    fn2::Freenect2Device *dev = dev_;
+    dev_ = nullptr;  // under the GIL: other Python threads now see a closed device
     bool ok;
     {
       py::gil_scoped_release r;
       stop_feeder();
-      if (started_) dev_->stop();
+      if (started_) dev->stop();
       started_ = false;
-      ok = dev_->close();
-      delete dev_;  // removes itself from its context
-      dev_ = nullptr;
+      ok = dev->close();
+      delete dev;  // removes itself from its context
     }
-    listener_.reset();
+    if (ctx_) ctx_->release(serial_);
+    listener_.reset();  // a wait still in progress holds its own reference
     return ok;
   }
 
@@ -319,9 +326,10 @@ class Device {
     if (timeout_ms < 0) throw py::value_error("wait: timeout must be >= 0 ms");
     fn2::FrameMap frames;
     bool got;
+    std::shared_ptr<fn2::SyncMultiFrameListener> listener = listener_;  // alive even if closed meanwhile
     {
       py::gil_scoped_release r;
-      got = listener_->waitForNewFrame(frames, timeout_ms);
+      got = listener->waitForNewFrame(frames, timeout_ms);
     }
     if (!got) return py::none();
     py::dict out;
@@ -331,10 +339,10 @@ class Device {
         out[name] = frame_to_py(kv.second);
       }
     } catch (...) {
-      listener_->release(frames);
+      listener->release(frames);
       throw;
     }
-    listener_->release(frames);
+    listener->release(frames);
     return std::move(out);
   }
 
@@ -427,7 +435,7 @@ class Device {
   std::shared_ptr<Replay> replay_;
   fn2::Freenect2Device *dev_;
   std::string serial_, pipeline_;
-  std::unique_ptr<fn2::SyncMultiFrameListener> listener_;
+  std::shared_ptr<fn2::SyncMultiFrameListener> listener_;
   unsigned types_ = 0;
   bool started_ = false;
   std::vector<JpegFile> jpegs_;
@@ -444,6 +452,14 @@ fn2::RgbPacketProcessor *Device::replay_pipeline_rgb() { return replay_pipeline-
 
 std::unique_ptr<Device> open_device(std::shared_ptr<Context> ctx, const std::string &serial,
                                     const std::string &pipeline) {
+  check_pipeline(pipeline);
+  if (!ctx->claim(serial)) throw OpenError("Kinect v2 " + serial + ": already open in this process");
+  struct Unclaim {  // released again unless the open succeeds
+    std::shared_ptr<Context> c;
+    std::string s;
+    bool keep = false;
+    ~Unclaim() { if (!keep) c->release(s); }
+  } unclaim{ctx, serial};
   fn2::PacketPipeline *pp = make_pipeline(pipeline);  // owned by libfreenect2 from here, even on failure
   fn2::Freenect2Device *dev;
   std::string err;
@@ -472,6 +488,7 @@ std::unique_ptr<Device> open_device(std::shared_ptr<Context> ctx, const std::str
     throw OpenError("Kinect v2 " + serial + ": libfreenect2 could not open it: " +
                     (err.empty() ? std::string("no reason given") : err));
   }
+  unclaim.keep = true;
   return std::make_unique<Device>(ctx, nullptr, dev, serial, pipeline);
 }
 
