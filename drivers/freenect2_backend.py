@@ -118,10 +118,12 @@ def replay_frame_name(timestamp: int, sequence: int, kind: str = "jpg") -> str:
 class Freenect2ReplaySource:
     """Stored frames for libfreenect2's replay device, and the camera parameters to give it.
 
-    ``files``: ``.depth`` raw packets and ``.jpg`` color frames named as
-    :func:`replay_frame_name` writes them. libfreenect2 (at the pinned commit) replays only
-    the ``.depth`` ones; the binding feeds the ``.jpg`` ones, one per ``interval`` seconds,
-    into the same JPEG processor a USB device's stream feeds. ``ir_params``/``color_params``
+    ``files``: ``.jpg`` color frames named as :func:`replay_frame_name` writes them.
+    libfreenect2's replay device (at the pinned commit) reads only ``.depth`` raw packets; the
+    binding feeds the ``.jpg`` ones, one per ``interval`` seconds, into the same JPEG processor
+    a USB device's stream feeds. ``.depth`` files are refused: libfreenect2 decodes one, then
+    its replay thread blocks in the packet pool and its ``stop()`` hangs joining it (found
+    here; it also wants paths that start with the timestamp, i.e. relative to the cwd). ``ir_params``/``color_params``
     are libfreenect2's ``IrCameraParams``/``ColorCameraParams`` fields.
     """
 
@@ -211,6 +213,11 @@ class Freenect2Camera(Camera):
         src = self.replay
         assert src is not None
         depth, jpegs = src.split()
+        if depth:
+            raise DriverError(
+                f"{self.address}: depth replay is not supported: libfreenect2's replay device (fd64c5d) decodes a"
+                " .depth packet, then blocks in its packet pool, and its stop() would hang on that thread"
+            )
         if jpegs and not fn2.REPLAY_COLOR:
             raise DriverError(f"{self.address}: this binding was built without JPEG replay; {INSTALL_HINT}")
         device = fn2.open_replay(depth, jpegs, pipeline, float(src.interval))

@@ -181,6 +181,16 @@ def test_replayed_jpeg_frames_reach_the_backend_with_their_clocks(sim_frames, tm
     assert cal.factory_color.shift_m == pytest.approx(52.0) and cal.mirrored_factory
 
 
+def test_a_depth_replay_is_refused_in_one_line(tmp_path):
+    # libfreenect2's replay decodes a .depth packet, then blocks for ever in its packet pool, and its
+    # stop() joins that thread: the process would hang on close. Refused until that is solved.
+    src = Freenect2ReplaySource(files=(replay_frame_name(8000, 40, "depth"),), ir_params=IR_RAW,
+                                color_params=factory_params())  # fmt: skip
+    with pytest.raises(DriverError, match="depth replay") as err:
+        open_camera("freenect2://", replay=src).open()
+    assert "\n" not in str(err.value)
+
+
 def test_libfreenect2_registration_agrees_with_ours(sim_frames):
     f = sim_frames[0]
     raw_depth = np.ascontiguousarray(f.depth[:, ::-1])  # as libfreenect2 delivers it
