@@ -127,6 +127,17 @@ def latency_ms(listen: str, frames: int = 20) -> float:
     return statistics.median(out)
 
 
+def median_ms(fn, repeat: int) -> float:
+    """Median time of ``fn()`` over ``repeat`` calls after one warm-up call (ms)."""
+    fn()
+    ts = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return 1000 * statistics.median(ts)
+
+
 def geometry_rows(repeat: int) -> list[tuple[str, float]]:
     rng = np.random.default_rng(1)
     v, u = np.mgrid[0:424, 0:512]
@@ -143,13 +154,7 @@ def geometry_rows(repeat: int) -> list[tuple[str, float]]:
     factory = Registration(mirror_ir(), factory=fac)
 
     def timed(fn) -> float:
-        fn()
-        ts = []
-        for _ in range(repeat):
-            t = time.perf_counter()
-            fn()
-            ts.append(time.perf_counter() - t)
-        return 1000 * statistics.median(ts)
+        return median_ms(fn, repeat)
 
     t_init = time.perf_counter()
     Registration(IR, COLOR, T_depth_color=T)
@@ -190,13 +195,7 @@ def libfreenect2_rows(repeat: int) -> list[tuple[str, float]] | str:
     bgrx = np.ascontiguousarray(np.concatenate([color, np.full((1080, 1920, 1), 255, np.uint8)], axis=2))
 
     def timed(fn) -> float:
-        fn()
-        ts = []
-        for _ in range(repeat):
-            t = time.perf_counter()
-            fn()
-            ts.append(time.perf_counter() - t)
-        return 1000 * statistics.median(ts)
+        return median_ms(fn, repeat)
 
     t0 = time.perf_counter()
     reg = fn2.Registration(ir, fac)
