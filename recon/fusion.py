@@ -183,9 +183,12 @@ class _GridProcess:
     def _send(self, msg: tuple) -> None:
         try:
             self.conn.send(msg)
-        except OSError:
-            self._answer()  # the worker is gone: say how
-            raise
+        except OSError as err:
+            while True:  # the worker is gone: its answers left, then the EOF that says how it ended
+                self._answer()
+                if not self.conn.poll(10):
+                    pid = self.proc.pid
+                    raise ReconError(f"TSDF fusion: its worker process (pid {pid}) stopped reading ({err})") from None
 
     def integrate(self, depth_mm: np.ndarray, T_camera_world: np.ndarray, color_bgr: np.ndarray | None) -> None:
         if self.pending >= _WINDOW:
