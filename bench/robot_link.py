@@ -44,7 +44,7 @@ import time
 from pathlib import Path
 
 from tunnelbot.drivers.host_board import HostBoard
-from tunnelbot.drivers.realtime import CONTROL_PRIORITY
+from tunnelbot.drivers.realtime import CONTROL_PRIORITY, priority_problem, run_realtime
 from tunnelbot.firmware_protocol import codec, framing
 from tunnelbot.firmware_protocol import messages as m
 from tunnelbot.hil_mocks.faults import Fault
@@ -587,8 +587,8 @@ def run_load(*, heartbeat: str, workers: int, recon: str, duration: float, cmd_r
             if pc_nice:  # the link's reader and this command loop (a robot's control loop) above the rest
                 for tid in (board.link._reader.native_id, threading.get_native_id()):
                     os.setpriority(os.PRIO_PROCESS, tid, pc_nice)
-            if pc_priority:  # this command loop SCHED_FIFO too, as the robot's control loop runs (the reader does)
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(pc_priority))
+            # this command loop SCHED_FIFO too, as the robot's control loop runs (the reader does)
+            loop_fifo = run_realtime(pc_priority, "the bench's command loop")
             time.sleep(2.0 if workers or recon != "none" else 0.2)  # the load settles (the reconstruction's imports)
             busy0 = cpu_busy()
             base = board.link.stats()  # counts from here: the settling above is not measured
@@ -618,7 +618,7 @@ def run_load(*, heartbeat: str, workers: int, recon: str, duration: float, cmd_r
         + {"thread": " + recon here", "process": " + recon process", "none": ""}[recon]
         + (f" (nice {load_nice})" if load_nice else "")
         + (f", link+loop nice {pc_nice}" if pc_nice else "")
-        + (f", loop FIFO {pc_priority}" if pc_priority else ""),
+        + (f", loop FIFO {pc_priority}" if loop_fifo else ""),
         "recon_frames": load.recon_frames[0],
         "recon_error": load.recon_error,
         "wall_s": wall,
@@ -734,6 +734,9 @@ def main(argv: list[str] | None = None) -> int:
         if not (math.isfinite(v) and v > lo):
             print(f"robot_link: {name} {v!r}: expected a positive finite number", file=sys.stderr)
             return 2
+    if problem := priority_problem("--pc-priority", args.pc_priority):
+        print(f"robot_link: {problem}", file=sys.stderr)
+        return 2
     if args.load is not None and args.load < 0:
         print(f"robot_link: --load {args.load}: expected 0 or more busy processes", file=sys.stderr)
         return 2

@@ -35,6 +35,7 @@ from ..firmware_protocol import codec
 from ..firmware_protocol import messages as m
 from .errors import DriverError
 from .link_handshake import pc_hello
+from .realtime import priority_problem
 from .serial_port import plain_descriptor
 
 try:
@@ -125,11 +126,8 @@ class Heartbeats:
         for name, v in (("heartbeat_period", period), ("feed_timeout", feed_timeout)):
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or not 0 < v <= 3600:
                 raise DriverError(f"{address}: {name} {v!r}: expected a finite number of seconds in (0, 3600]")
-        if isinstance(priority, bool) or not isinstance(priority, int) or not 0 <= priority <= 99:
-            raise DriverError(
-                f"{address}: heartbeat_priority {priority!r}: expected 0 (normal scheduling) "
-                "or a SCHED_FIFO priority 1..99"
-            )
+        if problem := priority_problem("heartbeat_priority", priority):
+            raise DriverError(f"{address}: {problem}")
         if feed_timeout < 2 * period:
             raise DriverError(
                 f"{address}: feed_timeout {feed_timeout:g} s: expected at least two heartbeat periods "

@@ -14,7 +14,6 @@ way (the worker runs the same :class:`_Grid`).
 from __future__ import annotations
 
 import math
-import os
 import socket
 import subprocess
 import sys
@@ -149,15 +148,13 @@ class _GridProcess:
                 [sys.executable, "-m", f"{__package__}.fusion_worker", str(theirs.fileno())],
                 pass_fds=(theirs.fileno(),),
                 stdin=subprocess.DEVNULL,
-                start_new_session=False,
             )
         except OSError as err:
             ours.close()
             raise ReconError(f"TSDF fusion: could not start its worker ({err}); set fusion.runs_in: here") from None
         finally:
             theirs.close()
-        self.conn = Connection(os.dup(ours.fileno()))
-        ours.close()
+        self.conn = Connection(ours.detach())
         self.pending = 0
         self._finalizer = weakref.finalize(self, _close_worker, self.conn, self.proc)
         self._call("init", K, config, color)
